@@ -1,0 +1,35 @@
+# gr-robot: `make demo` runs the closed-loop simulation, `make test` the tests. Both set up first.
+SHELL := /bin/bash
+.DEFAULT_GOAL := help
+# Tests, benchmarks and demos never leave this machine: loopback discovery only.
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+RUN := source ./env.sh &&
+
+.PHONY: help setup demo test bench lint clean
+
+help:
+	@echo 'make setup  venv with pinned deps + colcon build of ros_ws (idempotent)'
+	@echo 'make demo   closed-loop Schwarzschild simulation, results in runs/demo/'
+	@echo 'make test   every package test and system test (pytest)'
+	@echo 'make bench  benchmarks, JSON in benchmarks/results/'
+	@echo 'make lint   flake8 with ament_flake8 settings'
+
+setup:
+	@bash tools/setup.sh
+
+demo: setup
+	@$(RUN) ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-77} gr-demo --out runs/demo
+
+test: setup
+	@$(RUN) python -m pytest $(PYTEST_ARGS)
+
+bench: setup
+	@$(RUN) python -m pip install --quiet --disable-pip-version-check \
+	    -r requirements/bench.txt -c constraints.txt && \
+	    ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-78} python benchmarks/run_all.py $(BENCH_ARGS)
+
+lint: setup
+	@$(RUN) python -m flake8 src tests benchmarks tools
+
+clean:
+	rm -rf ros_ws/build ros_ws/install ros_ws/log .bin

@@ -1,0 +1,54 @@
+"""Fixtures shared by every package test and system test (see tests/ros_harness.py)."""
+from __future__ import annotations
+
+import os
+
+import pytest
+from ros_harness import DomainLease, InProcessGraph, NodeProcess, stop_all
+
+
+@pytest.fixture(autouse=True)
+def ros_domain_id(monkeypatch):
+    """Every test runs on a ROS_DOMAIN_ID of its own, with loopback-only discovery."""
+    lease = DomainLease()
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(lease.domain_id))
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    monkeypatch.delenv('ROS_STATIC_PEERS', raising=False)
+    yield lease.domain_id
+    lease.release()
+
+
+@pytest.fixture
+def ros_graph(ros_domain_id):
+    """An in-process graph on the test's domain; fails the test if a callback raised."""
+    graph = InProcessGraph(ros_domain_id)
+    yield graph
+    try:
+        graph.raise_errors()
+    finally:
+        graph.shutdown()
+
+
+@pytest.fixture
+def node_process(ros_domain_id, tmp_path):
+    """Factory: node_process('pkg.nodes.x', ros_args=[...]) starts a node in its own process.
+
+    At teardown every process is stopped with SIGINT; one that crashed (exited on its own with a
+    non-zero code, or did not exit cleanly on SIGINT) fails the test with its stderr.
+    """
+    started: list[NodeProcess] = []
+
+    def start(module: str, **kwargs) -> NodeProcess:
+        proc = NodeProcess(module, ros_domain_id, tmp_path / 'logs', **kwargs)
+        started.append(proc)
+        return proc
+
+    yield start
+    problems = stop_all(started)
+    if problems:
+        pytest.fail('node process crashed:\n' + '\n'.join(problems))
+
+
+def pytest_report_header(config):
+    return [f'ROS_AUTOMATIC_DISCOVERY_RANGE={os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE")}',
+            'ROS_DOMAIN_ID: one per test (tests/ros_harness.py DomainLease)']

@@ -1,0 +1,217 @@
+"""Spacetime parameter files: the k(r), v(r) tables the controller drives with.
+
+Format (ROS 2 parameter YAML, usable with ``--ros-args --params-file``)::
+
+    /**:
+      ros__parameters:
+        spacetime:
+          name: schwarzschild_isotropic
+          description: ...
+          metric:
+            kind: schwarzschild_isotropic     # flat | schwarzschild_paper | ... | expression | table
+            r_s_m: 0.0031                     # constants of the kind, unit in the name
+          r0_m: 0.05                          # boundary condition v(r0) = v0
+          v0_mps: 0.225
+          energy: 0.99763                     # E, conserved energy of the programmed geodesics
+          r_min_m: 0.004                      # realizable interval of the tables
+          r_max_m: 1.2
+          r_table_m: [...]                    # strictly increasing
+          v_table_mps: [...]                  # > 0
+          k_table_mps2: [...]                 # finite
+          provenance:
+            generator_version: 0.1.0
+            command: gr-spacetime generate ...
+
+The documented interpolant between table points is a not-a-knot cubic spline
+(scipy.interpolate.CubicSpline) of v and of k against r; `SpacetimeTables` evaluates it.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import yaml
+from scipy.interpolate import CubicSpline
+
+
+class SpacetimeFileError(ValueError):
+    """A spacetime file or mapping is malformed; the message names the field and value."""
+
+
+class OutOfTableError(ValueError):
+    """r lies outside the realizable interval of the tables."""
+
+
+def _ros_parameters(doc: Any, source: str) -> Mapping:
+    """The `ros__parameters` mapping of a ROS 2 parameter file (first node entry)."""
+    if not isinstance(doc, Mapping) or not doc:
+        raise SpacetimeFileError(f'{source}: expected a ROS 2 parameter file mapping, got {doc!r:.80}')
+    node_entry = next(iter(doc.values()))
+    if not isinstance(node_entry, Mapping) or 'ros__parameters' not in node_entry:
+        raise SpacetimeFileError(f'{source}: missing ros__parameters under {next(iter(doc))!r}')
+    params = node_entry['ros__parameters']
+    if not isinstance(params, Mapping):
+        raise SpacetimeFileError(f'{source}: ros__parameters must be a mapping')
+    return params
+
+
+def flatten(mapping: Mapping, prefix: str = '') -> dict:
+    """Nested YAML mapping → ROS dotted parameter names ({'a': {'b': 1}} → {'a.b': 1})."""
+    out = {}
+    for key, value in mapping.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, Mapping):
+            out.update(flatten(value, name + '.'))
+        else:
+            out[name] = value
+    return out
+
+
+def nest(flat: Mapping[str, Any]) -> dict:
+    """Inverse of `flatten`."""
+    out: dict = {}
+    for name, value in flat.items():
+        node = out
+        *parents, leaf = name.split('.')
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = value
+    return out
+
+
+def _array(params: Mapping, name: str, source: str) -> np.ndarray:
+    if name not in params:
+        raise SpacetimeFileError(f'{source}: missing {name}')
+    try:
+        arr = np.asarray(params[name], dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise SpacetimeFileError(f'{source}: {name} must be a list of numbers ({exc})') from None
+    if arr.ndim != 1 or arr.size < 4:
+        raise SpacetimeFileError(f'{source}: {name} must be a list of at least 4 numbers, '
+                                 f'got shape {arr.shape}')
+    bad = np.flatnonzero(~np.isfinite(arr))
+    if bad.size:
+        raise SpacetimeFileError(f'{source}: {name}[{bad[0]}] is {arr[bad[0]]}, must be finite')
+    return arr
+
+
+@dataclass(frozen=True)
+class SpacetimeTables:
+    """v(r) and k(r) of one programmed spacetime, with the documented interpolant."""
+
+    name: str
+    r_table_m: np.ndarray
+    v_table_mps: np.ndarray
+    k_table_mps2: np.ndarray
+    params: Mapping[str, Any] = field(default_factory=dict, repr=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, '_v', CubicSpline(self.r_table_m, self.v_table_mps))
+        object.__setattr__(self, '_k', CubicSpline(self.r_table_m, self.k_table_mps2))
+
+    @property
+    def r_min_m(self) -> float:
+        return float(self.r_table_m[0])
+
+    @property
+    def r_max_m(self) -> float:
+        return float(self.r_table_m[-1])
+
+    def contains(self, r_m: float) -> bool:
+        return self.r_min_m <= r_m <= self.r_max_m
+
+    def _check(self, r_m):
+        r = np.asarray(r_m, dtype=float)
+        if np.any(~(r >= self.r_min_m)) or np.any(~(r <= self.r_max_m)):
+            raise OutOfTableError(f'r_m={r_m!r} outside the table [{self.r_min_m}, {self.r_max_m}] m '
+                                  f'of spacetime {self.name!r}')
+        return r
+
+    def v_mps(self, r_m):
+        """Programmed speed v(r) [m/s]; raises OutOfTableError outside the table."""
+        r = self._check(r_m)
+        out = self._v(r)
+        return float(out) if np.ndim(out) == 0 else out
+
+    def k_mps2(self, r_m):
+        """Programmed turning coefficient k(r) [m/s²] (a_n = k sin θ)."""
+        r = self._check(r_m)
+        out = self._k(r)
+        return float(out) if np.ndim(out) == 0 else out
+
+    def dv_dr_per_s(self, r_m):
+        """v'(r) [1/s] of the interpolant."""
+        r = self._check(r_m)
+        out = self._v(r, 1)
+        return float(out) if np.ndim(out) == 0 else out
+
+    def content_hash(self) -> str:
+        """sha256 of the canonical JSON of every parameter: identifies the spacetime exactly."""
+        canon = json.dumps(_jsonable(self.params), sort_keys=True, separators=(',', ':'))
+        return hashlib.sha256(canon.encode()).hexdigest()
+
+
+def _jsonable(value):
+    if isinstance(value, Mapping):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return float(value)
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    return value
+
+
+def tables_from_parameters(params: Mapping[str, Any], source: str = '<parameters>') -> SpacetimeTables:
+    """Validate dotted (`spacetime.r_table_m`) or nested parameters into tables."""
+    flat = flatten(params) if any(isinstance(v, Mapping) for v in params.values()) else dict(params)
+    r = _array(flat, 'spacetime.r_table_m', source)
+    v = _array(flat, 'spacetime.v_table_mps', source)
+    k = _array(flat, 'spacetime.k_table_mps2', source)
+    if not (r.size == v.size == k.size):
+        raise SpacetimeFileError(
+            f'{source}: table lengths differ: spacetime.r_table_m has {r.size}, '
+            f'spacetime.v_table_mps {v.size}, spacetime.k_table_mps2 {k.size}')
+    steps = np.diff(r)
+    if np.any(steps <= 0):
+        i = int(np.flatnonzero(steps <= 0)[0])
+        raise SpacetimeFileError(f'{source}: spacetime.r_table_m must be strictly increasing, '
+                                 f'r[{i}]={r[i]} then r[{i + 1}]={r[i + 1]}')
+    if r[0] < 0:
+        raise SpacetimeFileError(f'{source}: spacetime.r_table_m[0] is {r[0]}, must be >= 0')
+    if np.any(v <= 0):
+        i = int(np.flatnonzero(v <= 0)[0])
+        raise SpacetimeFileError(f'{source}: spacetime.v_table_mps[{i}] is {v[i]} at '
+                                 f'r={r[i]} m; V = v² must be > 0 (not realizable)')
+    name = flat.get('spacetime.name')
+    if not isinstance(name, str) or not name:
+        raise SpacetimeFileError(f'{source}: spacetime.name must be a non-empty string, '
+                                 f'got {name!r}')
+    for key in ('spacetime.r0_m', 'spacetime.v0_mps'):
+        if key in flat and not (isinstance(flat[key], (int, float)) and math.isfinite(flat[key])):
+            raise SpacetimeFileError(f'{source}: {key} must be a finite number, got {flat[key]!r}')
+    return SpacetimeTables(name=name, r_table_m=r, v_table_mps=v, k_table_mps2=k, params=flat)
+
+
+def load_spacetime(path: str | Path) -> SpacetimeTables:
+    """Load and validate a spacetime parameter file; SpacetimeFileError names the first problem."""
+    path = Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise SpacetimeFileError(f'{path}: cannot read ({exc.strerror})') from None
+    except yaml.YAMLError as exc:
+        raise SpacetimeFileError(f'{path}: not valid YAML ({exc})') from None
+    return tables_from_parameters(_ros_parameters(doc, str(path)), str(path))
+
+
+def dump_spacetime(flat_params: Mapping[str, Any]) -> str:
+    """ROS 2 parameter YAML (`/**:` → `ros__parameters:`) for dotted parameters."""
+    return yaml.safe_dump({'/**': {'ros__parameters': _jsonable(nest(flat_params))}},
+                          sort_keys=False, default_flow_style=None, width=100)

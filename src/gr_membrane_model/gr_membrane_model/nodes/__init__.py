@@ -1,0 +1,1 @@
+"""Thin rclpy nodes: message in, core call, message out."""

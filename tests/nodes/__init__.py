@@ -1,0 +1,1 @@
+"""Tiny helper nodes for system tests (not part of the product)."""
