@@ -5,6 +5,9 @@
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
+# One set-up at a time per checkout (parallel `make test` runs share the venv and the build).
+exec 9>"$root/.gr-setup.lock"
+flock 9
 venv=.venv
 python=${PYTHON:-python3.11}
 
@@ -72,7 +75,6 @@ if [ "$need_build" = 1 ]; then
             export AMENT_PREFIX_PATH="$VIRTUAL_ENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
         fi
         cd ros_ws
-        rm -rf build install log
         colcon --log-base log build --symlink-install --event-handlers console_cohesion- \
             summary+ > build.log 2>&1 || { cat build.log >&2; exit 1; }
         tail -n 3 build.log
