@@ -108,3 +108,35 @@ def test_every_console_script_entry_point_resolves(pkg):
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 0, out.stderr[-3000:]
+
+
+def test_second_setup_run_does_no_work():
+    out = subprocess.run(['bash', str(ROOT / 'tools' / 'setup.sh')], capture_output=True,
+                         text=True, timeout=600, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert 'creating .venv' not in out.stdout
+    assert 'colcon build' not in out.stdout, out.stdout
+
+
+@pytest.mark.slow
+def test_colcon_builds_every_package_from_a_clean_state(tmp_path):
+    """A plain (copying) colcon build into empty build/install dirs, as a release build does."""
+    out = subprocess.run(
+        ['colcon', '--log-base', str(tmp_path / 'log'), 'build',
+         '--base-paths', str(ROOT / 'ros_ws' / 'src'),
+         '--build-base', str(tmp_path / 'build'), '--install-base', str(tmp_path / 'install'),
+         '--event-handlers', 'console_cohesion-', 'summary+'],
+        capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    assert f'{len(PACKAGES)} packages finished' in out.stdout
+    for pkg in PACKAGES:
+        lib = tmp_path / 'install' / pkg / 'lib' / pkg
+        assert sorted(p.name for p in lib.iterdir()) == sorted(_console_scripts(pkg))
+        assert (tmp_path / 'install' / pkg / 'share' / pkg / 'package.xml').is_file()
+        index = tmp_path / 'install' / pkg / 'share' / 'ament_index' / 'resource_index'
+        assert (index / 'packages' / pkg).is_file()
+    shipped = ROOT / 'config'
+    installed = tmp_path / 'install' / 'gr_robot_control' / 'share' / 'gr_robot_control' / 'config'
+    for f in shipped.rglob('*'):
+        if f.is_file():
+            assert (installed / f.relative_to(shipped)).is_file(), f'{f} not installed'
