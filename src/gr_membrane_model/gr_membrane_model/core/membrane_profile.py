@@ -14,7 +14,10 @@ Format (ROS 2 parameter YAML, read by the plant, the tilt filter and the control
           z_table_m: [...]              # height, z up; non-decreasing outward on a depression
 
 The documented interpolant is PCHIP (monotone cubic Hermite) of z against r, so a monotone table
-gives a monotone profile and a continuous slope; z'(0) is forced to 0 by symmetry.
+gives a monotone profile and a continuous slope; z'(0) is forced to 0 by symmetry (a table that
+starts at r = 0 is interpolated together with its mirror image z(−r) = z(r)).
+Profiles are made by `gr_membrane_model.core.membrane` (analytic, measured-table fit,
+linear-elastic solver, design) and written with `membrane.write_membrane_file`.
 A flat floor is a table of zeros (k_membrane = 0, γ = 0).
 """
 from __future__ import annotations
@@ -49,7 +52,13 @@ class MembraneProfile:
     params: Mapping[str, Any] = field(default_factory=dict, repr=False)
 
     def __post_init__(self):
-        interp = PchipInterpolator(self.r_table_m, self.z_table_m, extrapolate=True)
+        r = np.asarray(self.r_table_m, dtype=float)
+        z = np.asarray(self.z_table_m, dtype=float)
+        if r[0] == 0.0:
+            # PCHIP of the mirrored table z(-r) = z(r): the derivative at a sign change of the
+            # secants is 0, so z'(0) = 0 exactly (symmetry) instead of a one-sided estimate.
+            r, z = np.r_[-r[:0:-1], r], np.r_[z[:0:-1], z]
+        interp = PchipInterpolator(r, z, extrapolate=True)
         object.__setattr__(self, '_z', interp)
         object.__setattr__(self, '_dz', interp.derivative(1))
         object.__setattr__(self, '_d2z', interp.derivative(2))
