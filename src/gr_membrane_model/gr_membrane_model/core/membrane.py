@@ -18,7 +18,9 @@ it on the membrane, or raise `MembraneDesignError` naming the radius and the rea
 Integrating the Poisson equation once (regularity at r = 0) gives the identity every solver and
 design function here uses:
 
-    r E(r) z'(r) = Q(r),   Q(r) = ∫₀ʳ s P(s) ds  (+ F_c / 2π for a central point force F_c).
+    r E(r) z'(r) = Q(r),   Q(r) = ∫₀ʳ s P(s) ds,
+or, with a rigid actuator disc of radius a carrying the total force F_c (z' = 0 on the disc),
+    Q(r) = F_c / 2π + ∫_a^r s P(s) ds   for r ≥ a.
 """
 from __future__ import annotations
 
@@ -243,9 +245,14 @@ class ElasticSolution:
                                g_mps2=g_mps2)
 
 
-def _q_of_r(r, load, center_force_n):
-    """Q(r) = ∫₀ʳ s P(s) ds + F_c/2π (trapezoid on the grid; r[0] must be 0)."""
-    return cumulative_trapezoid(r * load, r, initial=0.0) + center_force_n / (2.0 * np.pi)
+def _q_of_r(r, load, center_force_n, inner_radius_m=0.0):
+    """Q(r) = F_c/2π + ∫_a^r s P(s) ds, a = inner_radius_m (trapezoid; r[0] must be 0).
+
+    With an actuator disc (a > 0) F_c is the whole force the disc carries, its own load
+    included, so the load integral starts at the disc edge.
+    """
+    cum = cumulative_trapezoid(r * load, r, initial=0.0)
+    return cum - np.interp(inner_radius_m, r, cum) + center_force_n / (2.0 * np.pi)
 
 
 def solve_elastic(modulus_npm, load_npm2, *, radius_m: float = LAB_RADIUS_M,
@@ -272,11 +279,7 @@ def solve_elastic(modulus_npm, load_npm2, *, radius_m: float = LAB_RADIUS_M,
         raise ValueError(f'modulus_npm must be finite and > 0, got {e[i]} at r={r[i]} m')
     if np.any(~np.isfinite(p)):
         raise ValueError('load_npm2 must be finite')
-    if inner_radius_m > 0:
-        # the disc carries its own load: Q(a) = ∫₀ᵃ s P ds + F_c/2π, z' = 0 inside
-        q = _q_of_r(r, p, center_force_n)
-    else:
-        q = _q_of_r(r, p, 0.0)
+    q = _q_of_r(r, p, center_force_n, inner_radius_m)      # z' = 0 inside the disc
     with np.errstate(divide='ignore', invalid='ignore'):
         dz = np.where(r > inner_radius_m, q / (r * e), 0.0)
     if inner_radius_m == 0.0:
@@ -354,7 +357,7 @@ def design_modulus(target_k, *, load_npm2=2.45, radius_m: float = LAB_RADIUS_M,
     """
     r = _design_grid(radius_m, inner_radius_m, n)
     p = _as_fn(load_npm2)(r)
-    q = _q_of_r(r, p, center_force_n if inner_radius_m > 0 else 0.0)
+    q = _q_of_r(r, p, center_force_n if inner_radius_m > 0 else 0.0, inner_radius_m)
     act = np.ones(r.size, bool)
     if inner_radius_m > 0:
         act[0] = False                     # r = 0 sits inside the rigid actuator disc
