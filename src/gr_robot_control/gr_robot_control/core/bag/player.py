@@ -1,0 +1,51 @@
+"""`Pacer`: when each recorded message is due on the wall clock during a replay.
+
+Message i with log time t_i is due at  wall_0 + (t_i − t_0) / rate  (rosbag2 player semantics:
+paced by log time, the first message at once). Pure: the clock and sleep are injectable.
+"""
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+
+class Pacer:
+    """Sleep until a bag time is due at `rate` × real time; `rate` must be > 0."""
+
+    def __init__(self, rate: float = 1.0, clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep):
+        if not rate > 0:
+            raise ValueError(f'rate must be > 0, got {rate}')
+        self.rate = float(rate)
+        self._clock = clock
+        self._sleep = sleep
+        self.bag_t0_ns: int | None = None
+        self.wall_t0_s = 0.0
+
+    def due_s(self, log_time_ns: int) -> float:
+        """Wall time (clock units) at which a message of this log time is due."""
+        if self.bag_t0_ns is None:
+            self.bag_t0_ns = int(log_time_ns)
+            self.wall_t0_s = self._clock()
+        return self.wall_t0_s + (int(log_time_ns) - self.bag_t0_ns) * 1e-9 / self.rate
+
+    def bag_time_ns(self, wall_s: float | None = None) -> int:
+        """The bag time that corresponds to a wall time (now by default)."""
+        if self.bag_t0_ns is None:
+            return 0
+        wall = self._clock() if wall_s is None else wall_s
+        return self.bag_t0_ns + int(round((wall - self.wall_t0_s) * self.rate * 1e9))
+
+    def wait(self, log_time_ns: int, stop: Callable[[], bool] = lambda: False,
+             max_sleep_s: float = 0.1) -> float:
+        """Sleep until the message is due (in slices ≤ max_sleep_s, checking `stop`).
+
+        Returns the lateness in seconds (≥ 0 when late, ~0 when on time).
+        """
+        due = self.due_s(log_time_ns)
+        while not stop():
+            remaining = due - self._clock()
+            if remaining <= 0:
+                return -remaining
+            self._sleep(min(remaining, max_sleep_s))
+        return 0.0

@@ -1,0 +1,355 @@
+"""Recorder node: every selected topic, raw CDR, into a rosbag2 (Jazzy) MCAP bag.
+
+`ros2 run gr_robot_control recorder --ros-args -p output_dir:=runs -p topics:=[...]`, or
+in-process: `Recorder(context=ctx, parameter_overrides=[Parameter('output_dir', value=...)])`.
+
+Callbacks only enqueue `(topic, bytes, log_ns, publish_ns)`; one writer thread owns the
+`BagWriter` (register topics, write, flush every flush_period_s, split, close). The graph is polled
+every discovery_period_s for new topics and late-joining publishers.
+"""
+from __future__ import annotations
+
+import functools
+import importlib
+import json
+import queue
+import re
+import sys
+import threading
+import time
+from datetime import datetime
+from pathlib import Path
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from gr_robot_control.core.bag import msgdefs, qos
+from gr_robot_control.core.bag.cdr import parse_string_message
+from gr_robot_control.core.bag.errors import BagError
+from gr_robot_control.core.bag.config import DESCRIPTIONS, RecorderConfig
+from gr_robot_control.core.bag.recovery import find_unfinished, recover_bag
+from gr_robot_control.core.bag.writer import BagWriter, WriterOptions, bag_path
+
+_PARAM_TYPES = {str: ParameterType.PARAMETER_STRING, bool: ParameterType.PARAMETER_BOOL,
+                int: ParameterType.PARAMETER_INTEGER, float: ParameterType.PARAMETER_DOUBLE}
+SPACETIME_TYPE = 'std_msgs/msg/String'
+
+
+@functools.lru_cache(maxsize=None)
+def message_class(type_name: str):
+    """'geometry_msgs/msg/PoseStamped' → the Python class; ImportError/AttributeError if absent."""
+    pkg, name = msgdefs.split_type(type_name)
+    return getattr(importlib.import_module(f'{pkg}.msg'), name)
+
+
+def _duration_ns(d) -> int:
+    ns = int(d.nanoseconds)
+    return qos.INFINITE_NS if ns <= 0 or ns >= qos.INFINITE_NS else ns
+
+
+def profile_from_rclpy(p: QoSProfile) -> dict:
+    """rclpy QoSProfile (as the graph reports it) → rosbag2's v9 profile dict.
+
+    Zero durations (unset) are stored as infinite, as rmw reports them to rosbag2.
+    """
+    return qos.profile(history=p.history.short_key, depth=p.depth if p.history.short_key ==
+                       'keep_last' else 0,
+                       reliability=p.reliability.short_key, durability=p.durability.short_key,
+                       deadline_ns=_duration_ns(p.deadline), lifespan_ns=_duration_ns(p.lifespan),
+                       liveliness=p.liveliness.short_key,
+                       liveliness_lease_duration_ns=_duration_ns(p.liveliness_lease_duration),
+                       avoid_ros_namespace_conventions=p.avoid_ros_namespace_conventions)
+
+
+def subscription_qos(offers: list[dict], depth: int) -> QoSProfile:
+    """QoS that receives from every offer: reliable only if all offer reliable; transient local
+    only if all offer it (so a latched spacetime is captured)."""
+    reliable = bool(offers) and all(o['reliability'] == 'reliable' for o in offers)
+    latched = bool(offers) and all(o['durability'] == 'transient_local' for o in offers)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE if reliable
+                      else ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
+                      else DurabilityPolicy.VOLATILE)
+
+
+def playback_qos(offers: list[dict]) -> QoSProfile:
+    """The rclpy QoS a replay publisher offers for recorded offers (rosbag2 adaptation)."""
+    p = qos.playback_profile(offers)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=p['depth'],
+                      reliability=ReliabilityPolicy.BEST_EFFORT
+                      if p['reliability'] == 'best_effort' else ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL
+                      if p['durability'] == 'transient_local' else DurabilityPolicy.VOLATILE)
+
+
+class Recorder(Node):
+    """Record raw CDR of the selected topics into `<output_dir>/<bag_name>/`."""
+
+    def __init__(self, **kwargs):
+        super().__init__('recorder', **kwargs)
+        self.config = RecorderConfig.from_mapping(self._declare_parameters())
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        out_dir = Path(self.config.output_dir)
+        self.recovered = []
+        for unfinished in find_unfinished(out_dir):
+            try:
+                report = recover_bag(unfinished, self.config.compression)
+                self.recovered.append(report)
+                self.get_logger().warn(f'recovered unfinished bag {unfinished}: '
+                                       f'{report.message_count} messages')
+            except Exception as exc:  # a bag we cannot recover must not stop a new recording
+                self.get_logger().error(f'could not recover {unfinished}: {exc}')
+        name = self.config.bag_name or self._default_name(out_dir)
+        self.bag_dir = bag_path(out_dir, name)
+        c = self.config
+        self._writer = BagWriter(self.bag_dir, WriterOptions(
+            compression=c.compression, chunk_size=c.chunk_size_bytes,
+            max_bag_size_bytes=c.max_bag_size_bytes,
+            max_bag_duration_ns=int(c.max_bag_duration_s * 1e9)),
+            custom_data={'gr_robot.recorder': 'gr_robot_control.nodes.recorder'})
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._subs: dict[str, object] = {}
+        self._offers: dict[str, list[dict]] = {}
+        self._reliable: dict[str, bool] = {}
+        self._skipped: set[str] = set()
+        self.received = 0
+        self.written = 0
+        self.dropped = 0
+        self.write_errors = 0
+        self._sim_time = self.get_parameter('use_sim_time').value
+        self._stop = threading.Event()
+        self._closed = False
+        self._thread = threading.Thread(target=self._writer_loop, name='bag-writer', daemon=True)
+        self._thread.start()
+        self._discover()
+        self._timer = self.create_timer(c.discovery_period_s, self._discover)
+        self.get_logger().info(f'recording to {self.bag_dir} ({c.compression}, flush every '
+                               f'{c.flush_period_s} s)')
+
+    # -- parameters ---------------------------------------------------------------------------
+    def _declare_parameters(self) -> dict:
+        values = {}
+        defaults = RecorderConfig()
+        for name, (description, bounds) in DESCRIPTIONS.items():
+            default = getattr(defaults, name)
+            d = ParameterDescriptor(description=description, read_only=True)
+            if name == 'topics':
+                d.type = ParameterType.PARAMETER_STRING_ARRAY
+                value = self.declare_parameter(name, Parameter.Type.STRING_ARRAY, d).value
+                values[name] = tuple(value) if value else ()
+                continue
+            d.type = _PARAM_TYPES[type(default)]
+            if bounds is not None and isinstance(default, float):
+                d.floating_point_range = [FloatingPointRange(from_value=float(bounds[0]),
+                                                             to_value=float(bounds[1]))]
+            elif bounds is not None and isinstance(default, int):
+                d.integer_range = [IntegerRange(from_value=int(bounds[0]),
+                                                to_value=int(bounds[1]))]
+            values[name] = self.declare_parameter(name, default, d).value
+        return values
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        for p in params:
+            if p.name in DESCRIPTIONS:
+                return SetParametersResult(successful=False,
+                                           reason=f'{p.name} cannot change while recording')
+        return SetParametersResult(successful=True)
+
+    @staticmethod
+    def _default_name(out_dir: Path) -> str:
+        base = datetime.now().strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
+        name, i = base, 1
+        while (out_dir / name).exists():
+            name, i = f'{base}_{i}', i + 1
+        return name
+
+    # -- discovery ----------------------------------------------------------------------------
+    def _selected(self, topic: str, types: list[str]) -> bool:
+        if self.config.selects(topic, self.get_namespace()):
+            return True
+        # the active spacetime is always kept: it is what the run is compared with
+        return topic.rsplit('/', 1)[-1] == 'spacetime' and SPACETIME_TYPE in types and \
+            not (self.config.exclude and re.search(self.config.exclude, topic))
+
+    def _discover(self) -> None:
+        try:
+            for topic, types in self.get_topic_names_and_types():
+                if topic in self._skipped or not self._selected(topic, types):
+                    continue
+                if topic in self._subs:
+                    self._check_publishers(topic)
+                elif len(types) != 1:
+                    self._skip(topic, f'has several types {types}')
+                else:
+                    self._subscribe(topic, types[0])
+        except Exception as exc:  # discovery must never kill the recorder
+            self.get_logger().error(f'graph discovery failed: {exc!r}',
+                                    throttle_duration_sec=5.0)
+
+    def _skip(self, topic: str, why: str) -> None:
+        self._skipped.add(topic)
+        self.get_logger().warn(f'not recording {topic}: {why}')
+
+    def _offers_of(self, topic: str) -> tuple[list[dict], str]:
+        infos = self.get_publishers_info_by_topic(topic)
+        offers = [profile_from_rclpy(i.qos_profile) for i in infos]
+        hashes = {str(i.topic_type_hash) for i in infos}
+        graph_hash = hashes.pop() if len(hashes) == 1 else ''
+        return offers, graph_hash if graph_hash.startswith('RIHS01_') and \
+            graph_hash != 'RIHS01_' + '0' * 64 else ''
+
+    def _subscribe(self, topic: str, type_name: str) -> None:
+        offers, graph_hash = self._offers_of(topic)
+        if not offers:
+            return  # unpublished topic: picked up once a publisher appears
+        try:
+            cls = message_class(type_name)
+        except (ImportError, AttributeError, ValueError) as exc:
+            self._skip(topic, f'type {type_name} is not installed ({exc})')
+            return
+        self._queue.put(('topic', topic, type_name, offers, graph_hash or None))
+        self._create_sub(topic, cls, offers)
+        self._offers[topic] = offers
+        self.get_logger().info(f'recording {topic} [{type_name}]')
+
+    def _create_sub(self, topic: str, cls, offers: list[dict]) -> None:
+        q = subscription_qos(offers, self.config.subscription_depth)
+        self._reliable[topic] = q.reliability == ReliabilityPolicy.RELIABLE
+        self._subs[topic] = self.create_subscription(
+            cls, topic, functools.partial(self._on_message, topic), q, raw=True)
+
+    def _check_publishers(self, topic: str) -> None:
+        """A late publisher that offers best effort cannot reach a reliable subscription:
+        resubscribe best effort so it is recorded too."""
+        if not self._reliable.get(topic):
+            return
+        offers, _ = self._offers_of(topic)
+        if any(o['reliability'] == 'best_effort' for o in offers):
+            old = self._subs[topic]
+            self._create_sub(topic, old.msg_type, offers)
+            self.destroy_subscription(old)
+            self.get_logger().info(f'{topic}: a best-effort publisher joined; resubscribed')
+
+    # -- messages -----------------------------------------------------------------------------
+    def _on_message(self, topic: str, data: bytes, info) -> None:
+        self.received += 1
+        if self._sim_time:
+            log_ns = self.get_clock().now().nanoseconds
+        else:
+            log_ns = info['received_timestamp']
+        if self._queue.qsize() >= self.config.queue_limit:
+            self.dropped += 1
+            self.get_logger().warn(f'writer queue full: dropped {self.dropped} messages',
+                                   throttle_duration_sec=2.0)
+            return
+        self._queue.put(('msg', topic, data, log_ns, info['source_timestamp']))
+
+    def _writer_loop(self) -> None:
+        period = self.config.flush_period_s
+        next_flush = time.monotonic() + period
+        w = self._writer
+        while True:
+            timeout = max(0.0, next_flush - time.monotonic())
+            try:
+                item = self._queue.get(timeout=min(timeout, 0.05))
+            except queue.Empty:
+                item = None
+            n = 0
+            while item is not None:
+                self._handle(w, item)
+                n += 1
+                if n >= 5000:
+                    break
+                try:
+                    item = self._queue.get_nowait()
+                except queue.Empty:
+                    item = None
+            now = time.monotonic()
+            if now >= next_flush:
+                try:
+                    w.flush(fsync=self.config.fsync)
+                except Exception as exc:
+                    self.write_errors += 1
+                    print(f'recorder: flush failed: {exc!r}', file=sys.stderr)
+                next_flush = now + period
+            if self._stop.is_set() and self._queue.empty():
+                return
+
+    def _handle(self, w: BagWriter, item) -> None:
+        try:
+            if item[0] == 'msg':
+                _, topic, data, log_ns, pub_ns = item
+                w.write(topic, data, log_ns, pub_ns)
+                self.written += 1
+                if topic.endswith('/spacetime'):
+                    self._note_spacetime(w, topic, data)
+            else:
+                _, topic, type_name, offers, graph_hash = item
+                w.add_topic(topic, type_name, offers, graph_hash)
+        except Exception as exc:  # a bad message or a full disk: count, never kill the thread
+            self.write_errors += 1
+            if self.write_errors <= 5 or self.write_errors % 1000 == 0:
+                print(f'recorder: write failed ({self.write_errors}): {exc!r}', file=sys.stderr)
+
+    @staticmethod
+    def _note_spacetime(w: BagWriter, topic: str, data: bytes) -> None:
+        if w.topics[topic].type != SPACETIME_TYPE:
+            return
+        try:
+            doc = json.loads(parse_string_message(data))
+        except ValueError:
+            return
+        if isinstance(doc, dict):
+            for key in ('name', 'content_hash', 'hash'):
+                if isinstance(doc.get(key), str):
+                    w.custom_data[f'gr_robot.spacetime_{key}'] = doc[key]
+
+    # -- shutdown -----------------------------------------------------------------------------
+    def close(self) -> dict | None:
+        """Stop the writer thread, write what is queued, close the bag (metadata.yaml)."""
+        if self._closed:
+            return None
+        self._closed = True
+        self._stop.set()
+        self._thread.join(timeout=30.0)
+        meta = self._writer.close()
+        self.get_logger().info(f'closed {self.bag_dir}: {self.written} messages written, '
+                               f'{self.dropped} dropped, {self.write_errors} write errors')
+        return meta
+
+    def destroy_node(self):
+        try:
+            self.close()
+        finally:
+            super().destroy_node()
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = Recorder()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, BagError, OSError) as exc:  # bad configuration: one fatal line, exit 1
+        rclpy.logging.get_logger('recorder').fatal(f'bad configuration: {exc}')
+        if node is not None:
+            node.destroy_node()
+            node = None
+        rclpy.try_shutdown()
+        sys.exit(1)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
