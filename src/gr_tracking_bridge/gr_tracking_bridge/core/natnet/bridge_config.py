@@ -1,0 +1,143 @@
+"""The natnet_bridge node's parameter schema: names, defaults, bounds, descriptions with units."""
+from __future__ import annotations
+
+import ipaddress
+import math
+from dataclasses import dataclass, field, fields
+from typing import Any, Mapping
+
+from . import protocol as p
+from .client import STAMP_SOURCES, ClientConfig
+from .frames import UP_AXES, MembraneCalibration
+
+TRANSPORTS = ('multicast', 'unicast')
+
+
+def _f(default, description, *, lo=None, hi=None, choices=None, runtime=False):
+    return field(default=default, metadata=dict(description=description, lo=lo, hi=hi,
+                                                choices=choices, runtime=runtime))
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    server_address: str = _f('127.0.0.1', 'IPv4 address of the Motive host; packets from any '
+                             'other address are dropped')
+    local_interface: str = _f('127.0.0.1', 'IPv4 address of this host\'s NIC on the Motive '
+                              'network (multicast join and command socket)')
+    transport: str = _f('unicast', 'multicast | unicast; must match Motive\'s Transmission '
+                        'Type or no data arrives', choices=TRANSPORTS)
+    multicast_group: str = _f(p.DEFAULT_MULTICAST_GROUP, 'multicast group Motive streams to')
+    command_port: int = _f(p.DEFAULT_COMMAND_PORT, 'Motive command port (UDP)', lo=1, hi=65535)
+    data_port: int = _f(p.DEFAULT_DATA_PORT, 'Motive data port (UDP, multicast)', lo=1,
+                        hi=65535)
+    version_override: str = _f('', 'decode as this NatNet version MAJOR.MINOR instead of the '
+                               'one SERVERINFO reports; empty = from SERVERINFO')
+    up_axis: str = _f('y', 'Motive streaming Up Axis: y (Motive default) or z', choices=UP_AXES,
+                      runtime=True)
+    membrane_origin_x_m: float = _f(0.0, 'membrane centre in the Z-up mocap world, x (m)',
+                                    lo=-100.0, hi=100.0, runtime=True)
+    membrane_origin_y_m: float = _f(0.0, 'membrane centre in the Z-up mocap world, y (m)',
+                                    lo=-100.0, hi=100.0, runtime=True)
+    membrane_origin_z_m: float = _f(0.0, 'membrane rim height in the Z-up mocap world, z (m)',
+                                    lo=-100.0, hi=100.0, runtime=True)
+    membrane_yaw_rad: float = _f(0.0, 'yaw of the membrane x axis in the Z-up mocap world (rad)',
+                                 lo=-math.pi, hi=math.pi, runtime=True)
+    calibration_body: str = _f('', 'rigid body placed at the membrane centre, x along membrane '
+                               'x; when set it replaces the origin/yaw parameters')
+    calibration_samples: int = _f(30, 'valid calibration-body frames averaged before the frame '
+                                  'is fixed', lo=1, hi=10000)
+    vehicle_body: str = _f('robot', 'Motive rigid-body name of the vehicle, published on '
+                           'mocap/pose', runtime=True)
+    publish_other_bodies: bool = _f(True, 'publish every other body on mocap/<name>/pose')
+    frame_id: str = _f('membrane', 'header.frame_id of every pose')
+    stamp_source: str = _f('receipt', 'receipt | receipt_minus_latency | capture (echo clock '
+                           'sync)', choices=STAMP_SOURCES)
+    staleness_timeout_s: float = _f(0.5, 'a body not validly tracked for this long is reported '
+                                    'stale (s)', lo=0.01, hi=60.0, runtime=True)
+    server_timeout_s: float = _f(2.0, 'no packet from the server for this long: reconnect (s)',
+                                 lo=0.1, hi=60.0)
+    keepalive_s: float = _f(0.5, 'unicast keepalive period (s); Motive needs <= 1 s', lo=0.05,
+                            hi=1.0)
+    echo_period_s: float = _f(0.5, 'clock-sync echo period (s); 0 = off', lo=0.0, hi=10.0)
+    diagnostics_period_s: float = _f(1.0, '/diagnostics and staleness check period (s)',
+                                     lo=0.1, hi=60.0)
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any]) -> 'BridgeConfig':
+        """Build and validate; ValueError('<field> must be ..., got <value>') otherwise."""
+        known = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(values) - set(known))
+        if unknown:
+            raise ValueError(f'unknown parameter {unknown[0]!r}')
+        kwargs = {}
+        for name, f in known.items():
+            if name not in values:
+                continue
+            v = values[name]
+            typ = type(f.default)
+            if typ is float and isinstance(v, int) and not isinstance(v, bool):
+                v = float(v)
+            if typ is bool and not isinstance(v, bool):
+                raise ValueError(f'{name} must be true or false, got {v!r}')
+            if typ in (int, float) and (isinstance(v, bool) or not isinstance(v, (int, float))):
+                raise ValueError(f'{name} must be a number, got {v!r}')
+            if typ is int and not isinstance(v, int):
+                raise ValueError(f'{name} must be an integer, got {v!r}')
+            if typ is str and not isinstance(v, str):
+                raise ValueError(f'{name} must be a string, got {v!r}')
+            md = f.metadata
+            if typ is float and not math.isfinite(v):
+                raise ValueError(f'{name} must be finite, got {v!r}')
+            if md['lo'] is not None and v < md['lo']:
+                raise ValueError(f'{name} must be >= {md["lo"]}, got {v!r}')
+            if md['hi'] is not None and v > md['hi']:
+                raise ValueError(f'{name} must be <= {md["hi"]}, got {v!r}')
+            if md['choices'] is not None and v not in md['choices']:
+                raise ValueError(f'{name} must be one of {md["choices"]}, got {v!r}')
+            kwargs[name] = v
+        cfg = cls(**kwargs)
+        for name in ('server_address', 'local_interface', 'multicast_group'):
+            try:
+                ipaddress.IPv4Address(getattr(cfg, name))
+            except ValueError:
+                raise ValueError(f'{name} must be an IPv4 address, got '
+                                 f'{getattr(cfg, name)!r}') from None
+        if not ipaddress.IPv4Address(cfg.multicast_group).is_multicast:
+            raise ValueError(f'multicast_group must be a multicast address, got '
+                             f'{cfg.multicast_group!r}')
+        if cfg.version_override:
+            v = p.parse_version(cfg.version_override)
+            if v < (3, 0):
+                raise ValueError(f'version_override must be >= 3.0, got '
+                                 f'{cfg.version_override!r}')
+        if not cfg.frame_id:
+            raise ValueError("frame_id must be non-empty, got ''")
+        return cfg
+
+    @classmethod
+    def field_specs(cls):
+        """(name, default, metadata) per parameter, for the node's descriptors."""
+        return [(f.name, f.default, f.metadata) for f in fields(cls)]
+
+    def client_config(self) -> ClientConfig:
+        return ClientConfig(
+            server_address=self.server_address, local_interface=self.local_interface,
+            multicast=self.transport == 'multicast', multicast_group=self.multicast_group,
+            command_port=self.command_port, data_port=self.data_port,
+            version_override=(p.parse_version(self.version_override)
+                              if self.version_override else None),
+            stamp_source=self.stamp_source, keepalive_s=self.keepalive_s,
+            echo_period_s=self.echo_period_s, server_timeout_s=self.server_timeout_s)
+
+    def calibration(self) -> MembraneCalibration:
+        return MembraneCalibration((self.membrane_origin_x_m, self.membrane_origin_y_m,
+                                    self.membrane_origin_z_m), self.membrane_yaw_rad)
+
+
+def sanitise_name(name: str) -> str:
+    """A Motive body name as a ROS topic token: [A-Za-z0-9_], not starting with a digit."""
+    out = ''.join(c if (c.isascii() and c.isalnum()) or c == '_' else '_' for c in name)
+    out = out.strip('_') or 'body'
+    while '__' in out:
+        out = out.replace('__', '_')
+    return ('b' + out) if out[0].isdigit() else out
