@@ -1,7 +1,7 @@
 """Recover an unfinished bag: a directory of `<name>_N.mcap` files without metadata.yaml.
 
 Procedure (reference notes §11.5): every file that still opens with an intact summary is kept.
-Every other one is stream-read with `NonSeekingReader` up to the first damaged record; its
+Every other one is stream-read (mcap `StreamReader`, CRCs checked) up to the first damaged record; its
 schemas, channels, messages and non-`rosbag2` metadata are rewritten into a new indexed file,
 which is read back and counted before it replaces the original. metadata.yaml is then built from
 the channel metadata (QoS, type hash) and the counted messages, and written atomically.
@@ -12,8 +12,9 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mcap.reader import NonSeekingReader, make_reader
+from mcap.reader import make_reader
 from mcap.records import Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
 from gr_robot_control.core.bag import metadata as md
@@ -84,7 +85,7 @@ def _salvage(path: Path, compression: str) -> FileReport:
         schema_map: dict[int, int] = {}
         channel_map: dict[int, int] = {}
         try:
-            for record in NonSeekingReader(src, record_size_limit=1 << 30).records:
+            for record in StreamReader(src, validate_crcs=True, record_size_limit=1 << 30).records:
                 if isinstance(record, Schema):
                     if record.id not in schema_map:
                         schema_map[record.id] = writer.register_schema(
