@@ -1,0 +1,188 @@
+"""Playback timing and order, split bags read as one, and clear errors for damaged bags."""
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from geometry_msgs.msg import PoseStamped
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.highlevel import AnyReader
+
+from gr_robot_control.core.bag import metadata as md
+from gr_robot_control.core.bag import qos
+from gr_robot_control.core.bag.errors import BagError, BagNameError
+from gr_robot_control.core.bag.reader import BagReader
+from gr_robot_control.core.bag.writer import BagWriter, WriterOptions, bag_path
+
+POSE = 'geometry_msgs/msg/PoseStamped'
+T0_NS = 1_700_000_000 * 10 ** 9
+
+
+def _pose(i: int) -> bytes:
+    m = PoseStamped()
+    m.header.frame_id = 'membrane'
+    m.pose.position.x = float(i)
+    return serialize_message(m)
+
+
+def _write_bag(bag: Path, log_times_ns, **options) -> BagWriter:
+    w = BagWriter(bag, WriterOptions(**options))
+    w.add_topic('/gr/mocap/pose', POSE, [qos.profile(reliability='reliable')])
+    for i, t in enumerate(log_times_ns):
+        w.write('/gr/mocap/pose', _pose(i), int(t), int(t) - 1000)
+    w.close()
+    return w
+
+
+def _gr_bag(*args, timeout=60):
+    return subprocess.run([sys.executable, '-m', 'gr_robot_control.cli.bag', *map(str, args)],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def test_playback_keeps_order_and_timing_within_5_ms(ros_graph, node_process, tmp_path):
+    rng = np.random.default_rng(0)
+    gaps_ns = rng.uniform(5e6, 40e6, 120)          # irregular 5–40 ms gaps, ~2.7 s of data
+    log_times = T0_NS + np.concatenate([[0], np.cumsum(gaps_ns)]).astype(np.int64)
+    _write_bag(tmp_path / 'paced', log_times)
+    received = []
+    node = ros_graph.create_node('listener')
+    node.create_subscription(
+        PoseStamped, '/gr/mocap/pose',
+        lambda data, info: received.append((data, info['received_timestamp'])),
+        QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE), raw=True)
+    player = node_process('gr_robot_control.cli.bag', args=['play', str(tmp_path / 'paced'),
+                                                            '--delay', '2.0'])
+    ros_graph.wait_for(lambda: len(received) == len(log_times) or not player.alive(), 30.0,
+                       'every played message')
+    assert player.wait(10) == 0, player.stderr()
+    indices = [int(deserialize_message(d, PoseStamped).pose.position.x) for d, _ in received]
+    assert indices == list(range(len(log_times)))
+    recv = np.array([t for _, t in received], dtype=np.int64)
+    offset = recv - log_times
+    err_ms = np.abs(offset - np.median(offset)) / 1e6
+    assert np.percentile(err_ms, 95) <= 5.0, f'p95 {np.percentile(err_ms, 95):.2f} ms'
+    assert np.median(err_ms) <= 2.0
+
+
+def test_split_bags_read_as_one(tmp_path):
+    log_times = T0_NS + np.arange(300) * 10_000_000          # 3 s at 100 Hz
+    w = _write_bag(tmp_path / 'split', log_times, max_bag_duration_ns=1_000_000_000)
+    files = sorted(p.name for p in (tmp_path / 'split').glob('*.mcap'))
+    assert files == ['split_0.mcap', 'split_1.mcap', 'split_2.mcap'] and w.split_count == 2
+    meta = md.read_metadata(tmp_path / 'split')
+    assert meta['relative_file_paths'] == files
+    assert [f['message_count'] for f in meta['files']] == [100, 100, 100]
+    with BagReader(tmp_path / 'split') as r:
+        got = [m.log_time_ns for m in r.messages()]
+    assert got == list(log_times)
+    with AnyReader([tmp_path / 'split']) as reader:
+        assert [t for _c, t, _r in reader.messages()] == list(log_times)
+
+
+def test_size_split_starts_a_new_file_when_full(tmp_path):
+    log_times = T0_NS + np.arange(4000) * 1_000_000
+    _write_bag(tmp_path / 'bysize', log_times, max_bag_size_bytes=40_000, chunk_size=8192,
+               compression='none')
+    files = list((tmp_path / 'bysize').glob('*.mcap'))
+    assert len(files) >= 3
+    with BagReader(tmp_path / 'bysize') as r:
+        assert r.message_count == 4000
+
+
+@pytest.mark.parametrize('name', ['../escape', 'a/b', '..', '.hidden', '', 'x' * 300])
+def test_bag_names_cannot_escape_the_output_directory(tmp_path, name):
+    with pytest.raises(BagNameError, match='plain name'):
+        bag_path(tmp_path, name)
+
+
+def _one_line_error(out, *needles):
+    assert out.returncode == 1, out
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith('gr-bag: error:'), out.stderr
+    assert 'Traceback' not in out.stderr
+    for n in needles:
+        assert n in lines[0], lines[0]
+
+
+@pytest.fixture
+def good_bag(tmp_path):
+    _write_bag(tmp_path / 'good', T0_NS + np.arange(2000) * 1_000_000, chunk_size=4096)
+    return tmp_path / 'good'
+
+
+def test_truncated_file_gives_one_clear_line_then_recovers(good_bag, tmp_path):
+    bad = tmp_path / 'bad'
+    shutil.copytree(good_bag, bad)
+    (bad / 'metadata.yaml').unlink()
+    (bad / 'good_0.mcap').rename(bad / 'bad_0.mcap')
+    data = (bad / 'bad_0.mcap').read_bytes()
+    (bad / 'bad_0.mcap').write_bytes(data[:len(data) * 2 // 3])
+    _one_line_error(_gr_bag('info', bad / 'bad_0.mcap'), 'corrupt or truncated', 'recover')
+    _one_line_error(_gr_bag('info', bad), 'no metadata.yaml', 'gr-bag recover')
+    out = _gr_bag('recover', bad)
+    assert out.returncode == 0, out.stderr
+    with BagReader(bad) as r:
+        n = r.message_count
+        assert 1000 < n < 2000
+        assert [m.log_time_ns for m in r.messages()] == \
+            list(T0_NS + np.arange(n) * 1_000_000)
+
+
+def test_garbage_and_malformed_metadata_give_clear_errors(good_bag, tmp_path):
+    junk = tmp_path / 'junk.mcap'
+    junk.write_bytes(b'not an mcap file at all' * 10)
+    _one_line_error(_gr_bag('info', junk), 'corrupt or truncated')
+    _one_line_error(_gr_bag('info', tmp_path / 'missing'), 'no such bag')
+    meta_path = good_bag / 'metadata.yaml'
+    doc = yaml.safe_load(meta_path.read_text())
+    del doc['rosbag2_bagfile_information']['files'][0]['message_count']
+    meta_path.write_text(yaml.safe_dump(doc))
+    _one_line_error(_gr_bag('info', good_bag), 'files[0] lacks required key(s) message_count')
+    meta_path.write_text('rosbag2_bagfile_information: [unclosed')
+    _one_line_error(_gr_bag('info', good_bag), 'not valid YAML')
+    _one_line_error(_gr_bag('export', junk, '--topic', '/x', '--csv'), 'corrupt')
+
+
+def test_export_writes_one_csv_row_per_message(good_bag, tmp_path):
+    out = _gr_bag('export', good_bag, '--topic', '/gr/mocap/pose', '--csv', '--out',
+                  tmp_path / 'pose.csv')
+    assert out.returncode == 0, out.stderr
+    lines = (tmp_path / 'pose.csv').read_text().splitlines()
+    assert lines[0].startswith('log_time_ns,publish_time_ns,header.stamp.sec')
+    assert len(lines) == 2001 and lines[5].split(',')[5] == '4.0'
+    _one_line_error(_gr_bag('export', good_bag, '--topic', '/nope', '--csv'), 'no topic /nope')
+
+
+@pytest.mark.parametrize('key', md.REQUIRED_KEYS)
+def test_metadata_check_rejects_every_missing_required_key(good_bag, key):
+    doc = yaml.safe_load((good_bag / 'metadata.yaml').read_text())
+    md.check_metadata(doc)
+    del doc[md.TOP_KEY][key]
+    with pytest.raises(BagError, match=f'lacks required key.*{key}'):
+        md.check_metadata(doc)
+
+
+@pytest.mark.parametrize('key', md.TOPIC_KEYS)
+def test_metadata_check_rejects_every_missing_topic_key(good_bag, key):
+    doc = yaml.safe_load((good_bag / 'metadata.yaml').read_text())
+    del doc[md.TOP_KEY]['topics_with_message_count'][0]['topic_metadata'][key]
+    with pytest.raises(BagError, match=f'topic_metadata lacks required key.*{key}'):
+        md.check_metadata(doc)
+
+
+def test_metadata_check_rejects_version_8_string_qos(good_bag):
+    doc = yaml.safe_load((good_bag / 'metadata.yaml').read_text())
+    tm = doc[md.TOP_KEY]['topics_with_message_count'][0]['topic_metadata']
+    tm['offered_qos_profiles'] = '[]'
+    with pytest.raises(BagError, match='must be a sequence in version 9'):
+        md.check_metadata(doc)
+    doc[md.TOP_KEY]['version'] = 8
+    with pytest.raises(BagError, match='version must be 9'):
+        md.check_metadata(doc)
