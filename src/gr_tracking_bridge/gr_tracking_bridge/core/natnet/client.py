@@ -152,6 +152,7 @@ class NatNetClient:
         self._last_keepalive = -1e9
         self._last_echo = -1e9
         self._last_modeldef = -1e9
+        self._modeldef_pending = False
 
     # ---------------------------------------------------------------- lifecycle
     def start(self) -> None:
@@ -209,6 +210,7 @@ class NatNetClient:
         self._send(encode_request(p.NAT_REQUEST, text))
 
     def request_modeldef(self) -> None:
+        self._modeldef_pending = False
         self._last_modeldef = time.monotonic()
         self.stats.modeldef_requests += 1
         self._send(encode_request(p.NAT_REQUEST_MODELDEF))
@@ -229,6 +231,8 @@ class NatNetClient:
                         f'{"multicast" if cfg.multicast else "unicast"}, to this interface?)')
             self._last_connect = -1e9
             return
+        if self._modeldef_pending and now - self._last_modeldef >= cfg.modeldef_min_interval_s:
+            self.request_modeldef()
         if not cfg.multicast and now - self._last_keepalive >= cfg.keepalive_s:
             self._last_keepalive = now
             self.stats.keepalives_sent += 1
@@ -307,8 +311,7 @@ class NatNetClient:
         st.last_frame_number = frame.frame_number
         if self.connected and (frame.models_changed or any(
                 rb.id not in self.names_by_id for rb in frame.rigid_bodies)):
-            if time.monotonic() - self._last_modeldef >= self.config.modeldef_min_interval_s:
-                self.request_modeldef()
+            self._modeldef_pending = True       # sent by _periodic, at most every min interval
         f = self.server_info.clock_frequency_hz if self.server_info else None
         latency = frame.latency_s(f)
         st.last_latency_s = latency
