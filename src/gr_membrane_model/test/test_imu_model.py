@@ -147,8 +147,9 @@ def test_mount_rotation_rotates_readings_into_the_sensor_axes():
 def test_noise_has_the_documented_bias_and_spread_and_is_seeded():
     noise = ImuNoise(seed=3)
     sims = [ImuSimulator(flat_floor(), noise) for _ in range(2)]
-    reads = [np.array([s.sample(0.1, 0.0, 0.0, 0.0, 0.0, 0.0).linear_acceleration_mps2
-                       for _ in range(4000)]) for s in sims]
+    zeros = np.zeros(4000)
+    reads = [s.sample_batch(zeros + 0.1, zeros, zeros, zeros, zeros, zeros)
+             .linear_acceleration_mps2 for s in sims]
     np.testing.assert_array_equal(reads[0], reads[1])
     err = reads[0] - np.array([0.0, 0.0, G])
     np.testing.assert_allclose(err.mean(axis=0), noise.accel_bias_mps2, atol=4 * 0.02 / 60)
@@ -167,3 +168,20 @@ def test_readings_saturate_at_the_range():
 def test_noise_rejects_a_negative_sigma():
     with pytest.raises(ValueError, match='accel_noise_mps2 must be a finite number >= 0'):
         ImuNoise(accel_noise_mps2=-1.0)
+
+
+def test_batch_sampling_equals_one_at_a_time():
+    mem = parabolic_membrane()
+    sim = ImuSimulator(mem, ImuNoise.none(), mount_rpy_rad=(0.01, 0.02, 0.3))
+    rng = np.random.default_rng(0)
+    x, y = rng.uniform(-0.8, 0.8, 20), rng.uniform(-0.8, 0.8, 20)
+    psi, v = rng.uniform(-3, 3, 20), rng.uniform(0, 0.6, 20)
+    dv, dpsi = rng.uniform(-0.2, 0.2, 20), rng.uniform(-1, 1, 20)
+    batch = sim.sample_batch(x, y, psi, v, dv, dpsi)
+    for i in range(20):
+        one = sim.sample(x[i], y[i], psi[i], v[i], dv[i], dpsi[i])
+        np.testing.assert_allclose(batch.linear_acceleration_mps2[i],
+                                   one.linear_acceleration_mps2, atol=1e-12)
+        np.testing.assert_allclose(batch.angular_velocity_radps[i], one.angular_velocity_radps,
+                                   atol=1e-12)
+        assert abs(abs(batch.orientation_xyzw[i] @ one.orientation_xyzw) - 1) < 1e-12
