@@ -248,20 +248,56 @@ class TableMetric(Metric):
                 'phi2_table': self.phi2_table.tolist()}
 
 
-def parabolic_membrane(sag_depth_m: float = 0.1, radius_m: float = 1.2,
-                       k_coefficient: float = 0.7, n: int = 241):
-    """A lab-like membrane without a file: z(r) = sag_depth_m·((r/R)² − 1) (parabolic sag).
+@dataclass(frozen=True)
+class ParabolicMembrane:
+    """A lab-like membrane without a file: z(r) = d ((r/R)² − 1), parabolic sag of depth d.
 
-    Returns a `MembraneProfile` (core/membrane_profile.py) sampled densely enough for PCHIP.
+    Offers the parts of core/membrane_profile.MembraneProfile's interface the physics uses
+    (z_m, dz_dr, d2z_dr2, gamma_rad, psi, k_mps2 = C g |z'|), analytically.
     """
-    from .membrane_profile import MembraneProfile
+
+    sag_depth_m: float = 0.1
+    radius_m: float = 1.2
+    k_coefficient: float = 0.7
+    g_mps2: float = 9.80665
+    name: str = 'parabolic_sag'
+
+    @property
+    def r_table_m(self) -> np.ndarray:
+        return np.array([0.0, self.radius_m])
+
+    def z_m(self, r_m):
+        r = np.minimum(np.abs(_r(r_m)), self.radius_m)
+        return _out(self.sag_depth_m * ((r / self.radius_m) ** 2 - 1.0))
+
+    def dz_dr(self, r_m):
+        r = np.abs(_r(r_m))
+        return _out(np.where(r <= self.radius_m, 2.0 * self.sag_depth_m * r / self.radius_m**2,
+                             0.0))
+
+    def d2z_dr2(self, r_m):
+        r = np.abs(_r(r_m))
+        return _out(np.where(r <= self.radius_m, 2.0 * self.sag_depth_m / self.radius_m**2, 0.0))
+
+    def gamma_rad(self, r_m):
+        return _out(np.arctan(self.dz_dr(r_m)))
+
+    def psi(self, r_m):
+        return _out(np.sqrt(1.0 + np.square(self.dz_dr(r_m))))
+
+    def k_mps2(self, r_m):
+        return _out(self.k_coefficient * self.g_mps2 * np.abs(self.dz_dr(r_m)))
+
+
+def parabolic_membrane(sag_depth_m: float = 0.1, radius_m: float = 1.2,
+                       k_coefficient: float = 0.7) -> ParabolicMembrane:
+    """The analytic parabolic-sag membrane (defaults: 0.1 m deep, 1.2 m radius, C = 0.7)."""
     _positive('sag_depth_m', sag_depth_m)
     _positive('radius_m', radius_m)
-    r = np.linspace(0.0, radius_m, n)
-    z = sag_depth_m * ((r / radius_m) ** 2 - 1.0)
-    return MembraneProfile(name='parabolic_sag', r_table_m=r, z_table_m=z, radius_m=radius_m,
-                           k_coefficient=float(k_coefficient),
-                           params={'membrane.sag_depth_m': sag_depth_m})
+    if not isinstance(k_coefficient, (int, float)) or not math.isfinite(k_coefficient) \
+            or k_coefficient < 0:
+        raise ValueError(f'k_coefficient must be a finite number >= 0, got {k_coefficient!r}')
+    return ParabolicMembrane(float(sag_depth_m), float(radius_m), float(k_coefficient))
 
 
 @dataclass
