@@ -47,6 +47,7 @@ class NatNetEmulator:
         self.client_timeout_s = client_timeout_s
         self.clock_offset_s = clock_offset_s
         self.frame_number = 0
+        self.modeldef_raw: bytes | None = None     # replay: serve the capture's own MODELDEF
         self.frames_sent = 0
         self.requests: dict[int, int] = {}
         self.clients: dict[tuple[str, int], float] = {}     # address -> last heard (monotonic)
@@ -110,6 +111,8 @@ class NatNetEmulator:
                                   multicast_group=self.multicast_group)
 
     def modeldef_packet(self) -> bytes:
+        if self.modeldef_raw is not None:
+            return self.modeldef_raw
         return encode_modeldef(self.bodies, self.version)
 
     def frame_packet(self, bodies: Sequence[RigidBody], t_s: float) -> bytes:
