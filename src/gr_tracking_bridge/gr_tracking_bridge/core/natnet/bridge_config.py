@@ -18,6 +18,48 @@ def _f(default, description, *, lo=None, hi=None, choices=None, runtime=False):
                                                 choices=choices, runtime=runtime))
 
 
+def _checked_fields(cls, values: Mapping[str, Any]) -> dict:
+    """Type, bounds and choices of every given field of a schema dataclass."""
+    known = {f.name: f for f in fields(cls)}
+    unknown = sorted(set(values) - set(known))
+    if unknown:
+        raise ValueError(f'unknown parameter {unknown[0]!r}')
+    kwargs = {}
+    for name, f in known.items():
+        if name not in values:
+            continue
+        v = values[name]
+        typ = type(f.default)
+        if typ is float and isinstance(v, int) and not isinstance(v, bool):
+            v = float(v)
+        if typ is bool and not isinstance(v, bool):
+            raise ValueError(f'{name} must be true or false, got {v!r}')
+        if typ in (int, float) and (isinstance(v, bool) or not isinstance(v, (int, float))):
+            raise ValueError(f'{name} must be a number, got {v!r}')
+        if typ is int and not isinstance(v, int):
+            raise ValueError(f'{name} must be an integer, got {v!r}')
+        if typ is str and not isinstance(v, str):
+            raise ValueError(f'{name} must be a string, got {v!r}')
+        md = f.metadata
+        if typ is float and not math.isfinite(v):
+            raise ValueError(f'{name} must be finite, got {v!r}')
+        if md['lo'] is not None and v < md['lo']:
+            raise ValueError(f'{name} must be >= {md["lo"]}, got {v!r}')
+        if md['hi'] is not None and v > md['hi']:
+            raise ValueError(f'{name} must be <= {md["hi"]}, got {v!r}')
+        if md['choices'] is not None and v not in md['choices']:
+            raise ValueError(f'{name} must be one of {md["choices"]}, got {v!r}')
+        kwargs[name] = v
+    return kwargs
+
+
+def _check_ipv4(name: str, value: str) -> None:
+    try:
+        ipaddress.IPv4Address(value)
+    except ValueError:
+        raise ValueError(f'{name} must be an IPv4 address, got {value!r}') from None
+
+
 @dataclass(frozen=True)
 class BridgeConfig:
     server_address: str = _f('127.0.0.1', 'IPv4 address of the Motive host; packets from any '
@@ -65,43 +107,9 @@ class BridgeConfig:
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> 'BridgeConfig':
         """Build and validate; ValueError('<field> must be ..., got <value>') otherwise."""
-        known = {f.name: f for f in fields(cls)}
-        unknown = sorted(set(values) - set(known))
-        if unknown:
-            raise ValueError(f'unknown parameter {unknown[0]!r}')
-        kwargs = {}
-        for name, f in known.items():
-            if name not in values:
-                continue
-            v = values[name]
-            typ = type(f.default)
-            if typ is float and isinstance(v, int) and not isinstance(v, bool):
-                v = float(v)
-            if typ is bool and not isinstance(v, bool):
-                raise ValueError(f'{name} must be true or false, got {v!r}')
-            if typ in (int, float) and (isinstance(v, bool) or not isinstance(v, (int, float))):
-                raise ValueError(f'{name} must be a number, got {v!r}')
-            if typ is int and not isinstance(v, int):
-                raise ValueError(f'{name} must be an integer, got {v!r}')
-            if typ is str and not isinstance(v, str):
-                raise ValueError(f'{name} must be a string, got {v!r}')
-            md = f.metadata
-            if typ is float and not math.isfinite(v):
-                raise ValueError(f'{name} must be finite, got {v!r}')
-            if md['lo'] is not None and v < md['lo']:
-                raise ValueError(f'{name} must be >= {md["lo"]}, got {v!r}')
-            if md['hi'] is not None and v > md['hi']:
-                raise ValueError(f'{name} must be <= {md["hi"]}, got {v!r}')
-            if md['choices'] is not None and v not in md['choices']:
-                raise ValueError(f'{name} must be one of {md["choices"]}, got {v!r}')
-            kwargs[name] = v
-        cfg = cls(**kwargs)
+        cfg = cls(**_checked_fields(cls, values))
         for name in ('server_address', 'local_interface', 'multicast_group'):
-            try:
-                ipaddress.IPv4Address(getattr(cfg, name))
-            except ValueError:
-                raise ValueError(f'{name} must be an IPv4 address, got '
-                                 f'{getattr(cfg, name)!r}') from None
+            _check_ipv4(name, getattr(cfg, name))
         if not ipaddress.IPv4Address(cfg.multicast_group).is_multicast:
             raise ValueError(f'multicast_group must be a multicast address, got '
                              f'{cfg.multicast_group!r}')
@@ -141,3 +149,43 @@ def sanitise_name(name: str) -> str:
     while '__' in out:
         out = out.replace('__', '_')
     return ('b' + out) if out[0].isdigit() else out
+
+
+EMULATOR_SOURCES = ('ground_truth', 'pose')
+
+
+@dataclass(frozen=True)
+class EmulatorConfig:
+    """The natnet_emulator node: serve NatNet from a pose topic (hardware-mode rehearsal)."""
+
+    bind_address: str = _f('127.0.0.1', 'address the emulated Motive serves on')
+    command_port: int = _f(p.DEFAULT_COMMAND_PORT, 'command port (UDP); 0 = any free port',
+                           lo=0, hi=65535)
+    transport: str = _f('unicast', 'multicast | unicast', choices=TRANSPORTS)
+    multicast_group: str = _f(p.DEFAULT_MULTICAST_GROUP, 'multicast group (TTL 0)')
+    data_port: int = _f(p.DEFAULT_DATA_PORT, 'multicast data port (UDP)', lo=1, hi=65535)
+    version: str = _f('4.1', 'NatNet version streamed', choices=tuple(
+        f'{a}.{b}' for a, b in p.SUPPORTED_VERSIONS))
+    rate_hz: float = _f(120.0, 'frame rate (Hz)', lo=1.0, hi=1000.0)
+    source: str = _f('ground_truth', 'ground_truth (nav_msgs/Odometry) | pose (PoseStamped)',
+                     choices=EMULATOR_SOURCES)
+    input_topic: str = _f('sim/ground_truth', 'topic the body pose comes from (membrane frame)')
+    body_name: str = _f('robot', 'rigid-body name in MODELDEF')
+    body_id: int = _f(1, 'rigid-body streaming id', lo=0, hi=2**31 - 1)
+    up_axis: str = _f('y', 'Up Axis of the served stream', choices=UP_AXES)
+    latency_s: float = _f(0.004, 'emulated camera + Motive latency (s)', lo=0.0, hi=1.0)
+    input_timeout_s: float = _f(0.5, 'no input for this long: the body is streamed as lost (s)',
+                                lo=0.01, hi=60.0)
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any]) -> 'EmulatorConfig':
+        cfg = cls(**_checked_fields(cls, values))
+        _check_ipv4('bind_address', cfg.bind_address)
+        _check_ipv4('multicast_group', cfg.multicast_group)
+        if not cfg.input_topic:
+            raise ValueError("input_topic must be non-empty, got ''")
+        return cfg
+
+    @classmethod
+    def field_specs(cls):
+        return [(f.name, f.default, f.metadata) for f in fields(cls)]

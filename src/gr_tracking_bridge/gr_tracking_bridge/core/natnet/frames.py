@@ -34,6 +34,18 @@ def to_z_up(position: Sequence[float], orientation: Sequence[float], up_axis: st
     raise ValueError(f"up_axis must be 'z' or 'y', got {up_axis!r}")
 
 
+def from_z_up(position: Sequence[float], orientation: Sequence[float], up_axis: str
+              ) -> tuple[Vec3, Quat]:
+    """The inverse of `to_z_up` (r⁻¹ about x), for the emulator that serves a Y-up stream."""
+    x, y, z = position
+    qx, qy, qz, qw = orientation
+    if up_axis == 'z':
+        return (x, y, z), (qx, qy, qz, qw)
+    if up_axis == 'y':
+        return (x, z, -y), (qx, qz, -qy, qw)
+    raise ValueError(f"up_axis must be 'z' or 'y', got {up_axis!r}")
+
+
 def quat_multiply(a: Sequence[float], b: Sequence[float]) -> Quat:
     """Hamilton product a·b of (x, y, z, w) quaternions."""
     ax, ay, az, aw = a
