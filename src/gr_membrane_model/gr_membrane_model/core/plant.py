@@ -1,0 +1,299 @@
+"""The simulated plant: a differential-drive vehicle on the membrane, integrated in SI floats.
+
+State (x, y, yaw, v, ω_w): horizontal position in the `membrane` frame, heading of the body x
+axis projected on the horizontal plane, surface speed and the wheels' yaw rate. Equations:
+    θ = yaw − φ,  s = z'(r) cos θ (slope along the heading),  v_h = v / sqrt(1 + s²)
+    ẋ = v_h cos yaw,  ẏ = v_h sin yaw
+    d yaw/dt = ω_w + k_mem(r) sin θ / v_h           (the membrane's own turning, 0 when flat)
+    v̇ = (v_cmd − v) / τ,   ω̇_w = (ω_cmd − ω_w) / τ  (first-order motor lag; τ = 0: instant)
+integrated by classical RK4 with the command held over a tick. Wheel slip: each tick the ground
+speed of each wheel is its commanded speed × (1 + σ ξ), ξ ~ N(0, 1) from a seeded generator.
+Motor watchdog: a command older than cmd_timeout_s is replaced by zero.
+Orientation: body x along the surface in the heading direction, body z the surface normal.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import yaml
+
+from .membrane_profile import MembraneProfile
+from .param_schema import from_mapping, param, validate_fields
+
+G_MPS2 = 9.80665
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Parameters of the plant node."""
+
+    robot: str = param('lab_vehicle', '', 'robot file (wheel geometry, motor lag) by name or path')
+    membrane: str = param('flat_floor', '', 'membrane file by name or path; flat_floor built in')
+    mocap_rate_hz: float = param(240.0, 'Hz', 'simulation tick and mocap/pose rate',
+                                 min=1.0, max=2000.0)
+    imu_rate_hz: float = param(200.0, 'Hz', 'imu/data rate; 0 disables', min=0.0, max=2000.0)
+    ground_truth_rate_hz: float = param(100.0, 'Hz', 'sim/ground_truth rate (≤ mocap rate)',
+                                        min=0.0, min_open=True, max=2000.0)
+    real_time_factor: float = param(1.0, '', 'sim seconds per wall second (use_sim_time only)',
+                                    min=0.0, min_open=True, max=100.0)
+    substeps: int = param(4, '', 'RK4 steps per tick', min=1, max=100)
+    cmd_timeout_s: float = param(0.5, 's', 'motor watchdog: older commands are replaced by zero',
+                                 min=0.0, min_open=True)
+    initial_x_m: float = param(0.3, 'm', 'start position x (membrane frame)')
+    initial_y_m: float = param(0.0, 'm', 'start position y (membrane frame)')
+    initial_yaw_rad: float = param(math.pi / 2, 'rad', 'start heading (CCW from +x)')
+    initial_v_mps: float = param(0.0, 'm/s', 'start surface speed (the vehicle "released" moving)',
+                                 min=0.0)
+    mocap_noise_m: float = param(0.0, 'm', 'mocap position noise σ', min=0.0)
+    mocap_yaw_noise_rad: float = param(0.0, 'rad', 'mocap heading noise σ', min=0.0)
+    mocap_latency_s: float = param(0.0, 's', 'mocap pose delivered this late (stamped at capture)',
+                                   min=0.0, max=1.0)
+    mocap_dropout_prob: float = param(0.0, '', 'probability a mocap sample is dropped',
+                                      min=0.0, max=1.0)
+    slip_noise: float = param(0.0, '', 'relative wheel-ground speed noise σ per tick', min=0.0)
+    imu_accel_noise_mps2: float = param(0.0, 'm/s²', 'accelerometer white noise σ', min=0.0)
+    imu_gyro_noise_radps: float = param(0.0, 'rad/s', 'gyro white noise σ', min=0.0)
+    imu_accel_bias_mps2: float = param(0.0, 'm/s²', 'accelerometer bias (each axis)')
+    imu_gyro_bias_radps: float = param(0.0, 'rad/s', 'gyro bias (each axis)')
+    seed: int = param(0, '', 'seed of every noise generator (noise off ⇒ deterministic)', min=0)
+    frame_id: str = param('membrane', '', 'frame of mocap/pose and sim/ground_truth')
+    child_frame_id: str = param('base_link', '', 'body frame')
+
+    def __post_init__(self):
+        validate_fields(self)
+
+    @classmethod
+    def from_mapping(cls, mapping: Mapping[str, Any]) -> 'PlantConfig':
+        return from_mapping(cls, mapping)
+
+
+@dataclass(frozen=True)
+class WheelGeometry:
+    wheel_separation_m: float = 0.08
+    wheel_radius_m: float = 0.016
+    motor_time_constant_s: float = 0.03
+
+
+def read_wheel_geometry(path: str | Path) -> WheelGeometry:
+    """The plant's three numbers from a robot file (format: gr_robot_control.core.robot)."""
+    doc = yaml.safe_load(Path(path).read_text())
+    try:
+        robot = next(iter(doc.values()))['ros__parameters']['robot']
+    except (AttributeError, KeyError, StopIteration, TypeError):
+        raise ValueError(f'{path}: expected /**: ros__parameters: robot: {{...}}') from None
+    out = {}
+    for key in ('wheel_separation_m', 'wheel_radius_m', 'motor_time_constant_s'):
+        v = robot.get(key, getattr(WheelGeometry, key))
+        if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0 or (
+                v == 0 and key != 'motor_time_constant_s'):
+            raise ValueError(f'{path}: robot.{key} must be a positive number, got {v!r}')
+        out[key] = float(v)
+    return WheelGeometry(**out)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def rotation_matrix(membrane: MembraneProfile, x: float, y: float, yaw: float,
+                    flat: bool = False) -> np.ndarray:
+    """Body axes (columns) in the membrane frame: x along the surface, z the surface normal."""
+    if flat:
+        c, s = math.cos(yaw), math.sin(yaw)
+        return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    r = math.hypot(x, y)
+    dz = membrane.dz_dr(r) if r > 1e-9 else 0.0
+    phi = math.atan2(y, x)
+    theta = yaw - phi
+    xb = _unit(np.array([math.cos(yaw), math.sin(yaw), dz * math.cos(theta)]))
+    zb = _unit(np.array([-dz * math.cos(phi), -dz * math.sin(phi), 1.0]))
+    yb = np.cross(zb, xb)
+    return np.column_stack([xb, yb, zb])
+
+
+def quaternion_xyzw(R: np.ndarray) -> tuple[float, float, float, float]:
+    """Unit quaternion (x, y, z, w) of a rotation matrix (Shepperd's method)."""
+    t = R[0, 0] + R[1, 1] + R[2, 2]
+    if t > 0:
+        s = 2.0 * math.sqrt(1.0 + t)
+        return ((R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, s / 4)
+    i = int(np.argmax([R[0, 0], R[1, 1], R[2, 2]]))
+    j, k = (i + 1) % 3, (i + 2) % 3
+    s = 2.0 * math.sqrt(max(1e-300, 1.0 + R[i, i] - R[j, j] - R[k, k]))
+    q = [0.0, 0.0, 0.0, 0.0]
+    q[i] = s / 4
+    q[j] = (R[j, i] + R[i, j]) / s
+    q[k] = (R[k, i] + R[i, k]) / s
+    q[3] = (R[k, j] - R[j, k]) / s
+    return tuple(q)
+
+
+@dataclass
+class TruthSample:
+    t_s: float
+    x_m: float
+    y_m: float
+    z_m: float
+    yaw_rad: float
+    v_mps: float          # surface speed
+    omega_radps: float    # total yaw rate
+    quat_xyzw: tuple[float, float, float, float]
+
+
+class PlantSim:
+    """Deterministic (noise off) or seeded-noise plant; `tick()` advances one mocap period."""
+
+    def __init__(self, config: PlantConfig, membrane: MembraneProfile,
+                 wheels: WheelGeometry = WheelGeometry()):
+        self.config = config
+        self.membrane = membrane
+        self.wheels = wheels
+        self.rng = np.random.default_rng(config.seed)
+        self.dt_ns = int(round(1e9 / config.mocap_rate_hz))
+        self.dt_s = self.dt_ns * 1e-9
+        self.t_ns = 0          # sim time in integer nanoseconds: exact tick arithmetic
+        self.y = np.array([config.initial_x_m, config.initial_y_m, config.initial_yaw_rad,
+                           config.initial_v_mps, 0.0])
+        # released moving: until the first command the motors hold the initial speed
+        self.cmd = (config.initial_v_mps, 0.0)
+        self.cmd_stamp_s: float | None = 0.0 if config.initial_v_mps > 0 else None
+        self.watchdog_trips = 0
+        self._mocap_queue: deque = deque()
+        self._prev_world_vel = None
+        self._prev_R = None
+        self._flat = membrane.is_flat
+
+    # --- commands -------------------------------------------------------------------------
+    def set_command(self, v_mps: float, omega_radps: float, stamp_s: float) -> bool:
+        if not (math.isfinite(v_mps) and math.isfinite(omega_radps) and math.isfinite(stamp_s)):
+            return False
+        self.cmd = (float(v_mps), float(omega_radps))
+        self.cmd_stamp_s = float(stamp_s)
+        return True
+
+    def set_wheel_command(self, left_radps: float, right_radps: float, stamp_s: float) -> bool:
+        w = self.wheels
+        vl, vr = left_radps * w.wheel_radius_m, right_radps * w.wheel_radius_m
+        return self.set_command(0.5 * (vl + vr), (vr - vl) / w.wheel_separation_m, stamp_s)
+
+    def active_command(self, now_s: float) -> tuple[float, float]:
+        if self.cmd_stamp_s is None or now_s - self.cmd_stamp_s > self.config.cmd_timeout_s:
+            if self.cmd_stamp_s is not None and self.cmd != (0.0, 0.0):
+                self.watchdog_trips += 1
+            return 0.0, 0.0
+        return self.cmd
+
+    # --- dynamics -------------------------------------------------------------------------
+    def _rhs(self, y: np.ndarray, v_cmd: float, w_cmd: float, slip: tuple[float, float]):
+        x, yy, yaw, v, w = y
+        r = math.hypot(x, yy)
+        phi = math.atan2(yy, x)
+        theta = yaw - phi
+        mem = self.membrane
+        dz = 0.0 if self._flat or r < 1e-9 else mem.dz_dr(r)
+        v_g = v * slip[0]
+        w_g = w * slip[1]
+        s = dz * math.cos(theta)
+        v_h = v_g / math.sqrt(1.0 + s * s)
+        yaw_dot = w_g
+        if not self._flat and v_h > 1e-4:
+            yaw_dot += mem.k_mps2(r) * math.sin(theta) / v_h
+        tau = self.wheels.motor_time_constant_s
+        return np.array([v_h * math.cos(yaw), v_h * math.sin(yaw), yaw_dot,
+                         (v_cmd - v) / tau if tau > 0 else 0.0,
+                         (w_cmd - w) / tau if tau > 0 else 0.0])
+
+    def tick(self) -> None:
+        """Advance one mocap period with the command active at the tick's start."""
+        v_cmd, w_cmd = self.active_command(self.t_s)
+        if self.wheels.motor_time_constant_s <= 0:
+            self.y[3], self.y[4] = v_cmd, w_cmd
+        sig = self.config.slip_noise
+        if sig > 0:
+            # per-wheel ground speed factors → (v, ω) factors
+            fl, fr = 1.0 + sig * self.rng.standard_normal(2)
+            v, w = self.y[3], self.y[4]
+            b = self.wheels.wheel_separation_m
+            vl, vr = (v - w * b / 2) * fl, (v + w * b / 2) * fr
+            slip = ((0.5 * (vl + vr) / v) if abs(v) > 1e-9 else 1.0,
+                    ((vr - vl) / b / w) if abs(w) > 1e-9 else 1.0)
+        else:
+            slip = (1.0, 1.0)
+        h = self.dt_s / self.config.substeps
+        y = self.y
+        for _ in range(self.config.substeps):
+            k1 = self._rhs(y, v_cmd, w_cmd, slip)
+            k2 = self._rhs(y + 0.5 * h * k1, v_cmd, w_cmd, slip)
+            k3 = self._rhs(y + 0.5 * h * k2, v_cmd, w_cmd, slip)
+            k4 = self._rhs(y + h * k3, v_cmd, w_cmd, slip)
+            y = y + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        self.y = y
+        self.t_ns += self.dt_ns
+
+    @property
+    def t_s(self) -> float:
+        return self.t_ns * 1e-9
+
+    @t_s.setter
+    def t_s(self, value: float) -> None:
+        self.t_ns = int(round(value * 1e9))
+
+    # --- outputs --------------------------------------------------------------------------
+    def truth(self) -> TruthSample:
+        x, y, yaw, v, w = self.y
+        r = math.hypot(x, y)
+        R = rotation_matrix(self.membrane, x, y, yaw, self._flat)
+        d = self._rhs(self.y, *self.cmd, (1.0, 1.0))
+        return TruthSample(self.t_s, float(x), float(y), float(self.membrane.z_m(r)),
+                           math.atan2(math.sin(yaw), math.cos(yaw)), float(v), float(d[2]),
+                           quaternion_xyzw(R))
+
+    def mocap(self) -> list[tuple[float, float, float, float, tuple]]:
+        """Mocap samples due now: (capture t, x, y, z, quaternion), noise/latency/dropout applied."""
+        c = self.config
+        tr = self.truth()
+        if c.mocap_dropout_prob <= 0 or self.rng.random() >= c.mocap_dropout_prob:
+            x, y, yaw = tr.x_m, tr.y_m, tr.yaw_rad
+            if c.mocap_noise_m > 0:
+                x, y = np.array([x, y]) + c.mocap_noise_m * self.rng.standard_normal(2)
+            if c.mocap_yaw_noise_rad > 0:
+                yaw += c.mocap_yaw_noise_rad * self.rng.standard_normal()
+            R = rotation_matrix(self.membrane, float(x), float(y), yaw, self._flat)
+            self._mocap_queue.append((tr.t_s, float(x), float(y), tr.z_m, quaternion_xyzw(R)))
+        out = []
+        while self._mocap_queue and self._mocap_queue[0][0] <= self.t_s - c.mocap_latency_s + 1e-9:
+            out.append(self._mocap_queue.popleft())
+        return out
+
+    def imu(self, dt_s: float):
+        """(specific force, angular velocity) in the body frame, REP 145 (gravity included)."""
+        c = self.config
+        x, y, yaw, v, w = self.y
+        r = math.hypot(x, y)
+        d = self._rhs(self.y, *self.cmd, (1.0, 1.0))
+        dz = 0.0 if self._flat or r < 1e-9 else self.membrane.dz_dr(r)
+        r_dot = (x * d[0] + y * d[1]) / r if r > 1e-9 else 0.0
+        vel = np.array([d[0], d[1], dz * r_dot])
+        R = rotation_matrix(self.membrane, x, y, yaw, self._flat)
+        if self._prev_world_vel is None or dt_s <= 0:
+            acc = np.zeros(3)
+            omega_b = np.array([0.0, 0.0, d[2]])
+        else:
+            acc = (vel - self._prev_world_vel) / dt_s
+            dR = self._prev_R.T @ R                       # body rotation over dt
+            omega_b = np.array([dR[2, 1] - dR[1, 2], dR[0, 2] - dR[2, 0],
+                                dR[1, 0] - dR[0, 1]]) / (2.0 * dt_s)
+        self._prev_world_vel, self._prev_R = vel, R
+        f = R.T @ (acc + np.array([0.0, 0.0, G_MPS2]))      # f = Rᵀ (a + g ẑ)
+        f = f + c.imu_accel_bias_mps2
+        g = omega_b + c.imu_gyro_bias_radps
+        if c.imu_accel_noise_mps2 > 0:
+            f = f + c.imu_accel_noise_mps2 * self.rng.standard_normal(3)
+        if c.imu_gyro_noise_radps > 0:
+            g = g + c.imu_gyro_noise_radps * self.rng.standard_normal(3)
+        return f, g, quaternion_xyzw(R)

@@ -1,0 +1,282 @@
+"""The k(r)/v(r) controller as pure Python: law, rate/jerk limiter, safety state machine.
+
+Law (paper Methods E; reference imu_tilt_and_control.md §7):
+    v = v(r̂) (rate and jerk limited),   ω = (k(r̂) − k_mem(r̂)) sin θ̂ / max(v, v_min)
+so the normal acceleration a_n = v ω + k_mem sin θ = k sin θ and a_t = dv/dt = v'(r) ṙ.
+θ is the angle from the outward radial direction to the heading, CCW positive; k > 0 at
+θ = +π/2 gives ω > 0, i.e. a turn toward the centre on the left. k_mem is the turning the real
+membrane already causes (0 on a flat floor). Wheel saturation scales v and ω together.
+
+Safety (a pure class driven by time, `SafetyMonitor`):
+- stale state (age > state_timeout_s on the node clock, or a QoS deadline miss) → ramp v, ω to 0
+  over stop_ramp_s, recover by itself when fresh state arrives;
+- non-finite state → dropped and counted (so it ages out as stale);
+- r outside the spacetime table or beyond r_hard_m → stop now and latch;
+- beyond r_soft_m → steer toward the centre and cap the speed;
+- e-stop true (or, with estop_timeout_s > 0, a silent e-stop publisher) → stop now and latch;
+- a latch clears only by `reset()` (the node's ~/reset service), never by a later `false`.
+"""
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+from gr_membrane_model.core.membrane_profile import MembraneProfile
+from gr_membrane_model.core.param_schema import from_mapping, param, validate_fields
+from gr_membrane_model.core.spacetime_file import SpacetimeTables
+
+from .robot import RobotParams, saturate, wheel_speeds_radps
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Parameters of the controller node (all declared with descriptors, validated on change)."""
+
+    spacetime: str = param('flat', '', 'spacetime file: bare name in config/spacetimes/ or a '
+                           'path; switching at run time is validated and atomic')
+    robot: str = param('lab_vehicle', '', 'robot file: bare name in config/robots/ or a path')
+    membrane: str = param('flat_floor', '', 'membrane file whose own turning k_mem(r) is '
+                          'subtracted; flat_floor (built in) for a level floor')
+    control_rate_hz: float = param(100.0, 'Hz', 'control loop rate on the node clock',
+                                   min=1.0, max=1000.0)
+    state_source: str = param('mocap', '', 'state input: mocap (state/odom, r=|p|, θ=yaw−φ) or '
+                              'tilt (tilt/odom, r=pose.position.x, θ=yaw)',
+                              choices=('mocap', 'tilt'))
+    state_timeout_s: float = param(0.2, 's', 'state older than this (receipt time, node clock) '
+                                   '→ ramp to zero', min=0.0, min_open=True, max=10.0)
+    use_qos_deadline: bool = param(True, '', 'also request a QoS deadline of state_timeout_s on '
+                                   'the state topic (its publisher must offer one ≤ it)')
+    stop_ramp_s: float = param(0.05, 's', 'ramp time to zero when the state goes stale',
+                               min=0.0, max=5.0)
+    r_soft_m: float = param(1.0, 'm', 'soft geofence radius: beyond it steer inward, cap speed',
+                            min=0.0, min_open=True)
+    r_hard_m: float = param(1.1, 'm', 'hard geofence radius: beyond it stop and latch',
+                            min=0.0, min_open=True)
+    v_soft_cap_mps: float = param(0.1, 'm/s', 'speed cap beyond r_soft_m', min=0.0)
+    soft_steer_gain_per_s: float = param(2.0, '1/s', 'yaw-rate gain toward θ = π beyond r_soft_m',
+                                         min=0.0)
+    estop_timeout_s: float = param(0.0, 's', 'e-stop heartbeat: silent e-stop publisher for '
+                                   'this long → stop and latch; 0 disables', min=0.0)
+    publish_wheel_speeds: bool = param(False, '', 'also publish wheel_speeds [left, right] rad/s')
+    frame_id: str = param('base_link', '', 'frame_id of cmd_vel')
+    diagnostics_period_s: float = param(1.0, 's', 'period of /diagnostics',
+                                        min=0.0, min_open=True)
+
+    def __post_init__(self):
+        validate_fields(self)
+        if self.r_soft_m >= self.r_hard_m:
+            raise ValueError(f'r_soft_m must be < r_hard_m ({self.r_hard_m}), '
+                             f'got {self.r_soft_m}')
+
+    @classmethod
+    def from_mapping(cls, mapping: Mapping[str, Any]) -> 'ControllerConfig':
+        return from_mapping(cls, mapping)
+
+
+def wrap_rad(a: float) -> float:
+    """Angle wrapped to (−π, π]."""
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+class ControlLaw:
+    """v(r), k(r) of one spacetime minus the membrane's own turning; immutable once built."""
+
+    def __init__(self, tables: SpacetimeTables, membrane: MembraneProfile):
+        self.tables = tables
+        self.membrane = membrane
+
+    def contains(self, r_m: float) -> bool:
+        return self.tables.contains(r_m)
+
+    def target_speed_mps(self, r_m: float) -> float:
+        return self.tables.v_mps(r_m)
+
+    def turn_accel_mps2(self, r_m: float, theta_rad: float) -> float:
+        """Normal acceleration the wheels must add: (k(r) − k_mem(r)) sin θ."""
+        k = self.tables.k_mps2(r_m) - (0.0 if self.membrane.is_flat
+                                        else self.membrane.k_mps2(r_m))
+        return k * math.sin(theta_rad)
+
+
+class RateLimiter:
+    """v limited in acceleration and jerk; arrives at a step target without overshoot."""
+
+    def __init__(self, max_accel: float, max_jerk: float, v0: float = 0.0):
+        self.max_accel = max_accel
+        self.max_jerk = max_jerk
+        self.v = v0
+        self.a = 0.0
+
+    def reset(self, v0: float = 0.0) -> None:
+        self.v, self.a = v0, 0.0
+
+    def step(self, target: float, dt: float) -> float:
+        dv = target - self.v
+        a_des = dv / dt
+        # a must be able to reach 0 by the time v reaches the target: |a| ≤ sqrt(2 j |dv|)
+        a_cap = min(self.max_accel, math.sqrt(2.0 * self.max_jerk * abs(dv)))
+        a_des = max(-a_cap, min(a_cap, a_des))
+        da = self.max_jerk * dt
+        self.a = max(self.a - da, min(self.a + da, a_des))
+        self.v += self.a * dt
+        return self.v
+
+
+class Mode(enum.Enum):
+    WAITING = 'waiting'      # no state (with velocity) yet: the node publishes nothing
+    RUN = 'run'
+    SOFT = 'soft_geofence'   # steering inward, capped speed
+    STALE = 'stale'          # ramping to zero, recovers by itself
+    LATCHED = 'latched'      # zero until reset()
+
+
+@dataclass
+class Command:
+    v_mps: float
+    omega_radps: float
+    left_radps: float
+    right_radps: float
+    mode: Mode
+    reason: str = ''
+    scale: float = 1.0
+
+
+class SafetyMonitor:
+    """Time-driven safety state: stale input, e-stop latch, radial geofence latch."""
+
+    def __init__(self, config: ControllerConfig):
+        self.config = config
+        self.last_state_t: float | None = None
+        self.last_estop_t: float | None = None
+        self.deadline_missed = False
+        self.latched_reason = ''
+        self.dropped_inputs = 0
+
+    def note_state(self, t_s: float) -> None:
+        self.last_state_t = t_s
+        self.deadline_missed = False
+
+    def note_deadline_missed(self) -> None:
+        self.deadline_missed = True
+
+    def note_estop(self, t_s: float, engaged: bool) -> None:
+        self.last_estop_t = t_s
+        if engaged:
+            self.latch('e-stop engaged')
+
+    def latch(self, reason: str) -> None:
+        if not self.latched_reason:
+            self.latched_reason = reason
+
+    def reset(self) -> None:
+        self.latched_reason = ''
+
+    def check_position(self, r_m: float, in_table: bool) -> None:
+        if r_m > self.config.r_hard_m:
+            self.latch(f'hard geofence: r={r_m:.3f} m > r_hard_m={self.config.r_hard_m} m')
+        elif not in_table:
+            self.latch(f'r={r_m:.4f} m outside the spacetime table')
+
+    def mode(self, t_s: float, r_m: float | None) -> tuple[Mode, str]:
+        c = self.config
+        if (c.estop_timeout_s > 0 and self.last_estop_t is not None
+                and t_s - self.last_estop_t > c.estop_timeout_s):
+            self.latch(f'e-stop heartbeat silent for > {c.estop_timeout_s} s')
+        if self.latched_reason:
+            return Mode.LATCHED, self.latched_reason
+        if self.last_state_t is None:
+            return Mode.WAITING, 'no state received yet'
+        age = t_s - self.last_state_t
+        if self.deadline_missed or age > c.state_timeout_s:
+            return Mode.STALE, (f'state stale: age {age:.3f} s > {c.state_timeout_s} s'
+                                if age > c.state_timeout_s else 'state QoS deadline missed')
+        if r_m is not None and r_m > c.r_soft_m:
+            return Mode.SOFT, f'soft geofence: r={r_m:.3f} m > r_soft_m={c.r_soft_m} m'
+        return Mode.RUN, ''
+
+
+class Controller:
+    """One control step from the latest (r̂, θ̂) and the clock; no ROS inside."""
+
+    def __init__(self, config: ControllerConfig, law: ControlLaw, robot: RobotParams):
+        self.config = config
+        self.law = law
+        self.robot = robot
+        self.safety = SafetyMonitor(config)
+        self.limiter = RateLimiter(robot.max_accel_mps2, robot.max_jerk_mps3)
+        self.r_m: float | None = None
+        self.theta_rad: float | None = None
+        self._initialised = False
+        self._last_t: float | None = None
+        self._ramp_from: tuple[float, float, float] | None = None  # (t0, v0, ω0)
+        self._last = Command(0.0, 0.0, 0.0, 0.0, Mode.WAITING)
+
+    def set_law(self, law: ControlLaw) -> None:
+        """Swap the spacetime atomically (one reference assignment)."""
+        self.law = law
+
+    def set_config(self, config: ControllerConfig) -> None:
+        self.config = config
+        self.safety.config = config
+
+    def update_state(self, t_s: float, r_m: float, theta_rad: float,
+                     speed_mps: float | None = None) -> bool:
+        """Accept a state estimate received at t_s; non-finite input is dropped (False)."""
+        vals = (t_s, r_m, theta_rad) + (() if speed_mps is None else (speed_mps,))
+        if not all(math.isfinite(x) for x in vals) or r_m < 0:
+            self.safety.dropped_inputs += 1
+            return False
+        self.r_m, self.theta_rad = r_m, theta_rad
+        self.safety.note_state(t_s)
+        self.safety.check_position(r_m, self.law.contains(r_m))
+        if not self._initialised and speed_mps is not None:
+            # start from the measured speed (a robot released moving keeps moving)
+            self.limiter.reset(max(0.0, speed_mps))
+            self._initialised = True
+        return True
+
+    def step(self, t_s: float) -> Command:
+        dt = 1.0 / self.config.control_rate_hz
+        if self._last_t is not None and 0.0 < t_s - self._last_t < 5.0 * dt:
+            dt = t_s - self._last_t
+        self._last_t = t_s
+        mode, reason = self.safety.mode(t_s, self.r_m)
+        if mode is not Mode.LATCHED and not self._initialised:
+            mode, reason = Mode.WAITING, 'no state with a velocity estimate yet'
+        if mode in (Mode.LATCHED, Mode.WAITING):
+            return self._zero(mode, reason)
+        if mode is Mode.STALE:
+            if self._ramp_from is None:
+                self._ramp_from = (t_s, self._last.v_mps, self._last.omega_radps)
+            t0, v0, w0 = self._ramp_from
+            ramp = self.config.stop_ramp_s
+            f = 0.0 if ramp <= 0 else max(0.0, 1.0 - (t_s - t0) / ramp)
+            self.limiter.reset(v0 * f)
+            return self._out(v0 * f, w0 * f, mode, reason)
+        self._ramp_from = None
+        r, theta = self.r_m, self.theta_rad
+        v_target = self.law.target_speed_mps(r)
+        if mode is Mode.SOFT:
+            v_target = min(v_target, self.config.v_soft_cap_mps)
+        v = max(0.0, self.limiter.step(v_target, dt))
+        if mode is Mode.SOFT:
+            omega = self.config.soft_steer_gain_per_s * wrap_rad(math.pi - theta)
+        else:
+            omega = self.law.turn_accel_mps2(r, theta) / max(v, self.robot.v_min_mps)
+        return self._out(v, omega, mode, reason)
+
+    def _zero(self, mode: Mode, reason: str) -> Command:
+        self.limiter.reset(0.0)
+        self._ramp_from = None
+        return self._out(0.0, 0.0, mode, reason)
+
+    def _out(self, v: float, omega: float, mode: Mode, reason: str) -> Command:
+        v, omega, s = saturate(self.robot, v, omega)
+        left, right = wheel_speeds_radps(self.robot, v, omega)
+        self._last = Command(v, omega, left, right, mode, reason, s)
+        return self._last
+
+    def reset(self) -> None:
+        self.safety.reset()

@@ -1,0 +1,171 @@
+"""The one description of the control graph, for both start paths.
+
+`describe(GraphOptions(...))` lists the nodes (package, executable, module, class, parameters,
+parameter files, remaps) of the sim or the hardware graph. The launch files
+(`gr_robot_control/launch/{sim,hardware}.launch.py`) turn it into launch_ros `Node` actions; the
+in-process bringup (`gr-bringup`, `gr_robot_control.cli.bringup`) imports each class lazily by
+module path and runs them on one executor. Hardware mode replaces the plant by the NatNet bridge
+(the IMU driver and the motor driver are the robot's own, on `imu/data` and `cmd_vel`); nothing
+else changes.
+
+    sim:       plant → mocap/pose → state → state/odom → controller → cmd_vel → plant
+    hardware:  natnet_bridge → mocap/pose → state → state/odom → controller → cmd_vel → robot
+    either:    imu/data → tilt_filter → tilt/odom → controller (state_source: tilt)
+               recorder (record: true)
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+MODES = ('sim', 'hardware')
+STATE_SOURCES = ('mocap', 'tilt')
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One node of the graph, as both start paths need it."""
+
+    name: str
+    package: str
+    executable: str
+    module: str
+    class_name: str
+    parameters: dict = field(default_factory=dict)
+    parameter_files: tuple = ()
+    remappings: tuple = ()
+
+
+@dataclass(frozen=True)
+class GraphOptions:
+    """The launch arguments (`spacetime`, `robot`, `membrane`, `namespace`, `state_source`,
+    `record`) plus the sim-only knobs."""
+
+    mode: str = 'sim'
+    spacetime: str = 'schwarzschild_isotropic'
+    robot: str = 'lab_vehicle'
+    membrane: str = 'flat_floor'
+    namespace: str = 'gr'
+    state_source: str = 'mocap'
+    record: bool = False
+    record_dir: str = 'runs/record'
+    use_sim_time: bool | None = None           # default: true in sim, false on hardware
+    real_time_factor: float = 1.0
+    plant: dict = field(default_factory=dict)   # extra plant parameters (initial state, noise)
+    controller: dict = field(default_factory=dict)
+    state: dict = field(default_factory=dict)
+    tilt_filter: bool | None = None             # default: run it iff state_source == 'tilt'
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f'mode must be one of {"|".join(MODES)}, got {self.mode!r}')
+        if self.state_source not in STATE_SOURCES:
+            raise ValueError(f'state_source must be one of {"|".join(STATE_SOURCES)}, '
+                             f'got {self.state_source!r}')
+        for name in ('spacetime', 'robot', 'membrane'):
+            if not isinstance(getattr(self, name), str) or not getattr(self, name):
+                raise ValueError(f'{name} must be a non-empty string, got '
+                                 f'{getattr(self, name)!r}')
+        if not self.real_time_factor > 0:
+            raise ValueError(f'real_time_factor must be > 0, got {self.real_time_factor!r}')
+
+    @property
+    def sim_time(self) -> bool:
+        return (self.mode == 'sim') if self.use_sim_time is None else bool(self.use_sim_time)
+
+
+def package_config(package: str, filename: str) -> str | None:
+    """A package's config file: installed share/<pkg>/config, else the source tree."""
+    for prefix in filter(None, os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep)):
+        p = Path(prefix) / 'share' / package / 'config' / filename
+        if p.is_file():
+            return str(p)
+    here = Path(__file__).resolve()
+    for parent in here.parents:
+        p = parent / 'src' / package / 'config' / filename
+        if p.is_file():
+            return str(p)
+    return None
+
+
+def describe(opts: GraphOptions) -> list[NodeSpec]:
+    """Every node of the graph for these options, in start order."""
+    common: dict[str, Any] = {'use_sim_time': opts.sim_time}
+    nodes = []
+    if opts.mode == 'sim':
+        nodes.append(NodeSpec(
+            'plant', 'gr_membrane_model', 'plant', 'gr_membrane_model.nodes.plant', 'Plant',
+            {**common, 'robot': opts.robot, 'membrane': opts.membrane,
+             'real_time_factor': float(opts.real_time_factor), **opts.plant}))
+    else:
+        files = tuple(f for f in [package_config('gr_tracking_bridge', 'natnet_bridge.yaml')] if f)
+        nodes.append(NodeSpec(
+            'natnet_bridge', 'gr_tracking_bridge', 'natnet_bridge',
+            'gr_tracking_bridge.nodes.natnet_bridge', 'NatNetBridge', dict(common), files))
+    nodes.append(NodeSpec('state', 'gr_tracking_bridge', 'state', 'gr_tracking_bridge.nodes.state',
+                          'StateNode', {**common, **opts.state}))
+    run_tilt = opts.state_source == 'tilt' if opts.tilt_filter is None else opts.tilt_filter
+    if run_tilt:
+        nodes.append(NodeSpec('tilt_filter', 'gr_tracking_bridge', 'tilt_filter',
+                              'gr_tracking_bridge.nodes.tilt_filter', 'TiltFilter',
+                              {**common, 'membrane': opts.membrane}))
+    nodes.append(NodeSpec(
+        'controller', 'gr_robot_control', 'controller', 'gr_robot_control.nodes.controller',
+        'ControllerNode',
+        {**common, 'spacetime': opts.spacetime, 'robot': opts.robot, 'membrane': opts.membrane,
+         'state_source': opts.state_source, **opts.controller}))
+    if opts.record:
+        nodes.append(NodeSpec('recorder', 'gr_robot_control', 'recorder',
+                              'gr_robot_control.nodes.recorder', 'Recorder',
+                              {**common, 'output_dir': opts.record_dir}))
+    return nodes
+
+
+TOPICS = (
+    # (topic, type, from, to) — the topic contract; relative names under the namespace
+    ('mocap/pose', 'geometry_msgs/PoseStamped (frame membrane)', 'natnet_bridge | plant',
+     'state'),
+    ('imu/data', 'sensor_msgs/Imu (REP 145)', 'IMU driver | plant', 'tilt_filter'),
+    ('state/odom', 'nav_msgs/Odometry (membrane → base_link)', 'state', 'controller, recorder'),
+    ('tilt/odom', 'nav_msgs/Odometry (r = position.x, θ = yaw)', 'tilt_filter', 'controller'),
+    ('cmd_vel', 'geometry_msgs/TwistStamped (stamped now())', 'controller',
+     'plant | motor driver'),
+    ('wheel_speeds', 'std_msgs/Float64MultiArray [left, right] rad/s', 'controller',
+     'microcontroller'),
+    ('estop', 'std_msgs/Bool (reliable, transient local)', 'operator', 'controller'),
+    ('spacetime', 'std_msgs/String JSON (transient local)', 'controller', 'recorder, analysis'),
+    ('sim/ground_truth', 'nav_msgs/Odometry', 'plant', 'tests, recorder'),
+    ('/clock', 'rosgraph_msgs/Clock (use_sim_time)', 'plant', 'every node'),
+    ('/diagnostics', 'diagnostic_msgs/DiagnosticArray', 'every node', 'operator'),
+)
+
+
+def launch_arguments() -> dict:
+    """Launch argument names → (default, description); shared by both launch files."""
+    d = GraphOptions()
+    return {
+        'spacetime': (d.spacetime, 'spacetime file (bare name or path)'),
+        'robot': (d.robot, 'robot file (bare name or path)'),
+        'membrane': (d.membrane, 'membrane file (bare name or path)'),
+        'namespace': (d.namespace, 'namespace of every node'),
+        'state_source': (d.state_source, 'mocap | tilt'),
+        'record': ('false', 'true: also run the recorder'),
+    }
+
+
+def _bool(text: str) -> bool:
+    t = str(text).strip().lower()
+    if t in ('true', '1', 'yes', 'on'):
+        return True
+    if t in ('false', '0', 'no', 'off', ''):
+        return False
+    raise ValueError(f'record must be true or false, got {text!r}')
+
+
+def options_from_launch(mode: str, values: dict) -> GraphOptions:
+    """GraphOptions from resolved launch-argument strings."""
+    return GraphOptions(mode=mode, spacetime=values['spacetime'], robot=values['robot'],
+                        membrane=values['membrane'], namespace=values['namespace'],
+                        state_source=values['state_source'], record=_bool(values['record']))

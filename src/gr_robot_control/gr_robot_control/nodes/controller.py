@@ -1,0 +1,221 @@
+"""Controller node: state/odom (or tilt/odom) → cmd_vel by v = v(r̂), ω = (k − k_mem) sin θ̂ / v.
+
+Safety (see gr_robot_control.core.controller): stale state ramps to zero, e-stop and the hard
+geofence latch until ~/reset (std_srvs/Trigger), and while stopped the node keeps publishing a
+zero TwistStamped at the control rate. The active spacetime (name, content hash, provenance) is
+published latched on `spacetime`; setting the `spacetime` parameter switches it atomically after
+the new file validated.
+"""
+from __future__ import annotations
+
+import json
+import math
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.duration import Duration
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from std_msgs.msg import Bool, Float64MultiArray, String
+from std_srvs.srv import Trigger
+
+from gr_membrane_model.core.paths import resolve_config
+from gr_membrane_model.core.spacetime_file import load_spacetime
+from gr_membrane_model.nodes.plant import load_membrane_named
+from gr_membrane_model.nodes.ros_params import ConfigError, quiet_pub, quiet_sub, \
+    SchemaParameters, run_node
+from gr_robot_control.core.controller import ControlLaw, Controller, ControllerConfig, Mode
+from gr_robot_control.core.robot import load_robot
+from gr_tracking_bridge.core.state_estimator import yaw_from_quaternion
+
+CMD_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def load_law(cfg: ControllerConfig) -> tuple[ControlLaw, object]:
+    """Spacetime + membrane + robot of a config, all validated; errors name the file and field."""
+    tables = load_spacetime(resolve_config('spacetimes', cfg.spacetime))
+    membrane = load_membrane_named(cfg.membrane)
+    robot = load_robot(resolve_config('robots', cfg.robot))
+    return ControlLaw(tables, membrane), robot
+
+
+def spacetime_fact(law: ControlLaw) -> str:
+    t = law.tables
+    prov = {k[len('spacetime.provenance.'):]: v for k, v in t.params.items()
+            if k.startswith('spacetime.provenance.')}
+    return json.dumps({'name': t.name, 'content_hash': t.content_hash(), 'provenance': prov,
+                       'r_min_m': t.r_min_m, 'r_max_m': t.r_max_m,
+                       'membrane': law.membrane.name}, sort_keys=True, default=str)
+
+
+class ControllerNode(Node):
+    """The k(r)/v(r) controller with its safety layer."""
+
+    def __init__(self, **kwargs):
+        super().__init__('controller', **kwargs)
+        self.params = SchemaParameters(self, ControllerConfig, apply=self._apply,
+                                       prepare=self._prepare)
+        cfg = self.params.config
+        try:
+            law, robot = load_law(cfg)
+        except (ValueError, OSError) as exc:
+            raise ConfigError(str(exc)) from None
+        self.core = Controller(cfg, law, robot)
+        self.pub_cmd = self.create_publisher(TwistStamped, 'cmd_vel', CMD_QOS,
+                                             event_callbacks=quiet_pub())
+        self.pub_wheels = self.create_publisher(Float64MultiArray, 'wheel_speeds', CMD_QOS,
+                                                event_callbacks=quiet_pub())
+        self.pub_spacetime = self.create_publisher(String, 'spacetime', LATCHED_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        state_qos = QoSProfile(depth=qos_profile_sensor_data.depth,
+                               reliability=qos_profile_sensor_data.reliability,
+                               durability=qos_profile_sensor_data.durability,
+                               history=qos_profile_sensor_data.history)
+        events = quiet_sub()
+        if cfg.use_qos_deadline and cfg.state_source == 'mocap':
+            state_qos.deadline = Duration(seconds=max(cfg.state_timeout_s, 0.1))
+            events = quiet_sub(deadline=self._on_deadline)
+        self.sub_state = self.create_subscription(
+            Odometry, 'state/odom', lambda m: self._on_state(m, 'mocap'), state_qos,
+            event_callbacks=events)
+        self.sub_tilt = self.create_subscription(
+            Odometry, 'tilt/odom', lambda m: self._on_state(m, 'tilt'), qos_profile_sensor_data,
+            event_callbacks=quiet_sub())
+        self.create_subscription(Bool, 'estop', self._on_estop, LATCHED_QOS)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self.timer = self.create_timer(1.0 / cfg.control_rate_hz, self._on_timer)
+        self.diag_timer = self.create_timer(cfg.diagnostics_period_s, self._diagnostics)
+        self.deadline_misses = 0
+        self.commands = 0
+        self._last_mode = None
+        self._publish_spacetime()
+        self.get_logger().info(
+            f'controller: spacetime {law.tables.name} [{law.tables.r_min_m:g}, '
+            f'{law.tables.r_max_m:g}] m, membrane {law.membrane.name}, robot {robot.name}, '
+            f'{cfg.control_rate_hz:g} Hz, state from {cfg.state_source}')
+
+    # --- parameters -----------------------------------------------------------------------
+    def _prepare(self, cfg: ControllerConfig, changed: set):
+        if changed & {'spacetime', 'membrane', 'robot'}:
+            return load_law(cfg)   # raises → change rejected, old spacetime kept
+        return None
+
+    def _apply(self, cfg: ControllerConfig, changed: set, prepared) -> None:
+        self.core.set_config(cfg)
+        if prepared is not None:
+            law, robot = prepared
+            self.core.robot = robot
+            self.core.set_law(law)
+            self._publish_spacetime()
+            self.get_logger().info(f'spacetime switched to {law.tables.name} '
+                                   f'({law.tables.content_hash()[:12]})')
+        if 'control_rate_hz' in changed:
+            self.timer.cancel()
+            self.destroy_timer(self.timer)
+            self.timer = self.create_timer(1.0 / cfg.control_rate_hz, self._on_timer)
+
+    def _publish_spacetime(self) -> None:
+        self.pub_spacetime.publish(String(data=spacetime_fact(self.core.law)))
+
+    # --- inputs ---------------------------------------------------------------------------
+    def _now_s(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_state(self, msg: Odometry, source: str) -> None:
+        if source != self.params.config.state_source:
+            return
+        try:
+            p, q = msg.pose.pose.position, msg.pose.pose.orientation
+            yaw = yaw_from_quaternion(q.x, q.y, q.z, q.w)
+            if source == 'mocap':
+                r = math.hypot(p.x, p.y)
+                theta = yaw - math.atan2(p.y, p.x)
+            else:
+                r, theta = p.x, yaw
+            known = msg.twist.covariance[0] < 1e5   # the state node's "no velocity yet"
+            ok = self.core.update_state(self._now_s(), r, theta,
+                                        msg.twist.twist.linear.x if known else None)
+        except Exception as exc:  # noqa: B902 - never raise from a callback
+            ok = False
+            self.core.safety.dropped_inputs += 1
+            self.get_logger().error(f'state handling failed: {exc!r}',
+                                    throttle_duration_sec=1.0)
+        if not ok:
+            self.get_logger().warning('non-finite state dropped', throttle_duration_sec=1.0)
+
+    def _on_deadline(self, _info) -> None:
+        self.deadline_misses += 1
+        self.core.safety.note_deadline_missed()
+
+    def _on_estop(self, msg: Bool) -> None:
+        self.core.safety.note_estop(self._now_s(), bool(msg.data))
+        if msg.data:
+            self.get_logger().warning('e-stop engaged: stopped until ~/reset')
+
+    def _on_reset(self, _req, resp):
+        was = self.core.safety.latched_reason
+        self.core.reset()
+        resp.success = True
+        resp.message = f'cleared: {was}' if was else 'nothing latched'
+        self.get_logger().info(f'reset: {resp.message}')
+        return resp
+
+    # --- the loop -------------------------------------------------------------------------
+    def _on_timer(self) -> None:
+        now = self.get_clock().now()
+        try:
+            cmd = self.core.step(now.nanoseconds * 1e-9)
+            v, w = cmd.v_mps, cmd.omega_radps
+            mode, reason = cmd.mode, cmd.reason
+            left, right = cmd.left_radps, cmd.right_radps
+        except Exception as exc:  # noqa: B902 - any failure commands zero
+            v = w = left = right = 0.0
+            mode, reason = Mode.LATCHED, f'controller step failed: {exc!r}'
+            self.core.safety.latch(reason)
+        if mode is Mode.WAITING:
+            self._last_mode = mode
+            return   # nothing commanded yet: stay silent (the motor watchdog holds the robot)
+        if mode != self._last_mode:
+            if mode in (Mode.LATCHED, Mode.STALE, Mode.SOFT):
+                self.get_logger().warning(f'{mode.value}: {reason}')
+            else:
+                self.get_logger().info(f'mode {mode.value}')
+            self._last_mode = mode
+        msg = TwistStamped()
+        msg.header.stamp = now.to_msg()
+        msg.header.frame_id = self.params.config.frame_id
+        msg.twist.linear.x = float(v)
+        msg.twist.angular.z = float(w)
+        self.pub_cmd.publish(msg)
+        self.commands += 1
+        if self.params.config.publish_wheel_speeds:
+            self.pub_wheels.publish(Float64MultiArray(data=[float(left), float(right)]))
+
+    def _diagnostics(self) -> None:
+        c = self.core
+        mode, reason = c.safety.mode(self._now_s(), c.r_m)
+        st = DiagnosticStatus(name='controller', hardware_id=c.law.tables.name)
+        st.level = {Mode.RUN: DiagnosticStatus.OK, Mode.SOFT: DiagnosticStatus.WARN,
+                    Mode.WAITING: DiagnosticStatus.WARN, Mode.STALE: DiagnosticStatus.WARN,
+                    Mode.LATCHED: DiagnosticStatus.ERROR}[mode]
+        st.message = f'{mode.value}{": " + reason if reason else ""}'
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in (
+            ('spacetime', c.law.tables.name), ('content_hash', c.law.tables.content_hash()),
+            ('r_m', 'none' if c.r_m is None else f'{c.r_m:.4f}'),
+            ('dropped_inputs', c.safety.dropped_inputs),
+            ('deadline_misses', self.deadline_misses), ('commands', self.commands))]
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.status = [st]
+        self.pub_diag.publish(msg)
+
+
+def main(args=None) -> int:
+    return run_node(ControllerNode, args, 'controller')
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
