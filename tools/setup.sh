@@ -75,8 +75,17 @@ if [ "$need_build" = 1 ]; then
             export AMENT_PREFIX_PATH="$VIRTUAL_ENV${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"
         fi
         cd ros_ws
-        colcon --log-base log build --symlink-install --event-handlers console_cohesion- \
-            summary+ > build.log 2>&1 || { cat build.log >&2; exit 1; }
+        build() {
+            colcon --log-base log build --symlink-install --event-handlers console_cohesion- \
+                summary+ > build.log 2>&1
+        }
+        if ! build; then
+            # Stale links from a renamed or removed data file make an incremental
+            # --symlink-install fail with 'File exists': rebuild from scratch once.
+            echo 'setup: incremental build failed; clean rebuild'
+            rm -rf build install log
+            build || { cat build.log >&2; exit 1; }
+        fi
         tail -n 3 build.log
         rm -f build.log
     )

@@ -9,7 +9,7 @@ package_name = 'gr_robot_control'
 def _tree(src, dest):
     """(install dir, files) pairs for every file below src, installed below share/<pkg>/dest."""
     pairs = []
-    for root, _dirs, files in os.walk(src):
+    for root, _dirs, files in os.walk(src, followlinks=True):
         paths = [os.path.join(root, f) for f in files if not f.endswith('.pyc')]
         if paths:
             rel = os.path.relpath(root, src)
@@ -25,8 +25,10 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
-    # the repository-wide config/ (spacetimes, membranes, robots, dds, foxglove) ships here
-    ] + _tree('config', 'config') + _tree('../../config', 'config'),
+    # The repository-wide config/ (spacetimes, membranes, robots, dds, foxglove) ships here too.
+    # repo_config is a link to ../../config: a source path with '..' would make colcon's
+    # --symlink-install write outside its build directory.
+    ] + _tree('config', 'config') + _tree('repo_config', 'config'),
     install_requires=['setuptools'],
     zip_safe=True,
     maintainer='gr-robot developers',
