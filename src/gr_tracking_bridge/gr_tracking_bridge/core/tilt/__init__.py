@@ -1,0 +1,7 @@
+"""Tilt-IMU estimation of the membrane radius r and heading θ (ROS-free)."""
+from .estimator import (RThetaEkf, SlopeTable, SpeedInput, TiltCounters, TiltEstimate,
+                        TiltFilter, kinematic_acceleration, slope_and_heading, wrap_pi)
+from .params import TiltFilterParams
+
+__all__ = ['RThetaEkf', 'SlopeTable', 'SpeedInput', 'TiltCounters', 'TiltEstimate', 'TiltFilter',
+           'TiltFilterParams', 'kinematic_acceleration', 'slope_and_heading', 'wrap_pi']
