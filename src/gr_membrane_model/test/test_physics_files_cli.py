@@ -1,0 +1,197 @@
+"""Spacetime files, gr-spacetime and gr-orbit simulate (issue 3 items 7, 8)."""
+import csv
+import json
+import math
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from gr_membrane_model.cli import orbit as orbit_cli
+from gr_membrane_model.cli import spacetime as spacetime_cli
+from gr_membrane_model.core.orbits import metric_of_tables
+from gr_membrane_model.core.paths import resolve_config
+from gr_membrane_model.core.programming import Program
+from gr_membrane_model.core.spacetime_file import (SpacetimeFileError, dump_spacetime,
+                                                   load_spacetime)
+from gr_membrane_model.core.spacetime_gen import check_parameters
+
+SHIPPED = ['flat', 'membrane_emergent', 'schwarzschild_paper', 'schwarzschild_isotropic']
+
+
+@pytest.mark.parametrize('name', SHIPPED)
+def test_shipped_spacetime_regenerates_identically_from_its_recorded_command(name, tmp_path):
+    path = resolve_config('spacetimes', name)
+    shipped = load_spacetime(path)
+    command = shipped.params['spacetime.provenance.command']
+    argv = shlex.split(command)[1:]
+    out = tmp_path / 'regen.yaml'
+    i = argv.index('-o')
+    argv[i + 1] = str(out)
+    assert spacetime_cli.main(argv) == 0
+    regen = load_spacetime(out)
+    np.testing.assert_array_equal(regen.r_table_m, shipped.r_table_m)
+    np.testing.assert_allclose(regen.v_table_mps, shipped.v_table_mps, rtol=1e-13)
+    np.testing.assert_allclose(regen.k_table_mps2, shipped.k_table_mps2, rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize('name', SHIPPED)
+def test_table_interpolant_is_within_one_ppm_of_the_exact_program(name):
+    tables = load_spacetime(resolve_config('spacetimes', name))
+    p = tables.params
+    prog = Program(metric=metric_of_tables(tables), r0_m=p['spacetime.r0_m'],
+                   v0_mps=p['spacetime.v0_mps'], energy=p['spacetime.energy'],
+                   r_min_m=tables.r_min_m, r_max_m=tables.r_max_m)
+    rng = np.random.default_rng(0)
+    r = rng.uniform(tables.r_min_m, tables.r_max_m, 3000)
+    v, k = prog.v_mps(r), prog.k_mps2(r)
+    assert np.max(np.abs(tables.v_mps(r) - v) / np.abs(v)) < 1e-6
+    if np.all(k == 0):
+        assert np.all(tables.k_mps2(r) == 0)
+    else:
+        kscale = np.maximum(np.abs(k), 1e-3 * np.max(np.abs(prog.k_mps2(tables.r_table_m))))
+        assert np.max(np.abs(tables.k_mps2(r) - k) / kscale) < 1e-6
+    assert tables.v_mps(p['spacetime.r0_m']) == pytest.approx(p['spacetime.v0_mps'], rel=1e-9)
+
+
+def test_shipped_files_are_ros2_parameter_files_and_pass_check():
+    for name in SHIPPED:
+        path = resolve_config('spacetimes', name)
+        doc = yaml.safe_load(path.read_text())
+        assert list(doc) == ['/**'] and 'ros__parameters' in doc['/**']
+        assert spacetime_cli.main(['check', str(path)]) == 0
+
+
+def _params(name='schwarzschild_paper'):
+    return dict(load_spacetime(resolve_config('spacetimes', name)).params)
+
+
+@pytest.mark.parametrize('mutate, match', [
+    (lambda p: p.__setitem__('spacetime.v_table_mps', p['spacetime.v_table_mps'][:-1]),
+     'table lengths differ'),
+    (lambda p: p['spacetime.r_table_m'].__setitem__(5, p['spacetime.r_table_m'][4]),
+     'strictly increasing'),
+    (lambda p: p['spacetime.k_table_mps2'].__setitem__(3, float('nan')), r'k_table_mps2\[3\]'),
+    (lambda p: p['spacetime.v_table_mps'].__setitem__(7, -0.1), 'V = v² must be > 0'),
+    (lambda p: p.__setitem__('spacetime.name', ''), 'spacetime.name'),
+    (lambda p: p.__setitem__('spacetime.r_min_m', 0.5), 'spacetime.r_min_m is 0.5'),
+    (lambda p: p.__setitem__('spacetime.metric.r_s_m', 0.004), 'differs from the metric'),
+])
+def test_check_names_the_first_problem(mutate, match, tmp_path, capsys):
+    p = {k: (list(v) if isinstance(v, list) else v) for k, v in _params().items()}
+    mutate(p)
+    with pytest.raises(SpacetimeFileError, match=match):
+        check_parameters(p)
+    f = tmp_path / 'bad.yaml'
+    f.write_text(dump_spacetime(p))
+    assert spacetime_cli.main(['check', str(f)]) == 1
+    assert capsys.readouterr().err.startswith('error: ')
+
+
+def test_check_command_exits_1_with_one_line_and_no_traceback(tmp_path):
+    f = tmp_path / 'bad.yaml'
+    f.write_text('/**:\n  ros__parameters:\n    spacetime: {name: x}\n')
+    proc = subprocess.run([sys.executable, '-m', 'gr_membrane_model.cli.spacetime', 'check',
+                           str(f)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1
+    assert proc.stderr.startswith('error: ') and 'missing spacetime.r_table_m' in proc.stderr
+    assert 'Traceback' not in proc.stderr
+
+
+def test_check_rejects_too_sparse_tables(tmp_path):
+    p = _params()
+    for key in ('spacetime.r_table_m', 'spacetime.v_table_mps', 'spacetime.k_table_mps2'):
+        p[key] = list(p[key][::6])
+    p['spacetime.r_max_m'] = p['spacetime.r_table_m'][-1]
+    with pytest.raises(SpacetimeFileError, match='tables too sparse'):
+        check_parameters(p)
+
+
+def test_generate_with_a_user_expression_and_a_bad_one(tmp_path, capsys):
+    out = tmp_path / 'expr.yaml'
+    assert spacetime_cli.main(['generate', 'expression', 'alpha2=1 - r_s/r',
+                               'phi2=1/(1 - r_s/r)', 'r_s=0.0031', '--r0', '0.05', '--v0',
+                               '0.225', '-o', str(out)]) == 0
+    t = load_spacetime(out)
+    paper = load_spacetime(resolve_config('spacetimes', 'schwarzschild_paper'))
+    np.testing.assert_allclose(t.v_mps(0.3), paper.v_mps(0.3), rtol=1e-7)
+    assert spacetime_cli.main(['generate', 'expression', 'alpha2=__import__("os")', 'phi2=1',
+                               '--r0', '0.05', '--v0', '0.2', '-o', str(tmp_path / 'x.yaml')]) == 1
+    assert 'not allowed' in capsys.readouterr().err
+    assert not (tmp_path / 'x.yaml').exists()
+
+
+def test_orbit_simulate_writes_json_csv_and_png(tmp_path):
+    out = tmp_path / 'run'
+    rc = orbit_cli.main(['simulate', '--spacetime', 'schwarzschild_paper', '--r0', '0.3',
+                         '--heading-deg', '80', '--orbits', '3', '--out', str(out),
+                         '--samples', '6000'])
+    assert rc == 0
+    fig = json.loads((out / 'orbit.json').read_text())
+    for key in ('precession_rad_per_orbit', 'semi_major_axis_m', 'eccentricity',
+                'latus_rectum_m', 'radial_period_s', 'captured', 'speed_residual_max'):
+        assert key in fig
+    assert fig['captured'] is False
+    assert fig['speed_residual_max'] < 1e-4
+    assert 0.1 < fig['precession_rad_per_orbit'] < 0.2
+    with open(out / 'trajectory.csv') as f:
+        rows = list(csv.reader(f))
+    assert rows[0] == ['t_s', 'x_m', 'y_m', 'r_m', 'phi_rad', 'v_mps']
+    first = [float(x) for x in rows[1]]
+    assert first[1] == pytest.approx(0.3) and first[2] == 0.0
+    assert (out / 'orbit.png').stat().st_size > 1000
+
+
+def test_orbit_simulate_heading_convention_is_ccw_from_outward_radial(tmp_path):
+    for heading, sign in ((80.0, 1), (-80.0, -1)):
+        out = tmp_path / f'h{heading}'
+        assert orbit_cli.main(['simulate', '--spacetime', 'schwarzschild_isotropic', '--r0',
+                               '0.3', '--heading-deg', str(heading), '--t-end', '2', '--out',
+                               str(out), '--no-plot', '--samples', '50']) == 0
+        data = np.loadtxt(out / 'trajectory.csv', delimiter=',', skiprows=1)
+        assert np.sign(data[-1, 2]) == sign                 # y > 0 means counter-clockwise
+        assert data[5, 3] > 0.3                              # cos 80° > 0: moving outward
+
+
+def test_orbit_simulate_geodesic_model_agrees_with_vehicle(tmp_path):
+    figs = {}
+    for model in ('vehicle', 'geodesic'):
+        out = tmp_path / model
+        assert orbit_cli.main(['simulate', '--spacetime', 'schwarzschild_isotropic', '--r0',
+                               '0.3', '--heading-deg', '75', '--orbits', '2', '--model', model,
+                               '--out', str(out), '--no-plot', '--samples', '3000']) == 0
+        figs[model] = json.loads((out / 'orbit.json').read_text())
+    # the vehicle runs on the tables (1e-6 interpolant), the geodesic on the exact metric
+    assert figs['vehicle']['precession_rad_per_orbit'] == pytest.approx(
+        figs['geodesic']['precession_rad_per_orbit'], rel=1e-3)
+    assert figs['geodesic']['speed_residual_max'] < 1e-5
+
+
+def test_orbit_cli_bad_input_is_one_clear_line(tmp_path, capsys):
+    rc = orbit_cli.main(['simulate', '--spacetime', 'no_such_spacetime', '--r0', '0.3',
+                         '--heading-deg', '80', '--t-end', '1', '--out', str(tmp_path)])
+    assert rc == 1
+    assert 'no spacetime file' in capsys.readouterr().err
+    rc = orbit_cli.main(['simulate', '--spacetime', 'schwarzschild_paper', '--r0', '2.0',
+                         '--heading-deg', '80', '--t-end', '1', '--out', str(tmp_path)])
+    assert rc == 1
+    assert 'outside the table' in capsys.readouterr().err
+
+
+def test_orbit_marble_model_runs(tmp_path):
+    out = tmp_path / 'marble'
+    assert orbit_cli.main(['simulate', '--spacetime', 'membrane_emergent', '--r0', '0.4',
+                           '--heading-deg', '80', '--t-end', '10', '--model', 'marble',
+                           '--out', str(out), '--no-plot', '--samples', '500']) == 0
+    fig = json.loads((out / 'orbit.json').read_text())
+    assert fig['model'] == 'marble' and math.isfinite(fig['semi_major_axis_m'])
+
+
+def test_console_scripts_are_declared():
+    setup = (Path(__file__).resolve().parents[1] / 'setup.py').read_text()
+    assert 'gr-spacetime = gr_membrane_model.cli.spacetime:main' in setup
+    assert 'gr-orbit = gr_membrane_model.cli.orbit:main' in setup
