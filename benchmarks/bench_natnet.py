@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import argparse
 import os
+from pathlib import Path
 import socket
 import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
@@ -27,8 +27,9 @@ import benchlib  # noqa: E402
 
 from gr_tracking_bridge.core.natnet.decoder import decode  # noqa: E402
 from gr_tracking_bridge.core.natnet.emulator import NatNetEmulator  # noqa: E402
-from gr_tracking_bridge.core.natnet.encoder import (BodyDef, FrameExtras,  # noqa: E402
-                                                     encode_frame, rigid_body)
+from gr_tracking_bridge.core.natnet.encoder import BodyDef  # noqa: E402
+from gr_tracking_bridge.core.natnet.encoder import encode_frame  # noqa: E402
+from gr_tracking_bridge.core.natnet.encoder import FrameExtras, rigid_body  # noqa: E402
 
 VERSIONS = [(3, 0), (3, 1), (4, 0), (4, 1)]
 

@@ -1,4 +1,4 @@
-"""natnet_bridge end to end: emulator → real UDP on 127.0.0.1 → bridge node → real DDS → test node."""
+"""natnet_bridge end to end: emulator → UDP on 127.0.0.1 → bridge node → real DDS → test node."""
 from __future__ import annotations
 
 import math
@@ -7,16 +7,15 @@ import subprocess
 import sys
 import time
 
-import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
-from rclpy.parameter import Parameter
-from rclpy.qos import qos_profile_sensor_data
-from ros_harness import ros_env
-
 from gr_tracking_bridge.core.natnet.emulator import NatNetEmulator
 from gr_tracking_bridge.core.natnet.encoder import BodyDef, encode_frame, rigid_body
 from gr_tracking_bridge.nodes.natnet_bridge import NatNetBridge
+import pytest
+from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_sensor_data
+from ros_harness import ros_env
 
 # Motive Y-up: the vehicle 0.3 m along x, 0.05 m up, 0.2 m towards the viewer (+z in Y-up);
 # yawed by 30° about Motive's up axis (y).
@@ -46,9 +45,10 @@ class Sink:
 
 
 def _bridge(graph, port, **overrides):
-    params = dict(server_address='127.0.0.1', local_interface='127.0.0.1', transport='unicast',
-                  command_port=port, up_axis='y', vehicle_body='robot', keepalive_s=0.2,
-                  diagnostics_period_s=0.2, staleness_timeout_s=0.3)
+    params = {'server_address': '127.0.0.1', 'local_interface': '127.0.0.1',
+              'transport': 'unicast', 'command_port': port, 'up_axis': 'y',
+              'vehicle_body': 'robot', 'keepalive_s': 0.2, 'diagnostics_period_s': 0.2,
+              'staleness_timeout_s': 0.3}
     params.update(overrides)
     node = NatNetBridge(context=graph.context,
                         parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
@@ -116,8 +116,8 @@ def test_calibration_body_defines_the_membrane_origin_and_yaw(ros_graph):
         ros_graph.wait_for(lambda: len(sink.msgs['mocap/pose']) >= 3, 15.0, 'calibrated poses')
         p = sink.msgs['mocap/pose'][-1].pose
         # 0.5 m along world +y is membrane +x when the membrane x points along world +y
-        assert (p.position.x, p.position.y, p.position.z) == pytest.approx((0.5, 0.0, 0.1),
-                                                                            abs=1e-6)
+        want = pytest.approx((0.5, 0.0, 0.1), abs=1e-6)
+        assert (p.position.x, p.position.y, p.position.z) == want
         o = p.orientation
         assert (o.z, o.w) == pytest.approx((-math.sin(yaw / 2), math.cos(yaw / 2)), abs=1e-6)
 

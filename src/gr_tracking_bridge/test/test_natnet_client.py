@@ -5,13 +5,12 @@ import socket
 import threading
 import time
 
-import pytest
-from ros_harness import wait_for
-
 from gr_tracking_bridge.core.natnet import protocol as p
 from gr_tracking_bridge.core.natnet.client import ClientConfig, EchoClock, NatNetClient
 from gr_tracking_bridge.core.natnet.emulator import NatNetEmulator
 from gr_tracking_bridge.core.natnet.encoder import BodyDef, encode_frame, rigid_body
+import pytest
+from ros_harness import wait_for
 
 BODIES = [BodyDef('robot', 1)]
 

@@ -1,16 +1,15 @@
 """NatNet parameter files load into their schemas; bad values are refused with exact wording."""
 from __future__ import annotations
 
+from pathlib import Path
 import subprocess
 import sys
-from pathlib import Path
-
-import pytest
-import yaml
 
 from gr_tracking_bridge.core.natnet.bridge_config import (BridgeConfig, EmulatorConfig,
-                                                           sanitise_name)
+                                                          sanitise_name)
 from gr_tracking_bridge.core.natnet.frames import from_z_up, to_z_up
+import pytest
+import yaml
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
@@ -31,7 +30,7 @@ def test_parameter_file_loads_into_its_schema(name, schema):
     ({'transport': 'tcp'}, "transport must be one of .*got 'tcp'"),
     ({'command_port': 0}, 'command_port must be >= 1, got 0'),
     ({'keepalive_s': 2.0}, 'keepalive_s must be <= 1.0, got 2.0'),
-    ({'server_address': 'motive.local'}, "server_address must be an IPv4 address"),
+    ({'server_address': 'motive.local'}, 'server_address must be an IPv4 address'),
     ({'multicast_group': '10.0.0.1'}, 'multicast_group must be a multicast address'),
     ({'version_override': '2.9'}, "version_override must be >= 3.0, got '2.9'"),
     ({'version_override': 'four'}, 'version must look like MAJOR.MINOR'),

@@ -9,18 +9,17 @@ from __future__ import annotations
 
 import math
 
-import pytest
-from hypothesis import HealthCheck, given, settings
+from gr_tracking_bridge.core.natnet.decoder import decode
+from gr_tracking_bridge.core.natnet.emulator import NatNetEmulator
+from gr_tracking_bridge.core.natnet.encoder import BodyDef, rigid_body
+from hypothesis import given, HealthCheck, settings
 from hypothesis import strategies as st
 from natnet.data_descriptions import DataDescriptions
 from natnet.data_frame import DataFrame
 from natnet.packet_buffer import PacketBuffer
 from natnet.server_info import ServerInfo as TheirServerInfo
 from natnet.version import Version
-
-from gr_tracking_bridge.core.natnet.decoder import decode
-from gr_tracking_bridge.core.natnet.emulator import NatNetEmulator
-from gr_tracking_bridge.core.natnet.encoder import BodyDef, rigid_body
+import pytest
 
 VERSIONS = [(3, 0), (3, 1), (4, 0), (4, 1)]
 

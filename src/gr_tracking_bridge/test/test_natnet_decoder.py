@@ -4,23 +4,22 @@ from __future__ import annotations
 import math
 import struct
 
-import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
-
 from gr_tracking_bridge.core.natnet import protocol as p
-from gr_tracking_bridge.core.natnet.decoder import (CountingDecoder, DecodeError, EchoResponse,
-                                                     FrameOfData, ModelDef, OtherMessage,
-                                                     ServerInfo, decode)
-from gr_tracking_bridge.core.natnet.encoder import (BodyDef, FrameExtras, encode_echo_response,
-                                                     encode_frame, encode_modeldef,
-                                                     encode_server_info, rigid_body)
+from gr_tracking_bridge.core.natnet.decoder import (CountingDecoder, decode, DecodeError,
+                                                    EchoResponse, FrameOfData, ModelDef,
+                                                    OtherMessage, ServerInfo)
+from gr_tracking_bridge.core.natnet.encoder import (BodyDef, encode_echo_response, encode_frame,
+                                                    encode_modeldef, encode_server_info,
+                                                    FrameExtras, rigid_body)
+from hypothesis import given, HealthCheck, settings
+from hypothesis import strategies as st
+import pytest
 
 VERSIONS = [(3, 0), (3, 1), (4, 0), (4, 1)]
 BODIES = [rigid_body(1, (0.5, -0.25, 1.5), (0.0, 0.6, 0.0, 0.8), 0.0012),
           rigid_body(7, (-1.0, 2.0, 3.0), (0.5, 0.5, 0.5, 0.5), 0.0, tracking_valid=False)]
 # Hypothesis cases in this file: 600 + 5000 + 3000 + 1500 = 10 100, plus every truncation.
-SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
+SETTINGS = {'deadline': None, 'suppress_health_check': [HealthCheck.too_slow], 'derandomize': True}
 
 
 def _frame(version, extras=True, **kw):

@@ -1,16 +1,15 @@
-"""Hardware-mode rehearsal: sim/ground_truth → natnet_emulator → UDP → natnet_bridge → mocap/pose."""
+"""Hardware-mode rehearsal: sim/ground_truth → natnet_emulator → UDP → bridge → mocap/pose."""
 from __future__ import annotations
 
 import math
 
-import pytest
 from geometry_msgs.msg import PoseStamped
-from nav_msgs.msg import Odometry
-from rclpy.parameter import Parameter
-from rclpy.qos import qos_profile_sensor_data
-
 from gr_tracking_bridge.nodes.natnet_bridge import NatNetBridge
 from gr_tracking_bridge.nodes.natnet_emulator import NatNetEmulatorNode
+from nav_msgs.msg import Odometry
+import pytest
+from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_sensor_data
 
 
 def _params(**kw):

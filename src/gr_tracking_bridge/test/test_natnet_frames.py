@@ -3,19 +3,18 @@ from __future__ import annotations
 
 import math
 
+from gr_tracking_bridge.core.natnet.frames import (MembraneCalibration, motive_to_membrane,
+                                                   to_z_up, yaw_of)
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-
-from gr_tracking_bridge.core.natnet.frames import (MembraneCalibration, motive_to_membrane,
-                                                    to_z_up, yaw_of)
 
 R_X90 = Rotation.from_euler('x', 90, degrees=True)     # Motive Y-up world → ROS Z-up world
 
 
 def test_z_up_stream_is_left_unchanged():
-    assert to_z_up((1.0, 2.0, 3.0), (0.1, 0.2, 0.3, 0.9), 'z') == ((1.0, 2.0, 3.0),
-                                                                  (0.1, 0.2, 0.3, 0.9))
+    pose = ((1.0, 2.0, 3.0), (0.1, 0.2, 0.3, 0.9))
+    assert to_z_up(*pose, 'z') == pose
 
 
 def test_unknown_up_axis_is_rejected():

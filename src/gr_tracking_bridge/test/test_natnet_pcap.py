@@ -6,15 +6,14 @@ import socket
 import struct
 import threading
 
-import numpy as np
-import pytest
-from ros_harness import wait_for
-
 from gr_tracking_bridge.cli import natnet as cli
 from gr_tracking_bridge.core.natnet.client import ClientConfig, NatNetClient
 from gr_tracking_bridge.core.natnet.emulator import NatNetEmulator
-from gr_tracking_bridge.core.natnet.encoder import BodyDef, FrameExtras, encode_frame, rigid_body
+from gr_tracking_bridge.core.natnet.encoder import BodyDef, encode_frame, FrameExtras, rigid_body
 from gr_tracking_bridge.core.natnet.pcap import read_udp
+import numpy as np
+import pytest
+from ros_harness import wait_for
 
 SERVER, CLIENT = ('10.0.0.5', 1510), ('10.0.0.9', 50123)
 BODIES = [BodyDef('robot', 1), BodyDef('wand', 2)]
@@ -129,7 +128,7 @@ def test_capture_round_trip_through_dump_json(tmp_path, capsys, writer, version)
 def test_version_comes_from_the_flag_when_the_capture_has_no_serverinfo(tmp_path, capsys):
     packets, records = _capture((4, 0))
     path = tmp_path / 'frames_only.pcap'
-    write_pcap(path, [r for r in records[3:]])        # drop connect, SERVERINFO, MODELDEF
+    write_pcap(path, records[3:])        # drop connect, SERVERINFO, MODELDEF
     code, objs, err = _dump(capsys, path, '--json')
     assert code == 2 and 'pass --version' in err
     code, objs, _ = _dump(capsys, path, '--json', '--version', '4.0')

@@ -14,16 +14,16 @@ import argparse
 import csv
 import json
 import math
+from pathlib import Path
 import sys
 import time
-from pathlib import Path
 
 from gr_tracking_bridge.core.natnet import protocol as p
-from gr_tracking_bridge.core.natnet.decoder import (DecodeError, FrameOfData, ModelDef,
-                                                     ServerInfo, decode, split_header)
+from gr_tracking_bridge.core.natnet.decoder import (decode, DecodeError, FrameOfData, ModelDef,
+                                                    ServerInfo, split_header)
 from gr_tracking_bridge.core.natnet.emulator import NatNetEmulator
 from gr_tracking_bridge.core.natnet.encoder import BodyDef, rigid_body
-from gr_tracking_bridge.core.natnet.pcap import PcapError, is_capture, read_udp
+from gr_tracking_bridge.core.natnet.pcap import is_capture, PcapError, read_udp
 
 
 def load_packets(path: str, ports: set[int]) -> list[tuple[float, tuple, bytes]]:
@@ -78,7 +78,8 @@ def _text(obj: dict) -> str:
         return f'frame {obj["frame_number"]} t={obj["timestamp_s"]:.4f}s {bodies}'
     if obj['type'] == 'server_info':
         v = obj['natnet_version']
-        return f'server_info {obj["app_name"]!r} NatNet {v[0]}.{v[1]} f={obj["clock_frequency_hz"]}'
+        return (f'server_info {obj["app_name"]!r} NatNet {v[0]}.{v[1]} '
+                f'f={obj["clock_frequency_hz"]}')
     if obj['type'] == 'model_def':
         return 'model_def ' + ', '.join(f'{b["id"]}={b["name"]}' for b in obj['rigid_bodies'])
     return ' '.join(f'{k}={v}' for k, v in obj.items())

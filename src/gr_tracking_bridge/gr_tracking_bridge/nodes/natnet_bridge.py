@@ -12,18 +12,17 @@ import sys
 import threading
 import time
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException
-from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
-
 from gr_tracking_bridge.core.natnet.bridge_config import BridgeConfig, sanitise_name
 from gr_tracking_bridge.core.natnet.client import NatNetClient
 from gr_tracking_bridge.core.natnet.frames import MembraneCalibration, to_z_up
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import SetParametersResult
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
 
 
 def declare_schema(node: Node, specs) -> dict:
@@ -36,7 +35,8 @@ def declare_schema(node: Node, specs) -> dict:
         if isinstance(default, float) and md.get('lo') is not None:
             desc.floating_point_range = [FloatingPointRange(
                 from_value=float(md['lo']), to_value=float(md['hi']), step=0.0)]
-        elif isinstance(default, int) and not isinstance(default, bool) and md.get('lo') is not None:
+        elif (isinstance(default, int) and not isinstance(default, bool)
+              and md.get('lo') is not None):
             desc.integer_range = [IntegerRange(from_value=int(md['lo']), to_value=int(md['hi']),
                                                step=1)]
         values[name] = node.declare_parameter(name, default, desc).value
@@ -194,7 +194,8 @@ class NatNetBridge(Node):
                 stale.append(name)
                 if name not in self._stale_warned and (last is not None or self.client.connected):
                     self._stale_warned.add(name)
-                    age = 'never tracked' if last is None else f'not tracked for {now - last:.2f} s'
+                    age = ('never tracked' if last is None
+                           else f'not tracked for {now - last:.2f} s')
                     self.get_logger().warning(f'body {name!r} stale: {age}')
         window = [t for t in self._rate_window[-2000:] if now - t <= 2.0]
         rate = (len(window) - 1) / (window[-1] - window[0]) if len(window) > 2 else 0.0
@@ -220,7 +221,8 @@ class NatNetBridge(Node):
             'bridge_latency_ms': ('' if self._pipeline_latency_s is None
                                   else f'{self._pipeline_latency_s * 1e3:.3f}'),
             'clock_sync_samples': self.client.echo_clock.accepted,
-            'natnet_version': ('' if dec.version is None else f'{dec.version[0]}.{dec.version[1]}'),
+            'natnet_version': ('' if dec.version is None
+                               else f'{dec.version[0]}.{dec.version[1]}'),
             'stale_bodies': ','.join(sorted(stale)), 'last_error': dec.last_error,
         }
         for name, n in sorted(self.lost.items()):

@@ -11,19 +11,18 @@ import sys
 import threading
 import time
 
-import rclpy
 from geometry_msgs.msg import PoseStamped
-from nav_msgs.msg import Odometry
-from rclpy.executors import ExternalShutdownException
-from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
-
 from gr_tracking_bridge.core.natnet import protocol as p
 from gr_tracking_bridge.core.natnet.bridge_config import EmulatorConfig
 from gr_tracking_bridge.core.natnet.emulator import NatNetEmulator
 from gr_tracking_bridge.core.natnet.encoder import BodyDef, rigid_body
 from gr_tracking_bridge.core.natnet.frames import from_z_up
 from gr_tracking_bridge.nodes.natnet_bridge import declare_schema
+from nav_msgs.msg import Odometry
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
 
 
 class NatNetEmulatorNode(Node):

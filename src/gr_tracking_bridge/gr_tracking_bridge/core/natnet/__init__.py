@@ -1,1 +1,4 @@
-"""OptiTrack NatNet 3.0-4.1: protocol, decoder, encoder, client, emulator, pcap, frames (ROS-free)."""
+"""OptiTrack NatNet 3.0-4.1: protocol, decoder, encoder, client, emulator, pcap, frames.
+
+ROS-free.
+"""

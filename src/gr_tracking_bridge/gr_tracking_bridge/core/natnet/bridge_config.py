@@ -1,21 +1,21 @@
 """The natnet_bridge node's parameter schema: names, defaults, bounds, descriptions with units."""
 from __future__ import annotations
 
+from dataclasses import dataclass, field, fields
 import ipaddress
 import math
-from dataclasses import dataclass, field, fields
 from typing import Any, Mapping
 
 from . import protocol as p
-from .client import STAMP_SOURCES, ClientConfig
-from .frames import UP_AXES, MembraneCalibration
+from .client import ClientConfig, STAMP_SOURCES
+from .frames import MembraneCalibration, UP_AXES
 
 TRANSPORTS = ('multicast', 'unicast')
 
 
 def _f(default, description, *, lo=None, hi=None, choices=None, runtime=False):
-    return field(default=default, metadata=dict(description=description, lo=lo, hi=hi,
-                                                choices=choices, runtime=runtime))
+    return field(default=default, metadata={'description': description, 'lo': lo, 'hi': hi,
+                                            'choices': choices, 'runtime': runtime})
 
 
 def _checked_fields(cls, values: Mapping[str, Any]) -> dict:
@@ -64,9 +64,9 @@ def _check_ipv4(name: str, value: str) -> None:
 class BridgeConfig:
     server_address: str = _f('127.0.0.1', 'IPv4 address of the Motive host; packets from any '
                              'other address are dropped')
-    local_interface: str = _f('127.0.0.1', 'IPv4 address of this host\'s NIC on the Motive '
+    local_interface: str = _f('127.0.0.1', "IPv4 address of this host's NIC on the Motive "
                               'network (multicast join and command socket)')
-    transport: str = _f('unicast', 'multicast | unicast; must match Motive\'s Transmission '
+    transport: str = _f('unicast', "multicast | unicast; must match Motive's Transmission "
                         'Type or no data arrives', choices=TRANSPORTS)
     multicast_group: str = _f(p.DEFAULT_MULTICAST_GROUP, 'multicast group Motive streams to')
     command_port: int = _f(p.DEFAULT_COMMAND_PORT, 'Motive command port (UDP)', lo=1, hi=65535)

@@ -15,12 +15,12 @@ reconnect. Packets whose source address is not `server_address` are dropped and 
 from __future__ import annotations
 
 import collections
+from dataclasses import dataclass, field
 import select
 import socket
 import struct
 import threading
 import time
-from dataclasses import dataclass, field
 from typing import Callable
 
 from . import protocol as p

@@ -11,8 +11,8 @@ frame comes back with `complete=False` and `error` set.
 """
 from __future__ import annotations
 
-import struct
 from dataclasses import dataclass, field
+import struct
 from typing import NamedTuple
 
 from . import protocol as p
@@ -33,7 +33,7 @@ class DecodeError(ValueError):
 class RigidBody(NamedTuple):
     """One rigid body of a frame, as streamed (Motive world frame, metres)."""
 
-    id: int
+    id: int  # noqa: A003 - NatNet's name, the public API's field
     position: tuple[float, float, float]
     orientation: tuple[float, float, float, float]     # qx, qy, qz, qw
     mean_error: float                                  # m
@@ -96,7 +96,7 @@ class ServerInfo:
 
 class RigidBodyDescription(NamedTuple):
     name: str
-    id: int
+    id: int  # noqa: A003 - NatNet's name
     parent_id: int
     offset_m: tuple[float, float, float]
     rotation_offset: tuple[float, float, float, float] | None

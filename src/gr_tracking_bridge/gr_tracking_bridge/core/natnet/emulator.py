@@ -18,8 +18,8 @@ from typing import Callable, Sequence
 
 from . import protocol as p
 from .decoder import RigidBody
-from .encoder import (BodyDef, FrameExtras, encode_echo_response, encode_frame,
-                      encode_modeldef, encode_server_info)
+from .encoder import (BodyDef, encode_echo_response, encode_frame, encode_modeldef,
+                      encode_server_info, FrameExtras)
 
 
 class NatNetEmulator:

@@ -1,4 +1,4 @@
-"""NatNet packet builder (the emulator's side): frames for 3.0, 3.1, 4.0, 4.1, SERVERINFO, MODELDEF.
+"""NatNet packet builder (the emulator's side): frames 3.0, 3.1, 4.0, 4.1, SERVERINFO, MODELDEF.
 
 Non-rigid-body sections (marker sets, unlabeled markers, skeletons, assets, labeled markers, force
 plates, devices) can be populated through `FrameExtras` so that every decoder's skipping is
@@ -7,8 +7,8 @@ written independently here from the byte layout, not from the decoder).
 """
 from __future__ import annotations
 
-import struct
 from dataclasses import dataclass, field
+import struct
 from typing import Iterable, Sequence
 
 from . import protocol as p
@@ -45,10 +45,12 @@ class FrameExtras:
         s = float(seed % 97)
         bone = rigid_body(0x10001, (0.1, 0.2 + s, 0.3), (0.0, 0.0, 0.0, 1.0), 0.001)
         return cls(
-            marker_sets=[('vehicle', [(1.0, 2.0, 3.0), (4.0, 5.0, s)]), ('all', [(0.5, 0.5, 0.5)])],
+            marker_sets=[('vehicle', [(1.0, 2.0, 3.0), (4.0, 5.0, s)]),
+                         ('all', [(0.5, 0.5, 0.5)])],
             unlabeled_markers=[(0.25, 0.5, s), (9.0, 8.0, 7.0)],
             skeletons=[(1, [bone, bone._replace(id=0x10002)])],
-            assets=[(7, [bone._replace(id=0x70001)], [(0x70001, 1.0, 2.0, 3.0, 0.01, 0x04, 1e-4)])],
+            assets=[(7, [bone._replace(id=0x70001)],
+                     [(0x70001, 1.0, 2.0, 3.0, 0.01, 0x04, 1e-4)])],
             labeled_markers=[(0x10001, 0.1, 0.2, 0.3, 0.014, 0x04 | 0x08, 2e-4),
                              (0x00005, 1.1, 1.2, s, 0.012, 0x10, 0.0)],
             force_plates=[(1, [[0.5, 1.5, s], [2.0]])],
@@ -141,7 +143,7 @@ class BodyDef:
     """A rigid body description for MODELDEF."""
 
     name: str
-    id: int
+    id: int  # noqa: A003 - NatNet's name
     parent_id: int = -1
     offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     markers: list[tuple[float, float, float]] = field(default_factory=list)

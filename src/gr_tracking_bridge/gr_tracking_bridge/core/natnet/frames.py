@@ -12,8 +12,8 @@ membrane x.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 from typing import Sequence
 
 UP_AXES = ('z', 'y')

@@ -6,10 +6,10 @@ section/interface/enhanced/simple/obsolete-packet blocks, per-interface `if_tsre
 """
 from __future__ import annotations
 
-import socket
-import struct
 from dataclasses import dataclass
 from pathlib import Path
+import socket
+import struct
 from typing import Iterator
 
 PCAP_MAGICS = {b'\xd4\xc3\xb2\xa1': ('<', 1e-6), b'\xa1\xb2\xc3\xd4': ('>', 1e-6),
