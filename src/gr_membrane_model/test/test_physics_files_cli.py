@@ -21,9 +21,10 @@ from gr_membrane_model.core.spacetime_file import (SpacetimeFileError, dump_spac
 from gr_membrane_model.core.spacetime_gen import check_parameters
 
 SHIPPED = ['flat', 'membrane_emergent', 'schwarzschild_paper', 'schwarzschild_isotropic']
+OFFDIAGONAL = 'kerr_slow_equatorial'
 
 
-@pytest.mark.parametrize('name', SHIPPED)
+@pytest.mark.parametrize('name', SHIPPED + [OFFDIAGONAL])
 def test_shipped_spacetime_regenerates_identically_from_its_recorded_command(name, tmp_path):
     path = resolve_config('spacetimes', name)
     shipped = load_spacetime(path)
@@ -59,7 +60,7 @@ def test_table_interpolant_is_within_one_ppm_of_the_exact_program(name):
 
 
 def test_shipped_files_are_ros2_parameter_files_and_pass_check():
-    for name in SHIPPED:
+    for name in SHIPPED + [OFFDIAGONAL]:
         path = resolve_config('spacetimes', name)
         doc = yaml.safe_load(path.read_text())
         assert list(doc) == ['/**'] and 'ros__parameters' in doc['/**']
@@ -195,3 +196,27 @@ def test_console_scripts_are_declared():
     setup = (Path(__file__).resolve().parents[1] / 'setup.py').read_text()
     assert 'gr-spacetime = gr_membrane_model.cli.spacetime:main' in setup
     assert 'gr-orbit = gr_membrane_model.cli.orbit:main' in setup
+
+
+def test_offdiagonal_tables_reproduce_their_program_and_precess_with_chirality():
+    from gr_membrane_model.core.dynamics import simulate_vehicle
+    from gr_membrane_model.core.offdiagonal import make_offdiagonal, program_offdiagonal
+    from gr_membrane_model.core.orbits import analyze_result
+    tables = load_spacetime(resolve_config('spacetimes', OFFDIAGONAL))
+    p = tables.params
+    odp = program_offdiagonal(make_offdiagonal(OFFDIAGONAL, r_s_m=p['spacetime.metric.r_s_m'],
+                                               a_m=p['spacetime.metric.a_m'],
+                                               base=p['spacetime.metric.base']),
+                              p['spacetime.r0_m'], p['spacetime.v0_mps'])
+    r = np.random.default_rng(1).uniform(tables.r_min_m, tables.r_max_m, 2000)
+    assert np.max(np.abs(tables.delta(r) / odp.delta(r) - 1)) < 1e-6
+    assert np.max(np.abs(tables.v_mps(r) / odp.v_mps(r) - 1)) < 1e-6
+    prec = {}
+    for sign in (1, -1):
+        res = simulate_vehicle(tables, 0.3, sign * math.radians(80), n_orbits=2, rtol=1e-10)
+        prec[sign] = analyze_result(res).precession_rad_per_orbit
+    diag = load_spacetime(resolve_config('spacetimes', p['spacetime.metric.base']))
+    p0 = analyze_result(simulate_vehicle(diag, 0.3, math.radians(80), n_orbits=2))
+    # prograde (with the spin) precesses less than the diagonal base, retrograde more
+    assert prec[1] < p0.precession_rad_per_orbit < prec[-1]
+    assert prec[-1] - prec[1] > 0.05 * p0.precession_rad_per_orbit

@@ -20,7 +20,8 @@ from pathlib import Path
 
 from gr_membrane_model.core.metrics import KINDS
 from gr_membrane_model.core.spacetime_file import SpacetimeFileError, dump_spacetime
-from gr_membrane_model.core.spacetime_gen import check_parameters, generate_parameters
+from gr_membrane_model.core.spacetime_gen import (OFFDIAGONAL_KIND, check_parameters,
+                                                   generate_parameters)
 
 
 def parse_constant(text: str) -> tuple[str, object]:
@@ -44,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
                                  epilog=__doc__.split('\n\n', 1)[1])
     sub = ap.add_subparsers(dest='command', required=True)
     g = sub.add_parser('generate', help='program a metric and write its parameter file')
-    g.add_argument('kind', choices=KINDS, help='metric kind')
+    g.add_argument('kind', choices=KINDS + (OFFDIAGONAL_KIND,), help='metric kind')
     g.add_argument('constants', nargs='*', metavar='NAME=VALUE',
                    help='metric constants, e.g. r_s_m=0.0031 (SI, unit in the name)')
     g.add_argument('--r0', type=float, required=True, help='boundary radius r0 [m]')
@@ -111,7 +112,7 @@ def main(argv=None) -> int:
             return _generate(args, argv)
         if args.command == 'check':
             return _check(args)
-        print('\n'.join(KINDS))
+        print('\n'.join(KINDS + (OFFDIAGONAL_KIND,)))
         return 0
     except (ValueError, FileNotFoundError) as exc:
         print(f'error: {exc}', file=sys.stderr)

@@ -148,6 +148,8 @@ def vehicle_rhs(source) -> Callable:
     `capture` events stop a run before it leaves).
     """
     v_of, k_of, r_lo, r_hi = speed_and_turning(source)
+    # off-diagonal tables (Eqs. offDiag1/2): a_n = k (sin θ + δ)
+    delta_of = source._delta if getattr(source, 'has_delta', False) else None
 
     def fun(t, s):
         n = s.shape[0] // 3
@@ -159,6 +161,8 @@ def vehicle_rhs(source) -> Callable:
         c, sn = np.cos(psi), np.sin(psi)
         with np.errstate(invalid='ignore', divide='ignore'):
             sin_theta = np.where(r > 0, (x * sn - y * c) / r, 0.0)
+        if delta_of is not None:
+            sin_theta = sin_theta + delta_of(rc)
         # ψ̇ = a_n / v,  a_n = k sin θ   (Eqs. reformulate1/2, Methods E)
         return np.concatenate((v * c, v * sn, k * sin_theta / v))
     return fun

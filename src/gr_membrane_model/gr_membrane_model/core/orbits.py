@@ -454,7 +454,7 @@ def metric_of_tables(tables) -> Metric | None:
     params = getattr(tables, 'params', {}) or {}
     try:
         m = nest(params).get('spacetime', {}).get('metric')
-        if not isinstance(m, dict) or m.get('kind') in (None, 'offdiagonal'):
+        if not isinstance(m, dict) or m.get('kind') in (None, 'kerr_slow_equatorial'):
             return None
         return metric_from_mapping(m)
     except (ValueError, TypeError, KeyError, FileNotFoundError):

@@ -18,6 +18,7 @@ Format (ROS 2 parameter YAML, usable with ``--ros-args --params-file``)::
           r_table_m: [...]                    # strictly increasing
           v_table_mps: [...]                  # > 0
           k_table_mps2: [...]                 # finite
+          delta_table: [...]                  # optional, off-diagonal only: a_n = k (sin θ + δ)
           provenance:
             generator_version: 0.1.0
             command: gr-spacetime generate ...
@@ -113,6 +114,20 @@ class SpacetimeTables:
     def __post_init__(self):
         object.__setattr__(self, '_v', CubicSpline(self.r_table_m, self.v_table_mps))
         object.__setattr__(self, '_k', CubicSpline(self.r_table_m, self.k_table_mps2))
+        d = self.params.get('spacetime.delta_table') if self.params else None
+        object.__setattr__(self, '_delta', None if d is None else
+                           CubicSpline(self.r_table_m, np.asarray(d, dtype=float)))
+
+    @property
+    def has_delta(self) -> bool:
+        """True for an off-diagonal spacetime (vehicle law a_n = k (sin θ + δ))."""
+        return self._delta is not None
+
+    def delta(self, r_m):
+        """δ(r) of the off-diagonal law a_n = k (sin θ + δ) (Eqs. offDiag1/2); 0 if diagonal."""
+        r = self._check(r_m)
+        out = self._delta(r) if self._delta is not None else np.zeros_like(r)
+        return float(out) if np.ndim(out) == 0 else out
 
     @property
     def r_min_m(self) -> float:
@@ -196,6 +211,11 @@ def tables_from_parameters(params: Mapping[str, Any], source: str = '<parameters
     for key in ('spacetime.r0_m', 'spacetime.v0_mps'):
         if key in flat and not (isinstance(flat[key], (int, float)) and math.isfinite(flat[key])):
             raise SpacetimeFileError(f'{source}: {key} must be a finite number, got {flat[key]!r}')
+    if 'spacetime.delta_table' in flat:
+        d = _array(flat, 'spacetime.delta_table', source)
+        if d.size != r.size:
+            raise SpacetimeFileError(f'{source}: spacetime.delta_table has {d.size} entries, '
+                                     f'spacetime.r_table_m {r.size}')
     return SpacetimeTables(name=name, r_table_m=r, v_table_mps=v, k_table_mps2=k, params=flat)
 
 

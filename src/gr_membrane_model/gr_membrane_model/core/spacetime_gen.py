@@ -95,6 +95,9 @@ def generate_parameters(kind: str, constants: Mapping[str, Any], r0_m: float, v0
                         command: str | None = None) -> dict:
     """Dotted ROS parameters of a spacetime file (see core/spacetime_file.py)."""
     constants = dict(constants)
+    if kind == OFFDIAGONAL_KIND:
+        return _generate_offdiagonal(constants, r0_m, v0_mps, name, description, r_min_m,
+                                     r_max_m, command)
     metric = make_metric(kind, **constants)
     lo_bound = 0.0 if metric.r_singular_m == 0 else None
     prog = program_metric(metric, r0_m, v0_mps,
@@ -136,6 +139,47 @@ def generate_parameters(kind: str, constants: Mapping[str, Any], r0_m: float, v0
         'spacetime.provenance.command': command or '',
     })
     return flat
+
+
+OFFDIAGONAL_KIND = 'kerr_slow_equatorial'
+
+
+def _generate_offdiagonal(constants, r0_m, v0_mps, name, description, r_min_m, r_max_m,
+                          command) -> dict:
+    """Equatorial slow-rotation Kerr (P2's core/offdiagonal.py): v, k and δ tables.
+
+    The vehicle law is a_n = k (sin θ + δ) (Eqs. offDiag1/2); v and k equal the diagonal
+    program of the base form, δ(r) carries the g_tφ part. The table radii are refined until v,
+    k and δ all meet TABLE_RTOL.
+    """
+    from .offdiagonal import make_offdiagonal, program_offdiagonal
+    om = make_offdiagonal(OFFDIAGONAL_KIND, **constants)
+    odp = program_offdiagonal(om, r0_m, v0_mps)
+    base = dict(generate_parameters(om.base, {'r_s_m': om.r_s_m}, r0_m, v0_mps, name=name,
+                                    r_min_m=r_min_m, r_max_m=r_max_m, command=command))
+    r = np.asarray(base['spacetime.r_table_m'])
+    r = adaptive_grid(float(r[0]), float(r[-1]), odp.v_mps, odp.delta, n_start=r.size)
+    r = np.union1d(r, adaptive_grid(float(r[0]), float(r[-1]), odp.v_mps, odp.k_mps2,
+                                    n_start=64))
+    for key in list(base):
+        if key.startswith('spacetime.metric.'):
+            del base[key]
+    base['spacetime.metric.kind'] = OFFDIAGONAL_KIND
+    for key, val in om.constants().items():
+        base[f'spacetime.metric.{key}'] = val
+    base['spacetime.description'] = description or (
+        f'slow-rotation Kerr (a = {om.a_m} m) on {om.base}, v({r0_m} m) = {v0_mps} m/s; '
+        'vehicle law a_n = k (sin θ + δ)')
+    base['spacetime.name'] = name or OFFDIAGONAL_KIND
+    base['spacetime.energy'] = float(odp.energy)
+    base['spacetime.r_min_m'] = float(r[0])
+    base['spacetime.r_max_m'] = float(r[-1])
+    base['spacetime.r_table_m'] = [float(x) for x in r]
+    base['spacetime.v_table_mps'] = [float(x) for x in odp.v_mps(r)]
+    base['spacetime.k_table_mps2'] = [float(x) for x in odp.k_mps2(r)]
+    base['spacetime.delta_table'] = [float(x) for x in odp.delta(r)]
+    base['spacetime.interpolant'] = 'not-a-knot cubic spline of v, k and delta against r'
+    return base
 
 
 def check_parameters(params: Mapping[str, Any], source: str = '<parameters>',
@@ -182,7 +226,7 @@ def metric_of_params(p: Mapping[str, Any], source: str = '<parameters>') -> Metr
     """The metric named by `spacetime.metric.*`, or None if absent; SpacetimeFileError if bad."""
     m = {k[len('spacetime.metric.'):]: v for k, v in p.items()
          if k.startswith('spacetime.metric.')}
-    if not m or m.get('kind') == 'offdiagonal':
+    if not m or m.get('kind') == OFFDIAGONAL_KIND:
         return None
     try:
         return metric_from_mapping(m)
