@@ -183,3 +183,18 @@ def test_multicast_on_loopback():
             assert c.stats.keepalives_sent == 0
         finally:
             c.stop()
+
+
+def test_a_transport_mismatch_is_reported():
+    logs = []
+    with NatNetEmulator((4, 1), bodies=BODIES, trajectory=_traj, rate_hz=10,
+                        multicast=False) as emu:
+        c = NatNetClient(ClientConfig(command_port=emu.command_port, multicast=True,
+                                      data_port=47999),
+                         on_log=lambda level, text: logs.append((level, text)))
+        c.start()
+        try:
+            wait_for(lambda: c.connected, 10.0, what='SERVERINFO')
+        finally:
+            c.stop()
+    assert any(level == 'warn' and 'Motive streams unicast' in text for level, text in logs)

@@ -295,8 +295,23 @@ class NatNetClient:
                         f'{info.version[0]}.{info.version[1]} at {self.config.server_address}'
                         f' (decoding as {self.decoder.version[0]}.{self.decoder.version[1]})')
             self.request_modeldef()
+            self._check_transport(info)
         if self.on_server_info is not None:
             self.on_server_info(info)
+
+    def _check_transport(self, info: ServerInfo) -> None:
+        """Say so when Motive's streaming settings cannot reach this client."""
+        cfg = self.config
+        if info.is_multicast is None:
+            return
+        if info.is_multicast != cfg.multicast:
+            self.on_log('warn', f'Motive streams {"multicast" if info.is_multicast else "unicast"}'
+                        f' but transport is {"multicast" if cfg.multicast else "unicast"}: '
+                        f'no frames will arrive until they match')
+        elif cfg.multicast and (info.data_port != cfg.data_port
+                                or info.multicast_group != cfg.multicast_group):
+            self.on_log('warn', f'Motive streams to {info.multicast_group}:{info.data_port}, '
+                        f'this client listens on {cfg.multicast_group}:{cfg.data_port}')
 
     def _handle_frame(self, frame: FrameOfData, receipt_ns: int) -> None:
         st = self.stats

@@ -264,10 +264,11 @@ def decode_frame(payload, version: p.Version) -> FrameOfData:
     sec_end, o = _byte_count(buf, o, end, 'rigid body') if bc else (None, o)
     if n_rb * _RB_SIZE > end - o:
         raise DecodeError(f'rigid body count {n_rb} does not fit the {end - o} bytes left')
-    rbs = tuple(
-        RigidBody(i, (x, y, z), (qx, qy, qz, qw), err, bool(prm & 1), prm)
+    new = tuple.__new__     # RigidBody(...) without the generated __new__'s overhead
+    rbs = tuple([
+        new(RigidBody, (i, (x, y, z), (qx, qy, qz, qw), err, bool(prm & 1), prm))
         for i, x, y, z, qx, qy, qz, qw, err, prm
-        in p.RIGID_BODY.iter_unpack(buf[o:o + n_rb * _RB_SIZE]))
+        in p.RIGID_BODY.iter_unpack(buf[o:o + n_rb * _RB_SIZE])])
     o += n_rb * _RB_SIZE
     _check_walk(o, sec_end, 'rigid body')
     frame = FrameOfData(frame_number, rbs, n_marker_sets=n_ms, n_unlabeled_markers=n_um)
