@@ -22,6 +22,7 @@ Events (callables with `.terminal`/`.direction`): `periapsis_event`, `capture_ev
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
@@ -141,18 +142,62 @@ def speed_and_turning(source) -> tuple[Callable, Callable, float, float]:
     raise TypeError(f'expected a Program or SpacetimeTables, got {type(source).__name__}')
 
 
+def _scalar_spline(spline) -> Callable[[float], float]:
+    """Pure-float evaluation of a scipy CubicSpline (same coefficients, ~10x less overhead)."""
+    x = spline.x.tolist()
+    c = spline.c.T.tolist()                 # per interval: (c3, c2, c1, c0)
+    last = len(x) - 2
+
+    def f(r):
+        i = min(max(bisect_right(x, r) - 1, 0), last)
+        h = r - x[i]
+        c3, c2, c1, c0 = c[i]
+        return ((c3 * h + c2) * h + c1) * h + c0
+    return f
+
+
+def scalar_speed_and_turning(source) -> Callable[[float], tuple[float, float, float]]:
+    """vkd(r) -> (v, k, δ) on one float radius (δ = 0 unless off-diagonal tables)."""
+    if isinstance(source, Program):
+        parts, e2 = source.metric.parts, source.energy ** 2
+
+        def vkd(r):
+            a2, da2, p2, dp2 = parts(r)
+            V = a2 / p2 * (1.0 - a2 / e2)                # closed form of Eqs. prog1/2
+            return math.sqrt(V), (da2 - dp2 * V) / (2.0 * p2), 0.0
+        return vkd
+    if hasattr(source, '_v') and hasattr(source, '_k'):
+        fv, fk = _scalar_spline(source._v), _scalar_spline(source._k)
+        fd = _scalar_spline(source._delta) if getattr(source, 'has_delta', False) else None
+        if fd is None:
+            return lambda r: (fv(r), fk(r), 0.0)
+        return lambda r: (fv(r), fk(r), fd(r))
+    v_of, k_of, _lo, _hi = speed_and_turning(source)
+    return lambda r: (float(v_of(r)), float(k_of(r)), 0.0)
+
+
 def vehicle_rhs(source) -> Callable:
     """fun(t, y) of the vehicle law, y = (x, y, ψ) or stacked (x₁..x_N, y₁..y_N, ψ₁..ψ_N).
 
     r is clamped into the table/realizable interval when evaluating v and k (the `edge` and
-    `capture` events stop a run before it leaves).
+    `capture` events stop a run before it leaves). One orbit takes a pure-float path.
     """
     v_of, k_of, r_lo, r_hi = speed_and_turning(source)
+    vkd = scalar_speed_and_turning(source)
     # off-diagonal tables (Eqs. offDiag1/2): a_n = k (sin θ + δ)
     delta_of = source._delta if getattr(source, 'has_delta', False) else None
+    cos, sin, hypot = math.cos, math.sin, math.hypot
 
     def fun(t, s):
         n = s.shape[0] // 3
+        if n == 1:
+            x, y, psi = float(s[0]), float(s[1]), float(s[2])
+            r = hypot(x, y)
+            v, k, d = vkd(min(max(r, r_lo), r_hi))
+            c, sn = cos(psi), sin(psi)
+            sin_theta = (x * sn - y * c) / r if r > 0.0 else 0.0
+            # ψ̇ = a_n / v,  a_n = k (sin θ + δ)   (Eqs. reformulate1/2, Methods E, offDiag)
+            return np.array((v * c, v * sn, k * (sin_theta + d) / v))
         x, y, psi = s[:n], s[n:2 * n], s[2 * n:]
         r = np.hypot(x, y)
         rc = np.clip(r, r_lo, r_hi)
@@ -163,7 +208,6 @@ def vehicle_rhs(source) -> Callable:
             sin_theta = np.where(r > 0, (x * sn - y * c) / r, 0.0)
         if delta_of is not None:
             sin_theta = sin_theta + delta_of(rc)
-        # ψ̇ = a_n / v,  a_n = k sin θ   (Eqs. reformulate1/2, Methods E)
         return np.concatenate((v * c, v * sn, k * sin_theta / v))
     return fun
 
@@ -249,8 +293,7 @@ def geodesic_rhs(metric: Metric) -> Callable:
     def fun(lam, s):
         _t, x, y, ut, ux, uy = s
         r = math.hypot(x, y)
-        a2, da2 = float(metric.alpha2(r)), float(metric.dalpha2_dr(r))
-        p2, dp2 = float(metric.phi2(r)), float(metric.dphi2_dr(r))
+        a2, da2, p2, dp2 = metric.parts(r)
         dlnphi = 0.5 * dp2 / p2                       # (ln Φ)'
         if r > 0:
             nx, ny = x / r, y / r

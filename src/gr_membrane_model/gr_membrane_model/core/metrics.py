@@ -72,6 +72,12 @@ class Metric:
         """The constants `make_metric(self.kind, **constants)` rebuilds this metric from."""
         return {}
 
+    def parts(self, r: float) -> tuple[float, float, float, float]:
+        """(α², (α²)', Φ², (Φ²)') at one float radius: the integrators' fast scalar path."""
+        a = np.asarray(r, dtype=float)
+        return (float(self._a2(a)), float(self._da2(a)), float(self._p2(a)),
+                float(self._dp2(a)))
+
     def __repr__(self):
         args = ', '.join(f'{k}={v!r}' for k, v in self.constants().items()
                          if isinstance(v, (int, float, str)))
@@ -91,6 +97,9 @@ class FlatMetric(Metric):
 
     _p2 = _a2
     _dp2 = _da2
+
+    def parts(self, r):
+        return 1.0, 0.0, 1.0, 0.0
 
 
 def _positive(name: str, value) -> float:
@@ -128,6 +137,10 @@ class SchwarzschildPaper(Metric):
     def constants(self):
         return {'r_s_m': self.r_s_m}
 
+    def parts(self, r):
+        rs = self.r_s_m
+        return 1.0 - rs / r, rs / (r * r), r / (r - rs), -rs / ((r - rs) * (r - rs))
+
 
 class SchwarzschildIsotropic(Metric):
     """Exact Schwarzschild in isotropic coordinates: α = (1 − q)/(1 + q), Φ = (1 + q)², q = r_s/4r.
@@ -160,6 +173,12 @@ class SchwarzschildIsotropic(Metric):
 
     def constants(self):
         return {'r_s_m': self.r_s_m}
+
+    def parts(self, r):
+        q = self.r_s_m / (4.0 * r)
+        a, b = 1.0 - q, 1.0 + q
+        b3 = b * b * b
+        return (a * a) / (b * b), 4.0 * a / b3 * q / r, b3 * b, -4.0 * b3 * q / r
 
 
 def _complex_step(f: Callable, r: np.ndarray, h: float = 1e-30) -> np.ndarray:
