@@ -2,8 +2,11 @@
 from __future__ import annotations
 
 import json
+import shutil
 import socket
 import struct
+import subprocess
+import sys
 import threading
 
 from gr_tracking_bridge.cli import natnet as cli
@@ -166,3 +169,15 @@ def test_replay_feeds_a_capture_to_a_client(tmp_path):
         t.join(timeout=10.0)      # the replay ends with the capture
         client.stop()
     assert not t.is_alive()
+
+
+def test_the_console_script_dumps_a_capture(tmp_path):
+    _packets, records = _capture((4, 1))
+    path = tmp_path / 'cap.pcapng'
+    write_pcapng(path, records)
+    exe = shutil.which('gr-natnet')
+    cmd = [exe] if exe else [sys.executable, '-m', 'gr_tracking_bridge.cli.natnet']
+    out = subprocess.run(cmd + ['dump', str(path), '--json'], capture_output=True, text=True,
+                         timeout=60, check=True).stdout
+    objs = [json.loads(line) for line in out.splitlines()]
+    assert [o['frame_number'] for o in objs if o['type'] == 'frame'] == [1, 2, 3, 4, 5, 6]
