@@ -87,7 +87,7 @@ def test_emulator_stream_decodes_identically_in_natnet_0_3_0(version):
 _f32 = st.floats(-100, 100, allow_nan=False, width=32)
 
 
-@settings(max_examples=300, deadline=None, derandomize=True,
+@settings(max_examples=300, deadline=None, derandomize=True, database=None,
           suppress_health_check=[HealthCheck.too_slow])
 @given(version=st.sampled_from(VERSIONS),
        poses=st.lists(st.tuples(st.integers(0, 10**6), st.tuples(_f32, _f32, _f32),

@@ -19,7 +19,8 @@ VERSIONS = [(3, 0), (3, 1), (4, 0), (4, 1)]
 BODIES = [rigid_body(1, (0.5, -0.25, 1.5), (0.0, 0.6, 0.0, 0.8), 0.0012),
           rigid_body(7, (-1.0, 2.0, 3.0), (0.5, 0.5, 0.5, 0.5), 0.0, tracking_valid=False)]
 # Hypothesis cases in this file: 600 + 5000 + 3000 + 1500 = 10 100, plus every truncation.
-SETTINGS = {'deadline': None, 'suppress_health_check': [HealthCheck.too_slow], 'derandomize': True}
+SETTINGS = {'deadline': None, 'suppress_health_check': [HealthCheck.too_slow], 'derandomize': True,
+            'database': None}
 
 
 def _frame(version, extras=True, **kw):
