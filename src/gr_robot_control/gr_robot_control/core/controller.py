@@ -115,8 +115,10 @@ class RateLimiter:
     def step(self, target: float, dt: float) -> float:
         dv = target - self.v
         a_des = dv / dt
-        # a must be able to reach 0 by the time v reaches the target: |a| ≤ sqrt(2 j |dv|)
-        a_cap = min(self.max_accel, math.sqrt(2.0 * self.max_jerk * abs(dv)))
+        # a must be able to ramp to 0 (at jerk j, in steps of dt) before v passes the target:
+        # a²/(2j) + a dt ≤ |dv|  ⇒  a ≤ j (sqrt(dt² + 2|dv|/j) − dt)
+        j = self.max_jerk
+        a_cap = min(self.max_accel, j * (math.sqrt(dt * dt + 2.0 * abs(dv) / j) - dt))
         a_des = max(-a_cap, min(a_cap, a_des))
         da = self.max_jerk * dt
         self.a = max(self.a - da, min(self.a + da, a_des))

@@ -169,3 +169,35 @@ def options_from_launch(mode: str, values: dict) -> GraphOptions:
     return GraphOptions(mode=mode, spacetime=values['spacetime'], robot=values['robot'],
                         membrane=values['membrane'], namespace=values['namespace'],
                         state_source=values['state_source'], record=_bool(values['record']))
+
+
+def launch_nodes(mode: str, values: dict) -> list:
+    """launch_ros Node actions of the graph (imports launch_ros here, never at module level)."""
+    from launch_ros.actions import Node
+    opts = options_from_launch(mode, values)
+    actions = []
+    for spec in describe(opts):
+        actions.append(Node(package=spec.package, executable=spec.executable, name=spec.name,
+                            namespace=opts.namespace, output='screen',
+                            parameters=[*spec.parameter_files, spec.parameters],
+                            remappings=list(spec.remappings)))
+    return actions
+
+
+def launch_description(mode: str):
+    """The LaunchDescription of sim.launch.py / hardware.launch.py (real Jazzy installs)."""
+    from launch import LaunchDescription
+    from launch.actions import DeclareLaunchArgument, OpaqueFunction
+    from launch.substitutions import LaunchConfiguration
+
+    args = launch_arguments()
+    if mode == 'hardware':
+        args = {**args, 'membrane': ('lab_spandex', args['membrane'][1])}
+
+    def _nodes(context):
+        values = {name: LaunchConfiguration(name).perform(context) for name in args}
+        return launch_nodes(mode, values)
+
+    return LaunchDescription(
+        [DeclareLaunchArgument(name, default_value=default, description=desc)
+         for name, (default, desc) in args.items()] + [OpaqueFunction(function=_nodes)])

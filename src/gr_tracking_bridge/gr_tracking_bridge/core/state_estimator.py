@@ -127,9 +127,9 @@ class PoseDifferentiator:
             self._vy += a * (uy - self._vy)
             self._wz += a * (uw - self._wz)
             self._have_velocity = True
-            # EMA of white noise of variance 2σ²/Δt²: variance × a / (2 − a)
-            var_u = 2.0 * c.position_sigma_m ** 2 / dt ** 2 * a / (2.0 - a)
-            var_w = 2.0 * c.yaw_sigma_rad ** 2 / dt ** 2 * a / (2.0 - a)
+            # EMA of the difference of white position noise σ: var = 2 a² σ² / ((2 − a) Δt²)
+            var_u = 2.0 * a * a * c.position_sigma_m ** 2 / ((2.0 - a) * dt * dt)
+            var_w = 2.0 * a * a * c.yaw_sigma_rad ** 2 / ((2.0 - a) * dt * dt)
         else:
             var_u = var_w = 1e6   # no velocity information yet
         self._prev = (t, x, y, yaw_u)

@@ -1,0 +1,217 @@
+"""gr-demo: the closed-loop Schwarzschild simulation (`make demo`), results in --out.
+
+Runs the sim graph in process (plant → state → controller, the same nodes and parameters as
+`gr-bringup sim`) on the plant's accelerated sim clock for --orbits radial periods, records the
+ground truth (ground_truth.csv; plus an MCAP bag with --record), then compares the orbit with
+the offline prediction from gr_membrane_model for the same initial state:
+
+    runs/demo/orbit.png      simulated orbit over the predicted geodesic
+    runs/demo/summary.json   {spacetime, initial: {r0_m, heading_deg},
+                              measured/predicted: {precession_rad_per_orbit, radial_period_s,
+                                                   semi_major_axis_m, eccentricity}}
+    runs/demo/run.json       wall time, sim time, real-time factor, node settings
+
+Measured and predicted figures come from the same function, gr_membrane_model.core.orbits
+.analyze_orbit.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+ORBIT_KEYS = ('precession_rad_per_orbit', 'radial_period_s', 'semi_major_axis_m', 'eccentricity')
+
+
+def _figures(stats) -> dict:
+    return {k: float(getattr(stats, k)) for k in ORBIT_KEYS}
+
+
+class TruthCollector:
+    """A plain node on sim/ground_truth keeping (t, x, y, yaw, v) rows."""
+
+    def __init__(self, context, namespace: str):
+        from nav_msgs.msg import Odometry
+        from rclpy.node import Node
+        self.node = Node('demo_truth', context=context, namespace=namespace,
+                         start_parameter_services=False)
+        self.rows: list[tuple] = []
+        self.node.create_subscription(Odometry, 'sim/ground_truth', self._on, 1000)
+
+    def _on(self, msg) -> None:
+        t = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        p, q = msg.pose.pose.position, msg.pose.pose.orientation
+        yaw = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
+        if not self.rows or t > self.rows[-1][0]:
+            self.rows.append((t, p.x, p.y, p.z, yaw, msg.twist.twist.linear.x))
+
+
+def pre_periapsis_start(tables, r0_m: float, heading_deg: float, fraction: float):
+    """(r, θ in degrees) of the orbit through (r0_m, heading_deg) `fraction` of a radial
+    period before its next periapsis (orbits are axisymmetric: any point can be the start)."""
+    import numpy as np
+
+    from gr_membrane_model.core.dynamics import simulate_vehicle
+    from gr_membrane_model.core.orbits import analyze_orbit
+    res = simulate_vehicle(tables, r0_m, math.radians(heading_deg), t_end_s=400.0,
+                           dense_output=True)
+    st = analyze_orbit(res.t, res.x_m, res.y_m)
+    later = [t for t in st.periapsis_times_s if t > (1.0 + fraction) * st.radial_period_s * 0.5]
+    t_star = later[0] - fraction * st.radial_period_s
+    x, y, psi = res.sol(t_star)
+    return float(np.hypot(x, y)), math.degrees((psi - math.atan2(y, x) + math.pi)
+                                               % (2 * math.pi) - math.pi)
+
+
+def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float = 0.3,
+             heading_deg: float = 90.0, orbits: int = 5, real_time_factor: float = 8.0,
+             start_before_periapsis: float = 0.06,
+             mocap_rate_hz: float = 100.0, control_rate_hz: float = 50.0,
+             record: bool = False, namespace: str = 'gr', domain_id: int | None = None,
+             quiet: bool = False, timeout_s: float = 600.0) -> dict:
+    """Run, record, analyse and plot; returns the summary dict."""
+    import numpy as np
+
+    from gr_membrane_model.core.orbits import analyze_orbit, predict_orbit
+    from gr_membrane_model.core.paths import resolve_config
+    from gr_membrane_model.core.spacetime_file import load_spacetime
+    from gr_robot_control.cli.bringup import Bringup
+    from gr_robot_control.core.graph import GraphOptions
+
+    out.mkdir(parents=True, exist_ok=True)
+    path = resolve_config('spacetimes', spacetime)
+    tables = load_spacetime(path)
+    if start_before_periapsis:
+        r0_m, heading_deg = pre_periapsis_start(tables, r0_m, heading_deg, start_before_periapsis)
+    heading = math.radians(heading_deg)
+    # the offline orbit fixes how long to run: up to the (orbits + 1)-th periapsis, plus a bit,
+    # so `orbits` full radial periods lie between detected periapses
+    probe = predict_orbit(tables, r0_m, heading_rad=heading, t_end_s=400.0, n_samples=8000)
+    st = analyze_orbit(probe.t, probe.x_m, probe.y_m)
+    t_radial = st.radial_period_s
+    t_first = st.periapsis_times_s[0] if st.periapsis_times_s else t_radial
+    t_end = t_first + orbits * t_radial + 0.12 * t_radial
+    opts = GraphOptions(
+        mode='sim', spacetime=str(path), namespace=namespace, record=record,
+        record_dir=str(out), real_time_factor=real_time_factor,
+        plant={'initial_x_m': r0_m, 'initial_y_m': 0.0, 'initial_yaw_rad': heading,
+               'initial_v_mps': float(tables.v_mps(r0_m)), 'mocap_rate_hz': mocap_rate_hz,
+               'imu_rate_hz': 0.0, 'ground_truth_rate_hz': 50.0},
+        controller={'control_rate_hz': control_rate_hz})
+    wall0 = time.monotonic()
+    bringup = Bringup(opts, domain_id=domain_id, parameter_services=False)
+    try:
+        nodes = bringup.start()
+        collector = TruthCollector(bringup.context, namespace)
+        bringup.add_node(collector.node)
+        plant = nodes['plant']
+        last_print = [time.monotonic()]
+
+        def done() -> bool:
+            if not quiet and time.monotonic() - last_print[0] > 10.0:
+                last_print[0] = time.monotonic()
+                print(f'  sim {plant.sim.t_s:6.1f} / {t_end:.1f} s', flush=True)
+            return plant.sim.t_s >= t_end
+        finished = bringup.spin_until(done, timeout_s)
+        ctrl = nodes['controller']
+        ctrl_mode = ctrl.core.safety.mode(plant.sim.t_s, ctrl.core.r_m)[0].value
+    finally:
+        bringup.shutdown()
+    wall = time.monotonic() - wall0
+    if not finished:
+        raise RuntimeError(f'demo did not reach {t_end:.1f} sim s within {timeout_s} s wall')
+    rows = collector.rows
+    with open(out / 'ground_truth.csv', 'w', newline='') as f:
+        w = csv.writer(f)
+        w.writerow(['t_s', 'x_m', 'y_m', 'z_m', 'yaw_rad', 'v_mps'])
+        w.writerows(rows)
+    data = np.asarray(rows)
+    t, x, y = data[:, 0], data[:, 1], data[:, 2]
+    measured = analyze_orbit(t - t[0], x, y)
+    pred = predict_orbit(tables, r0_m, heading_rad=heading, t_end_s=float(t[-1]),
+                         n_samples=max(2000, len(t)))
+    predicted = analyze_orbit(pred.t, pred.x_m, pred.y_m)
+    summary = {'spacetime': tables.name,
+               'initial': {'r0_m': float(r0_m), 'heading_deg': float(heading_deg)},
+               'measured': _figures(measured), 'predicted': _figures(predicted)}
+    (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
+    run = {'wall_time_s': wall, 'sim_time_s': float(t[-1]), 'real_time_factor': t[-1] / wall,
+           'requested_real_time_factor': real_time_factor, 'orbits': measured.n_orbits,
+           'mocap_rate_hz': mocap_rate_hz, 'control_rate_hz': control_rate_hz,
+           'controller_mode_at_end': ctrl_mode, 'spacetime_file': str(path),
+           'content_hash': tables.content_hash(), 'samples': len(rows)}
+    (out / 'run.json').write_text(json.dumps(run, indent=2) + '\n')
+    _plot(out / 'orbit.png', x, y, pred.x_m, pred.y_m, tables.name, summary)
+    if not quiet:
+        _print_summary(summary, run)
+    return summary
+
+
+def _plot(path: Path, x, y, px, py, name: str, summary: dict) -> None:
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6.4, 6.4), dpi=110)
+    ax.plot(px, py, color='0.55', lw=2.5, label='predicted geodesic (gr_membrane_model)')
+    ax.plot(x, y, color='tab:red', lw=1.0, label='closed-loop sim (ground truth)')
+    ax.plot([0], [0], 'k+', ms=10)
+    ax.plot([x[0]], [y[0]], 'o', color='tab:red', ms=5)
+    m, p = summary['measured'], summary['predicted']
+    ax.set_title(f'{name}: precession {m["precession_rad_per_orbit"]:.4f} vs '
+                 f'{p["precession_rad_per_orbit"]:.4f} rad/orbit\n'
+                 f'radial period {m["radial_period_s"]:.2f} vs {p["radial_period_s"]:.2f} s',
+                 fontsize=10)
+    ax.set_xlabel('x [m] (membrane frame)')
+    ax.set_ylabel('y [m]')
+    ax.set_aspect('equal')
+    ax.grid(alpha=0.3)
+    ax.legend(loc='upper right', fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _print_summary(summary: dict, run: dict) -> None:
+    m, p = summary['measured'], summary['predicted']
+    print(f'gr-demo: {summary["spacetime"]}, r0 = {summary["initial"]["r0_m"]} m, heading '
+          f'{summary["initial"]["heading_deg"]}°: {run["orbits"]} orbits, '
+          f'{run["sim_time_s"]:.1f} sim s in {run["wall_time_s"]:.1f} wall s '
+          f'(x{run["real_time_factor"]:.2f})')
+    print(f'  {"":28s} {"measured":>12s} {"predicted":>12s} {"diff":>8s}')
+    for k in ORBIT_KEYS:
+        d = (m[k] - p[k]) / p[k] * 100 if p[k] else float('nan')
+        print(f'  {k:28s} {m[k]:12.5f} {p[k]:12.5f} {d:7.2f}%')
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog='gr-demo', description=__doc__.splitlines()[0])
+    ap.add_argument('--out', type=Path, default=Path('runs/demo'))
+    ap.add_argument('--spacetime', default='schwarzschild_isotropic')
+    ap.add_argument('--r0', type=float, default=0.3, help='orbit through this radius [m]')
+    ap.add_argument('--heading-deg', type=float, default=90.0,
+                    help='... with this θ: angle from the outward radial direction [deg]')
+    ap.add_argument('--start-before-periapsis', type=float, default=0.06, metavar='FRACTION',
+                    help='start that orbit this fraction of a radial period before a periapsis '
+                         '(0: start at --r0, --heading-deg)')
+    ap.add_argument('--orbits', type=int, default=5)
+    ap.add_argument('--real-time-factor', type=float, default=8.0,
+                    help='requested sim speed-up (the machine may deliver less)')
+    ap.add_argument('--record', action='store_true', help='also record an MCAP bag')
+    a = ap.parse_args(argv)
+    try:
+        run_demo(a.out, a.spacetime, a.r0, a.heading_deg, a.orbits, a.real_time_factor,
+                 start_before_periapsis=a.start_before_periapsis, record=a.record)
+    except (ValueError, OSError, RuntimeError) as exc:
+        print(f'gr-demo: {exc}', file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
