@@ -13,20 +13,19 @@ import subprocess
 import sys
 import time
 
-import numpy as np
-import pytest
-from nav_msgs.msg import Odometry
-from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import serialize_message
-from std_msgs.msg import String
-
 from gr_membrane_model.core.dynamics import simulate_vehicle
 from gr_membrane_model.core.spacetime_file import dump_spacetime, tables_from_parameters
 from gr_membrane_model.core.spacetime_gen import generate_parameters
 from gr_robot_control.core.analysis import analyze_bags
 from gr_robot_control.core.bag.cdr import parse_pose
 from gr_robot_control.nodes.recorder import Recorder
+from nav_msgs.msg import Odometry
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
+from std_msgs.msg import String
 
 RATE_HZ = 50.0
 T_END_S = 27.0

@@ -6,11 +6,10 @@ import sys
 import time
 
 from geometry_msgs.msg import PoseStamped
-from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rosbags.highlevel import AnyReader
-
 from gr_robot_control.core.bag.reader import BagReader
 from gr_robot_control.core.bag.recovery import is_unfinished
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosbags.highlevel import AnyReader
 
 RATE_HZ = 200.0
 
@@ -48,7 +47,7 @@ def test_sigkill_loses_at_most_one_second_after_recovery(ros_graph, node_process
                           str(bag)], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     with BagReader(bag) as r:
-        got = [m for m in r.messages(['/gr/mocap/pose'])]
+        got = list(r.messages(['/gr/mocap/pose']))
     with AnyReader([bag]) as reader:   # rosbags reads the recovered directory too
         conns = [c for c in reader.connections if c.topic == '/gr/mocap/pose']
         assert sum(1 for _ in reader.messages(connections=conns)) == len(got)

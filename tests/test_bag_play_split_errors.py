@@ -1,25 +1,23 @@
 """Playback timing and order, split bags read as one, and clear errors for damaged bags."""
 from __future__ import annotations
 
+from pathlib import Path
 import shutil
 import subprocess
 import sys
-import time
-from pathlib import Path
 
-import numpy as np
-import pytest
-import yaml
 from geometry_msgs.msg import PoseStamped
-from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message, serialize_message
-from rosbags.highlevel import AnyReader
-
 from gr_robot_control.core.bag import metadata as md
 from gr_robot_control.core.bag import qos
 from gr_robot_control.core.bag.errors import BagError, BagNameError
 from gr_robot_control.core.bag.reader import BagReader
-from gr_robot_control.core.bag.writer import BagWriter, WriterOptions, bag_path
+from gr_robot_control.core.bag.writer import bag_path, BagWriter, WriterOptions
+import numpy as np
+import pytest
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.highlevel import AnyReader
+import yaml
 
 POSE = 'geometry_msgs/msg/PoseStamped'
 T0_NS = 1_700_000_000 * 10 ** 9

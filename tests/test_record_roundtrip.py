@@ -5,20 +5,18 @@ import json
 import math
 from pathlib import Path
 
-import pytest
 from geometry_msgs.msg import PoseStamped, TwistStamped
-from mcap_ros2.reader import read_ros2_messages
-from nav_msgs.msg import Odometry
-from rclpy.parameter import Parameter
-from rclpy.qos import (DurabilityPolicy, QoSProfile, ReliabilityPolicy,
-                       qos_profile_sensor_data)
-from rosbags.highlevel import AnyReader
-from sensor_msgs.msg import Imu
-from std_msgs.msg import String
-
 from gr_robot_control.core.bag import metadata as md
 from gr_robot_control.core.bag.reader import BagReader
 from gr_robot_control.nodes.recorder import Recorder
+from mcap_ros2.reader import read_ros2_messages
+from nav_msgs.msg import Odometry
+import pytest
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rosbags.highlevel import AnyReader
+from sensor_msgs.msg import Imu
+from std_msgs.msg import String
 
 N = 20
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,

@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import argparse
 import csv
+from datetime import datetime, timezone
 import json
 import os
 import sys
 import threading
 import time
-from datetime import datetime, timezone
 
 from gr_robot_control.core.bag.errors import BagError
 from gr_robot_control.core.bag.player import Pacer
@@ -164,7 +164,8 @@ def cmd_play(args) -> int:
         rclpy.init(args=['gr-bag', '--ros-args', *args.ros_args] if args.ros_args else None)
         node = rclpy.create_node('gr_bag_player')
         try:
-            pubs = {t: node.create_publisher(cls, t, playback_qos(r.topics[t].offered_qos_profiles))
+            pubs = {t: node.create_publisher(cls, t,
+                                             playback_qos(r.topics[t].offered_qos_profiles))
                     for t, cls in classes.items()}
             pacer = Pacer(args.rate)
             stop = threading.Event()

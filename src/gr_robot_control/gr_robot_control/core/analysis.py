@@ -17,19 +17,18 @@ Pure Python + numpy/scipy/matplotlib; no rclpy (CDR is parsed by core/bag/cdr.py
 from __future__ import annotations
 
 import base64
+from dataclasses import dataclass
 import html
 import json
 import math
 import os
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping
-
-import numpy as np
 
 from gr_robot_control.core.bag.cdr import parse_pose, parse_string_message
 from gr_robot_control.core.bag.errors import BagError
 from gr_robot_control.core.bag.reader import BagReader
+import numpy as np
 
 TRAJECTORY_SOURCES = ('state/odom', 'mocap/pose', 'sim/ground_truth')
 POSE_TYPES = ('nav_msgs/msg/Odometry', 'geometry_msgs/msg/PoseStamped')
@@ -44,7 +43,7 @@ class AnalysisError(ValueError):
 @dataclass
 class Trajectory:
     topic: str
-    type: str
+    type: str  # noqa: A003 (rosbag2's field name)
     t0_ns: int
     t_s: np.ndarray
     x_m: np.ndarray
@@ -75,7 +74,7 @@ def read_trajectory(reader: BagReader, topic: str | None = None) -> Trajectory:
     type_name = reader.topics[name].type
     rows = []
     bad = 0
-    for m in reader.messages([name]):
+    for m in reader.messages([name], ordered=False):   # sorted by header stamp below
         try:
             stamp, x, y, qx, qy, qz, qw = parse_pose(m.data, type_name)
         except ValueError:
@@ -315,13 +314,20 @@ def _pyplot():
     return plt
 
 
+def _every(n: int, limit: int = 20_000) -> slice:
+    """A stride that keeps at most ~limit points of n for a figure (plotting is the slow part)."""
+    return slice(None, None, max(1, n // limit))
+
+
 def _run_figures(out_dir, stem, traj, pred, inside, dpos, dr, name) -> dict:
     plt = _pyplot()
     files = {}
     fig, ax = plt.subplots(figsize=(6, 6))
-    ax.plot(pred['x_m'], pred['y_m'], '-', lw=1.0, color='tab:orange',
+    sp, sm = _every(pred['x_m'].size), _every(traj.x_m.size)
+    ax.plot(pred['x_m'][sp], pred['y_m'][sp], '-', lw=1.0, color='tab:orange',
             label=f'predicted geodesic ({name})')
-    ax.plot(traj.x_m, traj.y_m, '.', ms=1.5, color='tab:blue', label=f'measured {traj.topic}')
+    ax.plot(traj.x_m[sm], traj.y_m[sm], '.', ms=1.5, color='tab:blue',
+            label=f'measured {traj.topic}')
     ax.plot([0], [0], 'k+')
     ax.set_aspect('equal')
     ax.set_xlabel('x [m]')
@@ -333,9 +339,10 @@ def _run_figures(out_dir, stem, traj, pred, inside, dpos, dr, name) -> dict:
     plt.close(fig)
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
     t = traj.t_s[inside]
-    a1.plot(t, dpos * 1e3, lw=0.8)
+    sr = _every(t.size)
+    a1.plot(t[sr], dpos[sr] * 1e3, lw=0.8)
     a1.set_ylabel('|position residual| [mm]')
-    a2.plot(t, dr * 1e3, lw=0.8, color='tab:green')
+    a2.plot(t[sr], dr[sr] * 1e3, lw=0.8, color='tab:green')
     a2.set_ylabel('r measured − r predicted [mm]')
     a2.set_xlabel('t [s]')
     a1.set_title(f'{stem}: residuals against the predicted geodesic')
@@ -382,7 +389,7 @@ def _summary_figures(out_dir: Path, runs: list[dict]) -> dict:
                 label='Kepler T² = 4π² A³/(r_s/2)')
     ax.set_xlabel('A³ [m³]')
     ax.set_ylabel('T² [s²]')
-    ax.set_title('Kepler\'s third law across runs')
+    ax.set_title("Kepler's third law across runs")
     ax.legend(fontsize=8)
     files['kepler'] = 'kepler.png'
     fig.savefig(out_dir / files['kepler'], dpi=110, bbox_inches='tight')
@@ -405,8 +412,8 @@ def _html(out_dir: Path, report: dict) -> Path:
         m, p, c = r['measured'], r['predicted'], r['comparison']
         rows.append('<tr>' + ''.join(f'<td>{html.escape(str(x))}</td>' for x in (
             r['label'], r['spacetime']['name'], r['trajectory_topic'], m['n_orbits'],
-            _fmt(m['precession_rad_per_orbit'], ' rad'), _fmt(p['precession_rad_per_orbit'],
-                                                               ' rad'),
+            _fmt(m['precession_rad_per_orbit'], ' rad'),
+            _fmt(p['precession_rad_per_orbit'], ' rad'),
             _fmt(c['precession_rel_error'], ' %', 100, 3), _fmt(m['radial_period_s'], ' s'),
             _fmt(p['radial_period_s'], ' s'), _fmt(c['radial_period_rel_error'], ' %', 100, 3),
             _fmt(m['semi_major_axis_m'], ' m'), _fmt(m['eccentricity']),

@@ -9,35 +9,35 @@ every discovery_period_s for new topics and late-joining publishers.
 """
 from __future__ import annotations
 
+import collections
+from datetime import datetime
 import functools
 import importlib
 import json
-import queue
+from pathlib import Path
 import re
 import sys
 import threading
 import time
-from datetime import datetime
-from pathlib import Path
 
+from gr_robot_control.core.bag import msgdefs, qos
+from gr_robot_control.core.bag.cdr import parse_string_message
+from gr_robot_control.core.bag.config import DESCRIPTIONS, RecorderConfig
+from gr_robot_control.core.bag.errors import BagError
+from gr_robot_control.core.bag.recovery import find_unfinished, recover_bag
+from gr_robot_control.core.bag.writer import bag_path, BagWriter, WriterOptions
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                ParameterType, SetParametersResult)
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from gr_robot_control.core.bag import msgdefs, qos
-from gr_robot_control.core.bag.cdr import parse_string_message
-from gr_robot_control.core.bag.errors import BagError
-from gr_robot_control.core.bag.config import DESCRIPTIONS, RecorderConfig
-from gr_robot_control.core.bag.recovery import find_unfinished, recover_bag
-from gr_robot_control.core.bag.writer import BagWriter, WriterOptions, bag_path
-
 _PARAM_TYPES = {str: ParameterType.PARAMETER_STRING, bool: ParameterType.PARAMETER_BOOL,
                 int: ParameterType.PARAMETER_INTEGER, float: ParameterType.PARAMETER_DOUBLE}
 SPACETIME_TYPE = 'std_msgs/msg/String'
+BATCH_PERIOD_S = 0.01   # writer thread wake-up period
 
 
 @functools.lru_cache(maxsize=None)
@@ -113,7 +113,7 @@ class Recorder(Node):
             max_bag_size_bytes=c.max_bag_size_bytes,
             max_bag_duration_ns=int(c.max_bag_duration_s * 1e9)),
             custom_data={'gr_robot.recorder': 'gr_robot_control.nodes.recorder'})
-        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._queue: collections.deque = collections.deque()   # append/popleft are atomic
         self._subs: dict[str, object] = {}
         self._offers: dict[str, list[dict]] = {}
         self._reliable: dict[str, bool] = {}
@@ -213,7 +213,7 @@ class Recorder(Node):
         except (ImportError, AttributeError, ValueError) as exc:
             self._skip(topic, f'type {type_name} is not installed ({exc})')
             return
-        self._queue.put(('topic', topic, type_name, offers, graph_hash or None))
+        self._queue.append(('topic', topic, type_name, offers, graph_hash or None))
         self._create_sub(topic, cls, offers)
         self._offers[topic] = offers
         self.get_logger().info(f'recording {topic} [{type_name}]')
@@ -243,33 +243,24 @@ class Recorder(Node):
             log_ns = self.get_clock().now().nanoseconds
         else:
             log_ns = info['received_timestamp']
-        if self._queue.qsize() >= self.config.queue_limit:
+        if len(self._queue) >= self.config.queue_limit:
             self.dropped += 1
             self.get_logger().warn(f'writer queue full: dropped {self.dropped} messages',
                                    throttle_duration_sec=2.0)
             return
-        self._queue.put(('msg', topic, data, log_ns, info['source_timestamp']))
+        self._queue.append(('msg', topic, data, log_ns, info['source_timestamp']))
 
     def _writer_loop(self) -> None:
+        """Drain the queue in batches (one GIL hand-off per batch, not per message), flush every
+        flush_period_s, and on stop write everything still queued."""
         period = self.config.flush_period_s
         next_flush = time.monotonic() + period
         w = self._writer
+        dq = self._queue
         while True:
-            timeout = max(0.0, next_flush - time.monotonic())
-            try:
-                item = self._queue.get(timeout=min(timeout, 0.05))
-            except queue.Empty:
-                item = None
-            n = 0
-            while item is not None:
-                self._handle(w, item)
-                n += 1
-                if n >= 5000:
-                    break
-                try:
-                    item = self._queue.get_nowait()
-                except queue.Empty:
-                    item = None
+            stopping = self._stop.is_set()
+            for _ in range(len(dq)):      # bounded: a flush is never starved
+                self._handle(w, dq.popleft())
             now = time.monotonic()
             if now >= next_flush:
                 try:
@@ -278,8 +269,9 @@ class Recorder(Node):
                     self.write_errors += 1
                     print(f'recorder: flush failed: {exc!r}', file=sys.stderr)
                 next_flush = now + period
-            if self._stop.is_set() and self._queue.empty():
+            if stopping and not dq:
                 return
+            time.sleep(BATCH_PERIOD_S)
 
     def _handle(self, w: BagWriter, item) -> None:
         try:

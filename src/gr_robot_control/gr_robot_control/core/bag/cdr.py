@@ -29,7 +29,8 @@ def _string_end(data: bytes, p: int, fmt: str) -> int:
     return end
 
 
-def parse_pose(data: bytes, type_name: str) -> tuple[int, float, float, float, float, float, float]:
+def parse_pose(data: bytes, type_name: str) -> tuple[int, float, float, float, float, float,
+                                                     float]:
     """(stamp_ns, x, y, qx, qy, qz, qw) of PoseStamped or Odometry CDR, without decoding it all.
 
     Layout (XCDR1, offsets from the end of the 4-byte encapsulation header): Header

@@ -1,12 +1,12 @@
 """`RecorderConfig`: every parameter of the recorder node, with units, defaults and bounds."""
 from __future__ import annotations
 
+from dataclasses import dataclass, field, fields
 import math
 import re
-from dataclasses import dataclass, field, fields
 from typing import Any, Mapping
 
-from gr_robot_control.core.bag.writer import COMPRESSIONS, check_name
+from gr_robot_control.core.bag.writer import check_name, COMPRESSIONS
 
 # name → (description with unit, (min, max) or None); the node builds its descriptors from this
 DESCRIPTIONS: dict[str, tuple[str, tuple[float, float] | None]] = {

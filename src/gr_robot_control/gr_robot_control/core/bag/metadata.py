@@ -5,14 +5,13 @@ The decoder calls `node[key].as<T>()` for every key, so every key of `REQUIRED_K
 """
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
+import os
 from pathlib import Path
 from typing import Any, Mapping
 
-import yaml
-
 from gr_robot_control.core.bag.errors import BagError
+import yaml
 
 VERSION = 9
 TOP_KEY = 'rosbag2_bagfile_information'
@@ -29,7 +28,7 @@ class TopicRecord:
     """One topic of a bag: what the channel metadata and metadata.yaml both say about it."""
 
     name: str
-    type: str
+    type: str  # noqa: A003 (rosbag2's field name)
     offered_qos_profiles: list = field(default_factory=list)
     type_description_hash: str = ''
     serialization_format: str = 'cdr'
@@ -74,8 +73,8 @@ def bag_metadata(topics: list[TopicRecord], files: list[FileRecord],
                    'duration': {'nanoseconds': int(f.duration_ns)},
                    'message_count': int(f.message_count)} for f in files],
         'custom_data': {str(k): str(v) for k, v in (custom_data or {}).items()},
-        'ros_distro': ros_distro if ros_distro is not None else os.environ.get('ROS_DISTRO',
-                                                                                 'jazzy'),
+        'ros_distro': (ros_distro if ros_distro is not None
+                       else os.environ.get('ROS_DISTRO', 'jazzy')),
     }
 
 

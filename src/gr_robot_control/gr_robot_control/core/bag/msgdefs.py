@@ -9,9 +9,9 @@ from __future__ import annotations
 import functools
 import json
 import os
+from pathlib import Path
 import re
 import sys
-from pathlib import Path
 
 PRIMITIVES = frozenset(('bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16',
                         'uint16', 'int32', 'uint32', 'int64', 'uint64', 'string', 'wstring'))

@@ -5,17 +5,16 @@ becomes a `BagError` whose one-line message names the file and suggests `gr-bag 
 """
 from __future__ import annotations
 
-import heapq
-import re
 from dataclasses import dataclass, field
+import heapq
 from pathlib import Path
+import re
 from typing import Iterable, Iterator
-
-from mcap.reader import make_reader
 
 from gr_robot_control.core.bag import metadata as md
 from gr_robot_control.core.bag import qos
 from gr_robot_control.core.bag.errors import BagError
+from mcap.reader import make_reader
 
 _SPLIT_RE = re.compile(r'^(?P<bag>.+)_(?P<index>\d+)\.mcap$')
 
@@ -23,7 +22,7 @@ _SPLIT_RE = re.compile(r'^(?P<bag>.+)_(?P<index>\d+)\.mcap$')
 @dataclass
 class RawMessage:
     topic: str
-    type: str
+    type: str  # noqa: A003 (rosbag2's field name)
     data: bytes
     log_time_ns: int
     publish_time_ns: int
@@ -32,7 +31,7 @@ class RawMessage:
 @dataclass
 class TopicInfo:
     name: str
-    type: str
+    type: str  # noqa: A003 (rosbag2's field name)
     offered_qos_profiles: list = field(default_factory=list)
     type_description_hash: str = ''
     message_count: int = 0
@@ -79,10 +78,11 @@ class _McapFile:
             self.stream.close()
             raise BagError(f'{path}: MCAP file has no summary; try: gr-bag recover {path.parent}')
 
-    def messages(self, topics: set[str] | None) -> Iterator[RawMessage]:
+    def messages(self, topics: set[str] | None, ordered: bool = True) -> Iterator[RawMessage]:
         try:
             for schema, channel, message in self.reader.iter_messages(
-                    topics=list(topics) if topics is not None else None, log_time_order=True):
+                    topics=list(topics) if topics is not None else None,
+                    log_time_order=ordered):
                 yield RawMessage(channel.topic, schema.name if schema else '', message.data,
                                  message.log_time, message.publish_time)
         except BagError:
@@ -153,15 +153,21 @@ class BagReader:
                                                for p in tm['offered_qos_profiles']],
                                               tm['type_description_hash'])
 
-    def messages(self, topics: Iterable[str] | None = None) -> Iterator[RawMessage]:
-        """Every message of every split in log-time order (ties: split order)."""
+    def messages(self, topics: Iterable[str] | None = None,
+                 ordered: bool = True) -> Iterator[RawMessage]:
+        """Every message of every split in log-time order (ties: split order).
+
+        `ordered=False`: file order (chunk by chunk, faster) for callers that sort themselves.
+        """
         wanted = set(topics) if topics is not None else None
         if wanted is not None:
             unknown = sorted(wanted - set(self.topics))
             if unknown:
                 raise BagError(f'{self.path}: no topic(s) {", ".join(unknown)} in the bag; '
                                f'it has {", ".join(sorted(self.topics)) or "none"}')
-        streams = [f.messages(wanted) for f in self.files]
+        streams = [f.messages(wanted, ordered) for f in self.files]
+        if not ordered:
+            return (m for s in streams for m in s)
         if len(streams) == 1:
             return streams[0]
         return heapq.merge(*streams, key=lambda m: m.log_time_ns)

@@ -1,27 +1,27 @@
 """Recover an unfinished bag: a directory of `<name>_N.mcap` files without metadata.yaml.
 
 Procedure (reference notes §11.5): every file that still opens with an intact summary is kept.
-Every other one is stream-read (mcap `StreamReader`, CRCs checked) up to the first damaged record; its
-schemas, channels, messages and non-`rosbag2` metadata are rewritten into a new indexed file,
-which is read back and counted before it replaces the original. metadata.yaml is then built from
-the channel metadata (QoS, type hash) and the counted messages, and written atomically.
+Every other one is stream-read (mcap `StreamReader`, CRCs checked) up to the first damaged
+record; its schemas, channels, messages and non-`rosbag2` metadata are rewritten into a new
+indexed file, which is read back and counted before it replaces the original. metadata.yaml is
+then built from the channel metadata (QoS, type hash) and the counted messages, and written
+atomically.
 """
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
+import os
 from pathlib import Path
-
-from mcap.reader import make_reader
-from mcap.records import Channel, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
-from mcap.writer import Writer
 
 from gr_robot_control.core.bag import metadata as md
 from gr_robot_control.core.bag import qos
 from gr_robot_control.core.bag.errors import BagError
 from gr_robot_control.core.bag.reader import split_files
 from gr_robot_control.core.bag.writer import COMPRESSIONS, LIBRARY
+from mcap.reader import make_reader
+from mcap.records import Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import Writer
 
 
 @dataclass

@@ -4,17 +4,16 @@ Not thread-safe: one thread (the recorder's writer thread) calls everything.
 """
 from __future__ import annotations
 
-import os
-import re
 from dataclasses import dataclass
+import os
 from pathlib import Path
+import re
 from typing import Mapping
-
-from mcap.writer import CompressionType, Writer
 
 from gr_robot_control.core.bag import metadata as md
 from gr_robot_control.core.bag import msgdefs, qos
 from gr_robot_control.core.bag.errors import BagError, BagNameError
+from mcap.writer import CompressionType, Writer
 
 _NAME_RE = re.compile(r'^[A-Za-z0-9][A-Za-z0-9._-]{0,199}$')
 COMPRESSIONS = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
