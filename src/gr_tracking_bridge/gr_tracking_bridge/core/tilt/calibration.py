@@ -75,15 +75,56 @@ class MembraneFit:
     residual_rms_m: float
     residual_max_m: float
     gamma_residual_rms_rad: float | None = None
+    slope_source: str = 'heights'
+
+
+def _slope_fit_from_imu(r: np.ndarray, gamma: np.ndarray, z: np.ndarray, radius_m: float,
+                        n_knots: int) -> tuple[np.ndarray, np.ndarray]:
+    """(r_table, z_table) from static IMU slopes: z'(r) = tan γ binned on the knots, z'(0) = 0,
+    integrated outward; the constant matched to the heights by least squares."""
+    from scipy.interpolate import PchipInterpolator
+    from scipy.stats import binned_statistic
+    knots = np.linspace(0.0, radius_m, n_knots)
+    edges = np.concatenate([[0.0], 0.5 * (knots[1:] + knots[:-1]), [radius_m]])
+    slope, _e, _n = binned_statistic(r, np.tan(gamma), 'median', bins=edges)
+    centres, _e, _n = binned_statistic(r, r, 'mean', bins=edges)
+    ok = np.isfinite(slope)
+    if ok.sum() < 4:
+        raise CalibrationError('IMU slopes cover fewer than 4 radial bins: place the robot at '
+                               'more radii')
+    rc = np.concatenate([[0.0], centres[ok]])
+    sc = np.concatenate([[0.0], slope[ok]])                 # z'(0) = 0 by symmetry
+    order = np.argsort(rc)
+    rc, sc = rc[order], sc[order]
+    keep = np.concatenate([[True], np.diff(rc) > 1e-9])
+    dz = PchipInterpolator(rc[keep], sc[keep], extrapolate=True)
+    fine = np.linspace(0.0, radius_m, 20 * n_knots)
+    z_fine = np.concatenate([[0.0], np.cumsum(0.5 * (dz(fine[1:]) + dz(fine[:-1]))
+                                              * np.diff(fine))])
+    z_knots = np.interp(knots, fine, z_fine)
+    offset = float(np.mean(z - np.interp(r, fine, z_fine)))
+    return knots, z_knots + offset
 
 
 def fit_membrane(x_m, y_m, z_m, *, name: str, radius_m: float = 1.2,
                  marker_height_m: float = 0.0, k_coefficient: float = 1.0,
-                 n_knots: int = 25, smoothing: float = 1e-4, accel_mps2=None) -> MembraneFit:
-    """z(r) from vehicle heights (membrane frame); z of the surface = marker z − marker_height."""
+                 n_knots: int = 25, smoothing: float = 1e-4, accel_mps2=None,
+                 slope_from: str = 'auto') -> MembraneFit:
+    """z(r) from vehicle heights (membrane frame); z of the surface = marker z − marker_height.
+
+    slope_from: 'heights' (monotone smoothing spline of the heights, P2's
+    `fit_measured_profile`), 'imu' (static accelerometer slopes γ = atan2(|f_xy|, f_z),
+    integrated, offset from the heights: far better slopes, which is what the tilt filter
+    needs), or 'auto' (imu when accelerometer rows are given). Accelerometer rows must already
+    be in base_link (apply the mount calibration first).
+    """
     from gr_membrane_model.core.membrane import fit_measured_profile
     x, y, z = (np.asarray(a, dtype=float) for a in (x_m, y_m, z_m))
     ok = np.isfinite(x) & np.isfinite(y) & np.isfinite(z)
+    acc = None
+    if accel_mps2 is not None:
+        acc = np.asarray(accel_mps2, dtype=float)
+        ok &= np.all(np.isfinite(acc), axis=1)
     if ok.sum() < 4:
         raise CalibrationError(f'need at least 4 finite (x, y, z) rows, got {int(ok.sum())}')
     r = np.hypot(x[ok], y[ok])
@@ -91,23 +132,35 @@ def fit_membrane(x_m, y_m, z_m, *, name: str, radius_m: float = 1.2,
     if r.max() < 0.5 * radius_m:
         raise CalibrationError(f'placements reach only r = {r.max():.3f} m of the '
                                f'{radius_m} m membrane: measure out to the rim')
-    try:
-        prof = fit_measured_profile(r, zs, name=name, radius_m=radius_m, n_knots=n_knots,
-                                    smoothing=smoothing, k_coefficient=k_coefficient)
-    except ValueError as exc:
-        raise CalibrationError(str(exc)) from None
+    source = slope_from
+    if source == 'auto':
+        source = 'imu' if acc is not None else 'heights'
+    if source not in ('imu', 'heights'):
+        raise CalibrationError(f"slope_from must be 'auto', 'imu' or 'heights', got {slope_from!r}")
+    gam = None
+    if acc is not None:
+        a = acc[ok]
+        gam = np.arctan2(np.hypot(a[:, 0], a[:, 1]), a[:, 2])   # static: f ∥ the normal
+    if source == 'imu':
+        if gam is None:
+            raise CalibrationError('slope_from imu needs accelerometer rows')
+        knots, z_knots = _slope_fit_from_imu(r, gam, zs, radius_m, n_knots)
+        prof = MembraneProfile(name=name, r_table_m=knots, z_table_m=z_knots,
+                               radius_m=radius_m, k_coefficient=k_coefficient)
+    else:
+        try:
+            prof = fit_measured_profile(r, zs, name=name, radius_m=radius_m, n_knots=n_knots,
+                                        smoothing=smoothing, k_coefficient=k_coefficient)
+        except ValueError as exc:
+            raise CalibrationError(str(exc)) from None
     res = zs - np.asarray(prof.z_m(r))
     g_res = None
-    if accel_mps2 is not None:
-        acc = np.asarray(accel_mps2, dtype=float)[ok]
-        fine = np.all(np.isfinite(acc), axis=1)
-        if fine.any():
-            a = acc[fine]
-            gam = np.arctan2(np.hypot(a[:, 0], a[:, 1]), a[:, 2])   # static: f ∥ gravity
-            g_res = float(np.sqrt(np.mean((gam - np.asarray(prof.gamma_rad(r[fine]))) ** 2)))
+    if gam is not None:
+        g_res = float(np.sqrt(np.mean((gam - np.asarray(prof.gamma_rad(r))) ** 2)))
     return MembraneFit(profile=prof, n_points=int(ok.sum()),
                        residual_rms_m=float(np.sqrt(np.mean(res ** 2))),
-                       residual_max_m=float(np.max(np.abs(res))), gamma_residual_rms_rad=g_res)
+                       residual_max_m=float(np.max(np.abs(res))), gamma_residual_rms_rad=g_res,
+                       slope_source=source)
 
 
 @dataclass(frozen=True)
