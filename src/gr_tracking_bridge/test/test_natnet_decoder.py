@@ -217,19 +217,21 @@ def test_random_bytes_never_raise(data, version):
         pass
 
 
+_BASE = {}
+for _v in VERSIONS:
+    _BASE[_v, 'frame'] = _frame(_v)
+    _BASE[_v, 'model'] = encode_modeldef([BodyDef('robot', 1, markers=[(0, 0, 0)])], _v,
+                                         marker_sets=[('robot', ['a'])])
+    _BASE[_v, 'info'] = encode_server_info(_v)
+
+
 @settings(max_examples=3000, **SETTINGS)
 @given(version=st.sampled_from(VERSIONS), message=st.sampled_from(['frame', 'model', 'info']),
        edits=st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255)), min_size=1,
                       max_size=8),
        cut=st.integers(0, 10**6))
 def test_corrupted_valid_packets_never_raise(version, message, edits, cut):
-    if message == 'frame':
-        pk = bytearray(_frame(version))
-    elif message == 'model':
-        pk = bytearray(encode_modeldef([BodyDef('robot', 1, markers=[(0, 0, 0)])], version,
-                                       marker_sets=[('robot', ['a'])]))
-    else:
-        pk = bytearray(encode_server_info(version))
+    pk = bytearray(_BASE[version, message])
     for pos, value in edits:
         pk[4 + pos % (len(pk) - 4)] = value         # keep the header, corrupt the body
     pk = bytes(pk[:max(4, cut % (len(pk) + 1))])
