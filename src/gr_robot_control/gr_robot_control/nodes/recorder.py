@@ -29,6 +29,7 @@ from gr_robot_control.core.bag.writer import bag_path, BagWriter, WriterOptions
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -324,22 +325,19 @@ class Recorder(Node):
 
 def main(args=None):
     rclpy.init(args=args)
-    node = None
     try:
         node = Recorder()
+    except (ValueError, BagError, OSError, ParameterException) as exc:
+        # bad configuration at start-up: one clear fatal line and exit code 1
+        rclpy.logging.get_logger('recorder').fatal(f'bad configuration: {exc}')
+        rclpy.try_shutdown()
+        sys.exit(1)
+    try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (ValueError, BagError, OSError) as exc:  # bad configuration: one fatal line, exit 1
-        rclpy.logging.get_logger('recorder').fatal(f'bad configuration: {exc}')
-        if node is not None:
-            node.destroy_node()
-            node = None
-        rclpy.try_shutdown()
-        sys.exit(1)
     finally:
-        if node is not None:
-            node.destroy_node()
+        node.destroy_node()
         rclpy.try_shutdown()
 
 
