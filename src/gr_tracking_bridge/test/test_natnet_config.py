@@ -60,3 +60,8 @@ def test_natnet_core_never_imports_rclpy():
             'emulator, gr_tracking_bridge.core.natnet.pcap, gr_tracking_bridge.core.natnet.'
             'bridge_config; assert "rclpy" not in sys.modules')
     subprocess.run([sys.executable, '-c', code], check=True, timeout=60)
+
+
+def test_yaml_numbers_are_taken_for_versions():
+    assert BridgeConfig.from_mapping({'version_override': 4.1}).version_override == '4.1'
+    assert EmulatorConfig.from_mapping({'version': 3}).version == '3.0'

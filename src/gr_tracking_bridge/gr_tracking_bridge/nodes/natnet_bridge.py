@@ -20,6 +20,7 @@ from gr_tracking_bridge.core.natnet.frames import MembraneCalibration, to_z_up
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
@@ -32,6 +33,9 @@ def declare_schema(node: Node, specs) -> dict:
         desc = ParameterDescriptor(description=md['description']
                                    + (f' (one of {", ".join(md["choices"])})'
                                       if md.get('choices') else ''))
+        if isinstance(default, float) or name.startswith('version'):
+            # accept `yaw: 0` for 0.0 and `version: 4.1` for '4.1'; the schema checks types
+            desc.dynamic_typing = True
         if isinstance(default, float) and md.get('lo') is not None:
             desc.floating_point_range = [FloatingPointRange(
                 from_value=float(md['lo']), to_value=float(md['hi']), step=0.0)]
@@ -246,7 +250,7 @@ def main(args=None):
     try:
         node = NatNetBridge()
         rclpy.spin(node)
-    except (ValueError, OSError) as exc:   # bad configuration: one fatal line, exit 1
+    except (ValueError, OSError, ParameterException) as exc:   # bad configuration: exit 1
         rclpy.logging.get_logger('natnet_bridge').fatal(f'bad configuration: {exc}')
         if node is not None:
             node.destroy_node()

@@ -20,6 +20,7 @@ from gr_tracking_bridge.core.natnet.frames import from_z_up
 from gr_tracking_bridge.nodes.natnet_bridge import declare_schema
 from nav_msgs.msg import Odometry
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
@@ -78,7 +79,7 @@ def main(args=None):
     try:
         node = NatNetEmulatorNode()
         rclpy.spin(node)
-    except (ValueError, OSError) as exc:
+    except (ValueError, OSError, ParameterException) as exc:
         rclpy.logging.get_logger('natnet_emulator').fatal(f'bad configuration: {exc}')
         rclpy.try_shutdown()
         sys.exit(1)

@@ -32,6 +32,9 @@ def _checked_fields(cls, values: Mapping[str, Any]) -> dict:
         typ = type(f.default)
         if typ is float and isinstance(v, int) and not isinstance(v, bool):
             v = float(v)
+        if typ is str and name.startswith('version') and isinstance(v, (int, float)) \
+                and not isinstance(v, bool):
+            v = f'{v:.1f}' if isinstance(v, int) else repr(float(v))   # YAML `4.1` → '4.1'
         if typ is bool and not isinstance(v, bool):
             raise ValueError(f'{name} must be true or false, got {v!r}')
         if typ in (int, float) and (isinstance(v, bool) or not isinstance(v, (int, float))):
