@@ -181,3 +181,13 @@ def test_the_console_script_dumps_a_capture(tmp_path):
                          timeout=60, check=True).stdout
     objs = [json.loads(line) for line in out.splitlines()]
     assert [o['frame_number'] for o in objs if o['type'] == 'frame'] == [1, 2, 3, 4, 5, 6]
+
+
+def test_serve_trajectory_csv_is_sampled_and_held_and_looped(tmp_path):
+    path = tmp_path / 'traj.csv'
+    path.write_text('t_s,x,y,z\n0.0,0.0,0.0,0.0\n1.0,1.0,0.0,0.0\n2.0,2.0,0.0,0.0\n')
+    traj = cli._csv_trajectory(str(path))
+    assert traj(0.5)[0].position[0] == 0.0
+    assert traj(1.5)[0].position[0] == 1.0
+    assert traj(2.5)[0].position[0] == 0.0       # looped: period 2 s
+    assert traj(0.0)[0].orientation == (0.0, 0.0, 0.0, 1.0)

@@ -11,6 +11,7 @@ from --version.
 from __future__ import annotations
 
 import argparse
+import bisect
 import csv
 import json
 import math
@@ -156,11 +157,13 @@ def _csv_trajectory(path: str):
                                (('qx', 0), ('qy', 0), ('qz', 0), ('qw', 1)))))
     if not rows:
         raise ValueError(f'{path}: no rows (columns t_s,x,y,z[,qx,qy,qz,qw])')
-    period = rows[-1][0] - rows[0][0]
+    rows.sort(key=lambda r: r[0])
+    times = [r[0] for r in rows]
+    period = times[-1] - times[0]
 
-    def trajectory(t):
-        tt = rows[0][0] + (t % period if period > 0 else 0.0)
-        i = max(k for k in range(len(rows)) if rows[k][0] <= tt) if tt >= rows[0][0] else 0
+    def trajectory(t):      # sample-and-hold, looped
+        tt = times[0] + (t % period if period > 0 else 0.0)
+        i = max(0, bisect.bisect_right(times, tt) - 1)
         return [rigid_body(1, rows[i][1], rows[i][2], 0.0002)]
     return trajectory
 
