@@ -18,8 +18,9 @@ def parser() -> argparse.ArgumentParser:
                     help='trajectory topic (default: state/odom, mocap/pose, sim/ground_truth)')
     ap.add_argument('--spacetime', default=None,
                     help='spacetime name or file instead of the one stored in the bag')
-    ap.add_argument('--skip-s', type=float, default=0.0,
-                    help='ignore the first seconds of each run (start-up transient) [s]')
+    ap.add_argument('--skip-s', type=float, default=None,
+                    help='ignore the first seconds of each run [s] (default: automatic, from '
+                         'where the vehicle first holds its programmed speed v(r) within 3 %%)')
     return ap
 
 

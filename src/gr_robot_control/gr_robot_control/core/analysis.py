@@ -172,6 +172,35 @@ def initial_state(traj: Trajectory, fit_s: float = 0.25) -> dict:
             'speed0_mps': speed, 'fit_samples': n}
 
 
+def settled_time_s(traj: Trajectory, tables, rel_tol: float = 0.03, hold_s: float = 0.5) -> float:
+    """First time after which the measured speed stays within rel_tol of v(r) for hold_s.
+
+    A closed-loop run starts from rest; the geodesic it realises starts once the vehicle holds
+    its programmed speed. The speed is a central difference of position over ~0.1 s.
+    """
+    t, x, y = traj.t_s, traj.x_m, traj.y_m
+    if t.size < 10:
+        return 0.0
+    dt = float(np.median(np.diff(t)))
+    k = max(1, int(round(0.05 / dt)))
+    if 2 * k >= t.size:
+        return 0.0
+    tc = t[k:-k]
+    speed = np.hypot(x[2 * k:] - x[:-2 * k], y[2 * k:] - y[:-2 * k]) / (t[2 * k:] - t[:-2 * k])
+    r = np.hypot(x[k:-k], y[k:-k])
+    inside = (r >= tables.r_min_m) & (r <= tables.r_max_m)
+    v = np.full_like(r, np.nan)
+    v[inside] = tables.v_mps(r[inside])
+    ok = np.abs(speed - v) <= rel_tol * v
+    n_hold = max(1, int(round(hold_s / dt)))
+    run = 0
+    for i, good in enumerate(ok):
+        run = run + 1 if good else 0
+        if run >= n_hold:
+            return float(tc[i - n_hold + 1])
+    return 0.0
+
+
 def predict(tables, state: Mapping, t_end_s: float, n_samples: int) -> dict:
     """The predicted orbit from `state`, rotated into the measured frame."""
     from gr_membrane_model.core.orbits import predict_orbit
@@ -240,8 +269,12 @@ def _r_s(tables) -> float | None:
 
 def analyze_bag(bag_path: str | os.PathLike, out_dir: str | os.PathLike,
                 trajectory_topic: str | None = None, spacetime: str | None = None,
-                skip_s: float = 0.0, label: str | None = None) -> dict:
-    """Analyse one bag; writes its overlay and residual figures into out_dir."""
+                skip_s: float | None = None, label: str | None = None) -> dict:
+    """Analyse one bag; writes its overlay and residual figures into out_dir.
+
+    skip_s None: start where the vehicle first holds its programmed speed (`settled_time_s`);
+    a number: ignore that many seconds from the first sample.
+    """
     bag_path = Path(bag_path)
     out_dir = Path(out_dir)
     with BagReader(bag_path) as reader:
@@ -252,6 +285,9 @@ def analyze_bag(bag_path: str | os.PathLike, out_dir: str | os.PathLike,
         tables, found = tables_for(doc, spacetime)
     except (ValueError, FileNotFoundError) as exc:
         raise AnalysisError(f'{bag_path}: {exc}') from None
+    auto_skip = skip_s is None
+    if auto_skip:
+        skip_s = settled_time_s(traj, tables)
     if skip_s > 0:
         keep = traj.t_s >= skip_s
         if keep.sum() < 10:
@@ -298,6 +334,7 @@ def analyze_bag(bag_path: str | os.PathLike, out_dir: str | os.PathLike,
                    'trajectory_type': traj.type, 'samples': int(traj.t_s.size),
                    'start_time_ns': traj.t0_ns, 'duration_s': duration,
                    'spacetime': spacetime_info, 'initial_state': state,
+                   'skipped_s': float(skip_s), 'skip_automatic': auto_skip,
                    'prediction_model': pred['model'], 'measured': measured,
                    'predicted': predicted, 'comparison': comparison, 'figures': figures})
 
@@ -448,7 +485,7 @@ radial period {TOLERANCES['radial_period_rel']:.0%}. Numbers in report.json.</p>
 
 def analyze_bags(bag_paths: Iterable[str | os.PathLike], out_dir: str | os.PathLike,
                  trajectory_topic: str | None = None, spacetime: str | None = None,
-                 skip_s: float = 0.0) -> dict:
+                 skip_s: float | None = None) -> dict:
     """Analyse every bag; write figures, `report.json` and `report.html` into out_dir.
 
     Returns the report: `runs` (one entry per bag with `measured`, `predicted`, per-orbit
