@@ -151,3 +151,18 @@ def test_pose_parser_agrees_with_rclpy_serialisation():
         from geometry_msgs.msg import PoseStamped
         ps = PoseStamped(header=m.header, pose=m.pose.pose)
         assert parse_pose(serialize_message(ps), 'geometry_msgs/msg/PoseStamped')[1:3] == (x, y)
+
+
+def test_comparison_starts_once_the_vehicle_holds_its_programmed_speed(spacetime):
+    from gr_robot_control.core.analysis import Trajectory, settled_time_s
+    r = 0.1
+    v = spacetime.v_mps(r)
+    t = np.arange(0.0, 5.0, 0.01)
+    speed = np.minimum(t / 1.0, 1.0) * v            # from rest to v(r) in 1 s
+    phi = np.cumsum(speed) * 0.01 / r
+    traj = Trajectory('/gr/state/odom', 'nav_msgs/msg/Odometry', 0, t, r * np.cos(phi),
+                      r * np.sin(phi), phi + math.pi / 2)
+    assert 0.95 <= settled_time_s(traj, spacetime) <= 1.1
+    steady = Trajectory('/x', 'nav_msgs/msg/Odometry', 0, t, r * np.cos(t * v / r),
+                        r * np.sin(t * v / r), t * 0)
+    assert settled_time_s(steady, spacetime) == 0.0

@@ -197,7 +197,8 @@ def settled_time_s(traj: Trajectory, tables, rel_tol: float = 0.03, hold_s: floa
     for i, good in enumerate(ok):
         run = run + 1 if good else 0
         if run >= n_hold:
-            return float(tc[i - n_hold + 1])
+            first = i - n_hold + 1
+            return 0.0 if first == 0 else float(tc[first])   # settled from the first sample
     return 0.0
 
 
