@@ -1,0 +1,118 @@
+"""Closed loop on the tilt estimate (state_source: tilt) vs the mocap-state run (issue 5).
+
+The in-process bringup (gr_robot_control.cli.bringup) runs plant → imu/data → tilt_filter →
+tilt/odom → controller → cmd_vel → plant over real DDS on loopback, on the plant's sim clock.
+Membrane: the lab_spandex shape (the tilt filter needs its slope) with k_coefficient = 0, i.e.
+a vehicle that the slope does not steer: with the shipped C = 0.7 the mocap-state run itself
+spirals into the centre on this spacetime (the controller cannot cancel k_mem ≈ 2.7 m/s² near
+r = 0.15 m), which is the closed-loop engineer's to resolve, not the estimator's.
+IMU noise on the plant: the ImuNoise white-noise defaults and a 0.004 rad/s gyro bias per axis
+(estimated by the filter while the controller waits for the first estimate).
+"""
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from closed_loop_support import write_spacetime
+
+pytest.importorskip('gr_robot_control.cli.bringup')
+
+R0_M, HEADING_RAD = 0.3, math.radians(70.0)
+
+
+def _membrane_file(tmp_path: Path) -> Path:
+    from gr_membrane_model.core.membrane import membrane_file_text
+    from gr_membrane_model.core.membrane_profile import MembraneProfile, load_membrane
+    from gr_membrane_model.core.paths import resolve_config
+    lab = load_membrane(resolve_config('membranes', 'lab_spandex'))
+    prof = MembraneProfile(name='lab_spandex_unsteered', r_table_m=lab.r_table_m,
+                           z_table_m=lab.z_table_m, radius_m=lab.radius_m, k_coefficient=0.0)
+    path = tmp_path / 'lab_spandex_unsteered.yaml'
+    path.write_text(membrane_file_text(prof, 'lab_spandex shape, C = 0 (test)'))
+    return path
+
+
+def _run(tmp_path, domain_id, state_source: str, t_end_s: float) -> dict:
+    from gr_membrane_model.core.orbits import analyze_orbit
+    from gr_robot_control.cli.bringup import Bringup
+    from gr_robot_control.cli.demo import TruthCollector
+    from gr_robot_control.core.graph import GraphOptions
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import qos_profile_sensor_data
+
+    plant = {'initial_x_m': R0_M, 'initial_y_m': 0.0, 'initial_yaw_rad': HEADING_RAD,
+             'initial_v_mps': 0.0, 'mocap_rate_hz': 100.0, 'ground_truth_rate_hz': 50.0,
+             'imu_rate_hz': 200.0 if state_source == 'tilt' else 0.0,
+             'imu_accel_noise_mps2': 0.02, 'imu_gyro_noise_radps': 0.0025,
+             'imu_gyro_bias_radps': 0.004}
+    opts = GraphOptions(spacetime=str(write_spacetime(tmp_path / 'st.yaml')),
+                        membrane=str(_membrane_file(tmp_path)), state_source=state_source,
+                        real_time_factor=4.0, plant=plant, controller={'control_rate_hz': 50.0})
+    b = Bringup(opts, domain_id=domain_id, parameter_services=False)
+    tilt_rows: list[tuple] = []
+    wall0 = time.monotonic()
+    try:
+        nodes = b.start()
+        truth = TruthCollector(b.context, 'gr')
+        b.add_node(truth.node)
+        truth.node.create_subscription(
+            Odometry, 'tilt/odom',
+            lambda m: tilt_rows.append((m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec,
+                                        m.pose.pose.position.x)), qos_profile_sensor_data)
+        sim = nodes['plant'].sim
+        assert b.spin_until(lambda: sim.t_s >= t_end_s, 240.0), 'sim did not reach the end'
+        ctrl = nodes['controller']
+        mode = ctrl.core.safety.mode(sim.t_s, ctrl.core.r_m)[0].value
+        tilt_node = nodes.get('tilt_filter')
+        counters = tilt_node.core.counters if tilt_node is not None else None
+    finally:
+        b.shutdown()
+    rows = np.array(truth.rows)
+    t, x, y, v = rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 5]
+    moving = np.flatnonzero(v > 0.01)
+    m = t >= t[moving[0]]
+    st = analyze_orbit(t[m], x[m], y[m])
+    out = {'state_source': state_source, 'orbits': len(st.periapsis_times_s) - 1,
+           'precession_rad_per_orbit': st.precession_rad_per_orbit,
+           'radial_period_s': st.radial_period_s, 'mode_at_end': mode,
+           'start_moving_s': float(t[moving[0]]), 'wall_s': time.monotonic() - wall0,
+           'r_range_m': [float(np.hypot(x, y)[m].min()), float(np.hypot(x, y)[m].max())]}
+    if tilt_rows:
+        tr = np.array(tilt_rows)
+        r_true = np.interp(tr[:, 0], t, np.hypot(x, y))
+        keep = tr[:, 0] >= t[moving[0]]
+        out['tilt_r_rms_m'] = float(np.sqrt(np.mean((tr[keep, 1] - r_true[keep]) ** 2)))
+        out['tilt_gated'] = counters.gated_2dof + counters.gated_1dof
+        out['tilt_resets'] = counters.resets
+    return out
+
+
+def test_closed_loop_on_the_tilt_estimate_completes_3_orbits_near_the_mocap_precession(
+        tmp_path, ros_domain_id):
+    from gr_membrane_model.core.orbits import analyze_orbit, predict_orbit
+    from gr_membrane_model.core.spacetime_file import load_spacetime
+    tables = load_spacetime(write_spacetime(tmp_path / 'st.yaml'))
+    pred = predict_orbit(tables, R0_M, heading_rad=HEADING_RAD, t_end_s=60.0, n_samples=6000)
+    p = analyze_orbit(pred.t, pred.x_m, pred.y_m, smooth=False)
+    tilt = _run(tmp_path, ros_domain_id, 'tilt', 39.0)
+    mocap = _run(tmp_path, ros_domain_id, 'mocap', 27.0)
+    err_tilt = tilt['precession_rad_per_orbit'] - p.precession_rad_per_orbit
+    err_mocap = mocap['precession_rad_per_orbit'] - p.precession_rad_per_orbit
+    report = {'predicted_precession_rad_per_orbit': p.precession_rad_per_orbit,
+              'tilt': tilt, 'mocap': mocap,
+              'precession_error_tilt_rad': err_tilt, 'precession_error_mocap_rad': err_mocap,
+              'tilt_minus_mocap_rad': tilt['precession_rad_per_orbit']
+              - mocap['precession_rad_per_orbit']}
+    print(json.dumps(report, indent=1))
+    (tmp_path / 'tilt_closed_loop.json').write_text(json.dumps(report, indent=1))
+    assert tilt['orbits'] >= 3
+    assert tilt['mode_at_end'] == 'run'
+    assert tilt['tilt_resets'] == 0
+    assert tilt['tilt_r_rms_m'] < 0.01
+    assert mocap['orbits'] >= 2
+    # the tilt loop precesses like the mocap loop, within 15 % of the predicted precession
+    assert abs(err_tilt) < 0.15 * abs(p.precession_rad_per_orbit)
+    assert tilt['radial_period_s'] == pytest.approx(p.radial_period_s, rel=0.05)
