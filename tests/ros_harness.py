@@ -167,11 +167,13 @@ class NodeProcess:
         return self.proc.poll() is None
 
     def stdout(self) -> str:
-        self._stdout.flush()
+        if not self._stdout.closed:
+            self._stdout.flush()
         return self.stdout_path.read_text(errors='replace')
 
     def stderr(self) -> str:
-        self._stderr.flush()
+        if not self._stderr.closed:
+            self._stderr.flush()
         return self.stderr_path.read_text(errors='replace')
 
     def send_signal(self, sig: int) -> None:
