@@ -10,7 +10,8 @@ from gr_membrane_model.core.metrics import make_metric, parabolic_membrane
 from gr_membrane_model.core.orbits import (analyze_orbit, analyze_result, kepler_fit,
                                            precession_from_turning_points,
                                            precession_quadrature, precession_slope,
-                                           precession_sweep, schwarzschild_precession)
+                                           precession_sweep, schwarzschild_precession,
+                                           turning_point_args)
 from gr_membrane_model.core.programming import program_metric
 
 RS = 0.0031
@@ -104,11 +105,6 @@ def test_precession_equals_the_quadrature_reference(request, name):
     assert sweep['precession_rad_per_orbit'][0] == pytest.approx(ref['precession_rad'], rel=1e-6)
 
 
-def _turning(metric):
-    return (lambda r: float(metric.alpha2(r)), lambda r: float(metric.phi2(r)),
-            lambda r: float(metric.phi2(r)) * r * r)
-
-
 @pytest.mark.parametrize('kind, factor', [('schwarzschild_paper', 4.0),
                                           ('schwarzschild_isotropic', 3.0)])
 def test_weak_field_precession_slope_is_4pi_for_the_paper_form_and_3pi_for_isotropic(kind,
@@ -117,7 +113,8 @@ def test_weak_field_precession_slope_is_4pi_for_the_paper_form_and_3pi_for_isotr
     x, y = [], []
     for A in (0.5, 0.7, 1.0, 1.5, 2.0):
         for e in (0.1, 0.2, 0.3):
-            q = precession_from_turning_points(A * (1 - e), A * (1 + e), *_turning(metric))
+            q = precession_from_turning_points(
+                *turning_point_args(metric, A * (1 - e), A * (1 + e)))
             x.append(1.0 / (A * (1 - e * e)))
             y.append(q['precession_rad'])
     assert precession_slope(x, y) / (math.pi * RS) == pytest.approx(factor, rel=0.02)
@@ -126,8 +123,8 @@ def test_weak_field_precession_slope_is_4pi_for_the_paper_form_and_3pi_for_isotr
 def test_kepler_exponent_is_three_halves(paper):
     metric = paper.metric
     A = np.array([0.5, 0.8, 1.2, 2.0, 3.0])
-    T = [precession_from_turning_points(a * 0.8, a * 1.2, *_turning(metric))['radial_period_s']
-         for a in A]
+    T = [precession_from_turning_points(*turning_point_args(metric, a * 0.8, a * 1.2))
+         ['radial_period_s'] for a in A]
     slope, _ = kepler_fit(A, T)
     assert slope == pytest.approx(1.50, abs=0.02)
 

@@ -239,71 +239,65 @@ def precession_slope(inv_latus_per_m, precession_rad) -> float:
 # ------------------------------------------------------------------ exact references
 
 
-def _quad_between(r_p: float, r_a: float, f: Callable, n: int = 48) -> float:
-    """∫_{r_p}^{r_a} f(r)/√((r − r_p)(r_a − r)) dr with r = m − h cos χ.
+LD = np.longdouble
+
+
+def _midpoint(r_p, r_a, f: Callable, n: int) -> LD:
+    """∫_{r_p}^{r_a} f(r)/√((r − r_p)(r_a − r)) dr with r = m − h cos χ, midpoint rule in χ.
 
     The integrand in χ is smooth, even and 2π-periodic, so the midpoint rule converges
-    exponentially, and its nodes stay away from the turning points, where R(r) suffers
-    cancellation (more nodes bring them closer and add rounding: 32–64 nodes converge to
-    ~1e-12 for the paper's orbits). The n-point value, checked against n/2 points.
+    exponentially, and its nodes stay away from the turning points. f is evaluated on a
+    long-double array.
     """
-    m, h = 0.5 * (r_a + r_p), 0.5 * (r_a - r_p)
-
-    def mid(k):
-        chi = (np.arange(k) + 0.5) * math.pi / k
-        return math.pi / k * math.fsum(f(m - h * math.cos(c)) for c in chi)
-    coarse, fine = mid(n // 2), mid(n)
-    if not abs(fine - coarse) <= 1e-10 * abs(fine):
-        fine = mid(4 * n)
-    return fine
+    m, h = (LD(r_a) + LD(r_p)) / 2, (LD(r_a) - LD(r_p)) / 2
+    chi = (np.arange(n, dtype=LD) + LD(0.5)) * LD(np.pi) / n
+    return LD(np.pi) / n * np.sum(f(m - h * np.cos(chi)))
 
 
 def precession_from_turning_points(r_p: float, r_a: float, alpha2: Callable, g_rr: Callable,
-                                   g_phiphi: Callable) -> dict:
+                                   g_phiphi: Callable, n: int = 64) -> dict:
     """Exact precession of the bound geodesic with turning points r_p < r_a of a static metric.
 
-    ds² = −α² dt² + g_rr dr² + g_φφ dφ². E², L² from R(r_p) = R(r_a) = 0, then
-    Δφ = 2 ∫ (L/g_φφ)/√R dr, T_r = 2 ∫ (E/α²)/√R dr. Returns precession_rad, radial_period_s,
-    E, L.
+    ds² = −α² dt² + g_rr dr² + g_φφ dφ² (the callables take long-double arrays). E², L² from
+    R(r_p) = R(r_a) = 0, R = (E²/α² − 1 − L²/g_φφ)/g_rr; then Δφ = 2 ∫ (L/g_φφ)/√R dr and
+    T_r = 2 ∫ (E/α²)/√R dr. R is a small difference of O(1) terms on nearly circular orbits, so
+    everything runs in long double (~1e-19) and the reduced R/((r − r_p)(r_a − r)) is formed
+    as F(r) − 1 with F = E²/α² − L²/g_φφ, F(r_p) = F(r_a) = 1. Returns precession_rad,
+    radial_period_s, E, L, r_p_m, r_a_m; the n-point rule is checked against n/2 points.
     """
-    a_p, a_a = alpha2(r_p), alpha2(r_a)
-    c_p, c_a = g_phiphi(r_p), g_phiphi(r_a)
-    # E²/α − L²/c = 1 at both turning points
-    M = np.array([[1.0 / a_p, -1.0 / c_p], [1.0 / a_a, -1.0 / c_a]])
-    E2, L2 = np.linalg.solve(M, np.ones(2))
-    if E2 <= 0 or L2 <= 0:
+    rp, ra = LD(r_p), LD(r_a)
+    ap, aa = 1 / alpha2(np.array([rp]))[0], 1 / alpha2(np.array([ra]))[0]
+    cp, ca = 1 / g_phiphi(np.array([rp]))[0], 1 / g_phiphi(np.array([ra]))[0]
+    # E² ap − L² cp = 1 = E² aa − L² ca  (Cramer)
+    det = -ap * ca + aa * cp
+    E2 = (-ca + cp) / det
+    L2 = (ap - aa) / det
+    if not (E2 > 0 and L2 > 0):
         raise ValueError(f'no bound orbit with turning points {r_p}, {r_a}')
-    E, L = math.sqrt(E2), math.sqrt(L2)
+    E, L = np.sqrt(E2), np.sqrt(L2)
 
-    def R(r):
-        return (E2 / alpha2(r) - 1.0 - L2 / g_phiphi(r)) / g_rr(r)
+    def inv_sqrt_reduced(r):
+        R = (E2 / alpha2(r) - 1 - L2 / g_phiphi(r)) / g_rr(r)
+        return 1 / np.sqrt(R / ((r - rp) * (ra - r)))
 
-    def reduced(r):
-        # R(r)/((r − r_p)(r_a − r)) is smooth and positive inside; guard the end points
-        den = (r - r_p) * (r_a - r)
-        if den <= 0:
-            return float('nan')
-        return R(r) / den
-
-    def safe(fun):
-        def g(r):
-            q = reduced(r)
-            if not q > 0:
-                eps = 1e-7 * (r_a - r_p)
-                q = reduced(min(max(r, r_p + eps), r_a - eps))
-            return fun(r) / math.sqrt(q)
-        return g
-    dphi = 2.0 * _quad_between(r_p, r_a, safe(lambda r: L / g_phiphi(r)))
-    T = 2.0 * _quad_between(r_p, r_a, safe(lambda r: E / alpha2(r)))
-    return {'precession_rad': dphi - TWO_PI, 'radial_period_s': T, 'E': E, 'L': L,
-            'r_p_m': r_p, 'r_a_m': r_a}
+    def both(k):
+        dphi = 2 * _midpoint(rp, ra, lambda r: L / g_phiphi(r) * inv_sqrt_reduced(r), k)
+        T = 2 * _midpoint(rp, ra, lambda r: E / alpha2(r) * inv_sqrt_reduced(r), k)
+        return dphi, T
+    d1, _ = both(n // 2)
+    dphi, T = both(n)
+    if not abs(dphi - d1) <= 1e-13 * abs(dphi):
+        dphi, T = both(4 * n)
+    return {'precession_rad': float(dphi - 2 * LD(np.pi)), 'radial_period_s': float(T),
+            'E': float(E), 'L': float(L), 'r_p_m': float(r_p), 'r_a_m': float(r_a)}
 
 
 def schwarzschild_precession(r_s_m: float, A_m: float, e: float) -> float:
     """Exact precession per orbit in Schwarzschild coordinates for r_p, r_a = A(1 ∓ e)."""
+    rs = LD(r_s_m)
     out = precession_from_turning_points(
-        A_m * (1 - e), A_m * (1 + e), lambda r: 1.0 - r_s_m / r,
-        lambda r: 1.0 / (1.0 - r_s_m / r), lambda r: r * r)
+        A_m * (1 - e), A_m * (1 + e), lambda r: 1 - rs / r, lambda r: 1 / (1 - rs / r),
+        lambda r: r * r)
     return out['precession_rad']
 
 
@@ -337,32 +331,45 @@ def turning_points(metric: Metric, E: float, L: float, r_guess_m: float,
 def precession_quadrature(metric: Metric, E: float, L: float, r_guess_m: float) -> dict:
     """Exact precession/radial period of the bound geodesic (E, L) of a diagonal metric (Ψ = 1)."""
     r_p, r_a = turning_points(metric, E, abs(L), r_guess_m)
-    return precession_from_turning_points(
-        r_p, r_a, lambda r: float(metric.alpha2(r)), lambda r: float(metric.phi2(r)),
-        lambda r: float(metric.phi2(r)) * r * r)
+    return precession_from_turning_points(*turning_point_args(metric, r_p, r_a))
+
+
+def turning_point_args(metric: Metric, r_p: float, r_a: float) -> tuple:
+    """(r_p, r_a, α², g_rr, g_φφ) for precession_from_turning_points, long double where the
+    metric's formulas allow it (the analytic kinds), float64 otherwise."""
+    return (r_p, r_a, lambda r: metric._a2(r), lambda r: metric._p2(r),
+            lambda r: metric._p2(r) * r * r)
 
 
 # ------------------------------------------------------------------ batch sweep
 
 
-def orbit_equation_rhs(metric: Metric, E: float, L) -> Callable:
-    """fun(φ, y) of d²r/dφ² = W'(r)/2, y = (r₁..r_N, r'₁..r'_N), W = Φ² r⁴ (E²/α² − 1)/L² − r².
+def _binet_accel(metric: Metric, E2: float, L2, u):
+    """u'' = ½ dG/du, G(u) = (du/dφ)² = Φ² (E²/α² − 1)/L² − u²  (r = 1/u, d/du = −r² d/dr).
 
-    W' = [((Φ²)' r⁴ + 4 Φ² r³)(E²/α² − 1) − Φ² r⁴ E² (α²)'/α⁴]/L² − 2r. Geodesic orbit shape
-    from Eqs. E, L and the normalisation −1 = g(u, u) with Ψ = 1.
+    u'' = −r² [(Φ²)' (E²/α² − 1) − Φ² E² (α²)'/α⁴] / (2 L²) − u.
+    """
+    r = 1.0 / u
+    a2 = metric._a2(r)
+    p2 = metric._p2(r)
+    bracket = metric._dp2(r) * (E2 / a2 - 1.0) - p2 * E2 * metric._da2(r) / (a2 * a2)
+    return -(r * r) * bracket / (2.0 * L2) - u
+
+
+def orbit_equation_rhs(metric: Metric, E: float, L) -> Callable:
+    """fun(φ, y) of the orbit equation in u = 1/r (Binet form), y = (u₁..u_N, u'₁..u'_N).
+
+    From Eqs. E, L and the normalisation −1 = g(u, u) with Ψ = 1, (du/dφ)² = G(u) =
+    Φ² (E²/α² − 1)/L² − u², so u'' = G'(u)/2 (see `_binet_accel`). In the weak field this is
+    nearly the harmonic u'' + u = M/L², so the integrator takes long steps on every orbit, and
+    with φ as the clock all orbits of a batch advance in step.
     """
     L2 = np.asarray(L, dtype=float) ** 2
     E2 = float(E) ** 2
 
     def fun(phi, s):
         n = s.shape[0] // 2
-        r, w = s[:n], s[n:]
-        a2, da2 = metric.alpha2(r), metric.dalpha2_dr(r)
-        p2, dp2 = metric.phi2(r), metric.dphi2_dr(r)
-        r3 = r * r * r
-        bind = E2 / a2 - 1.0
-        dW = ((dp2 * r + 4.0 * p2) * r3 * bind - p2 * r3 * r * E2 * da2 / (a2 * a2)) / L2 - 2 * r
-        return np.concatenate((w, 0.5 * dW))
+        return np.concatenate((s[n:], _binet_accel(metric, E2, L2, s[:n])))
     return fun
 
 
@@ -371,9 +378,10 @@ def precession_sweep(metric: Metric, energy: float, r0_m, heading_rad, n_periods
     """Batch mode: precession of many orbits (start (r₀, θ), all with energy E) in one solve.
 
     The coordinate speed at r₀ follows from E (v² = V(r₀) of the programmed metric). Integrates
-    the orbit equation in φ for n_periods + 1 radial periods, finds each periapsis (r' = 0,
-    r'' > 0) on the dense output, refines it by Newton steps, and returns per orbit: the mean
-    precession, every precession, r_min, r_max, A, e, ℓ and L.
+    the orbit equation in φ (all orbits share the φ clock, so their step sizes are alike) for
+    n_periods + 1 radial periods, finds each periapsis (r' = 0, r'' > 0) on the dense output,
+    refines all of them together by Newton steps, and returns per orbit: the mean precession,
+    every precession, r_min, r_max, A, e, ℓ and L.
     """
     r0 = np.atleast_1d(np.asarray(r0_m, dtype=float))
     th = np.atleast_1d(np.asarray(heading_rad, dtype=float))
@@ -386,36 +394,44 @@ def precession_sweep(metric: Metric, energy: float, r0_m, heading_rad, n_periods
     # L = Φ² r² φ̊ = Φ² r v sin θ · E/α² ;  dr/dφ = r cot θ
     L = p2 * r0 * np.sqrt(V) * np.sin(th) * energy / a2
     n = r0.size
-    y0 = np.concatenate((r0, r0 / np.tan(th)))
+    L2, E2 = L * L, energy * energy
+    # u = 1/r, du/dφ = −(dr/dφ)/r² = −cot θ / r
+    y0 = np.concatenate((1.0 / r0, -1.0 / (r0 * np.tan(th))))
     fun = orbit_equation_rhs(metric, energy, L)
-    span = TWO_PI * (n_periods + 2) * 1.2
+    # a radial period in φ is 2π + precession; integrate until every orbit has n + 1 periapses
+    span = TWO_PI * (n_periods + 2) * 1.15
     sol = solve_ivp(fun, (0.0, span), y0, method='DOP853', rtol=rtol,
-                    atol=atol if atol is not None else rtol * 1e-3 * float(np.min(r0)),
+                    atol=atol if atol is not None else rtol * 1e-3 / float(np.max(r0)),
                     dense_output=True)
-    grid = np.linspace(0.0, sol.t[-1], int(64 * (n_periods + 3)))
-    Y = sol.sol(grid)
-    w = Y[n:]
+    # periapsis: u maximal, u' goes from + to −, bracketed between solver steps
+    grid = sol.t
+    U, W = sol.y[:n], sol.y[n:]
+    orbit_i, phis = [], []
+    for i in range(n):
+        j = np.flatnonzero((W[i, :-1] > 0) & (W[i, 1:] <= 0))[:n_periods + 1]
+        orbit_i.append(np.full(j.size, i))
+        # cubic Hermite root guess: linear in u' is enough for Newton to converge
+        phis.append(grid[j] - W[i, j] * (grid[j + 1] - grid[j]) / (W[i, j + 1] - W[i, j]))
+    oi = np.concatenate(orbit_i)
+    ph = np.concatenate(phis)
+    idx = np.arange(oi.size)
+    for _ in range(3):                                   # Newton on u'(φ) = 0 for all at once
+        S = sol.sol(ph)
+        u_i, w_i = S[oi, idx], S[n + oi, idx]
+        ph = ph - w_i / _binet_accel(metric, E2, L2[oi], u_i)
+    r_peri = 1.0 / sol.sol(ph)[oi, idx]
     out_prec = np.full((n, n_periods), np.nan)
     rmin = np.full(n, np.nan)
-    rmax = np.full(n, np.nan)
     for i in range(n):
-        idx = np.flatnonzero((w[i, :-1] < 0) & (w[i, 1:] >= 0))
-        jdx = np.flatnonzero((w[i, :-1] > 0) & (w[i, 1:] <= 0))
-        peri = []
-        for j in idx[:n_periods + 1]:
-            phi = grid[j] - w[i, j] * (grid[j + 1] - grid[j]) / (w[i, j + 1] - w[i, j])
-            for _ in range(4):                           # Newton on r'(φ) = 0, r'' = f
-                s = sol.sol(phi)
-                phi -= s[n + i] / fun(phi, s)[n + i]
-            peri.append(phi)
-        if len(peri) >= n_periods + 1:
-            out_prec[i] = np.diff(peri) - TWO_PI
-        rmin[i] = float(np.min(Y[i])) if not idx.size else float(np.mean(
-            [sol.sol(p)[i] for p in peri]))
-        rmax[i] = float(np.max(Y[i])) if not jdx.size else float(np.max(Y[i]))
+        sel = oi == i
+        if sel.sum() >= n_periods + 1:
+            out_prec[i] = np.diff(ph[sel]) - TWO_PI
+        if sel.any():
+            rmin[i] = float(np.mean(r_peri[sel]))
+    rmax = 1.0 / U.min(axis=1)
     A = 0.5 * (rmin + rmax)
     e = (rmax - rmin) / (rmax + rmin)
-    return {'precession_rad_per_orbit': np.nanmean(out_prec, axis=1),
+    return {'precession_rad_per_orbit': np.mean(out_prec, axis=1),
             'precession_each_rad': out_prec, 'r_min_m': rmin, 'r_max_m': rmax,
             'semi_major_axis_m': A, 'eccentricity': e, 'latus_rectum_m': A * (1 - e * e),
             'L': L, 'nfev': sol.nfev, 'success': bool(sol.success), 'message': sol.message}
