@@ -15,14 +15,13 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 import sys
 import time
-from pathlib import Path
-
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import benchlib  # noqa: E402
+import benchlib  # noqa: E402, I100
+import numpy as np  # noqa: E402
 
 
 def _per_call_us(fn, n: int, repeat: int = 5) -> tuple[float, list[float]]:
@@ -183,12 +182,14 @@ def main(argv=None) -> int:
     budget_us = 1e6 / rate
     figures = [
         benchlib.figure('tilt filter cost per IMU sample (full pipeline)', pipe_us, 'us',
-                        baseline='imufusion update_no_magnetometer alone', baseline_value=fusion_us,
+                        baseline='imufusion update_no_magnetometer alone',
+                        baseline_value=fusion_us,
                         ratio_meaning='pipeline / bare AHRS',
                         goal='< 5 % of the 200 Hz period (250 us)', met=pipe_us < 0.05 * budget_us,
                         samples=n),
         benchlib.figure('EKF [r, theta] predict + 2-row update', ours_us, 'us',
-                        baseline='filterpy 2.0.0 ExtendedKalmanFilter predict + update, same model',
+                        baseline='filterpy 2.0.0 ExtendedKalmanFilter predict + update, '
+                                 'same model',
                         baseline_value=fp_us, ratio_meaning='ours / filterpy (lower is faster)'),
         benchlib.figure('ImuSimulator.sample per call (plant IMU tick)', sim_us, 'us',
                         baseline='ImuSimulator.sample_batch per sample', baseline_value=batch_us,

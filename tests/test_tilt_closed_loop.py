@@ -11,12 +11,12 @@ IMU noise on the plant: the ImuNoise white-noise defaults and a 0.004 rad/s gyro
 """
 import json
 import math
-import time
 from pathlib import Path
+import time
 
+from closed_loop_support import write_spacetime
 import numpy as np
 import pytest
-from closed_loop_support import write_spacetime
 
 pytest.importorskip('gr_robot_control.cli.bringup')
 

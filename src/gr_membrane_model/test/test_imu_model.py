@@ -2,10 +2,10 @@
 of imu_tilt_and_control.md §1, and finite differences of the 3-D path and of the attitude."""
 import math
 
+from gr_membrane_model.core.imu_model import body_frame, ImuNoise, ImuSimulator
+from gr_membrane_model.core.membrane_profile import flat_floor, MembraneProfile
 import numpy as np
 import pytest
-from gr_membrane_model.core.imu_model import ImuNoise, ImuSimulator, body_frame
-from gr_membrane_model.core.membrane_profile import MembraneProfile, flat_floor
 from scipy.spatial.transform import Rotation
 
 G = 9.80665

@@ -3,13 +3,13 @@ import csv
 import json
 import math
 
-import numpy as np
-import pytest
 from gr_membrane_model.core.imu_model import ImuNoise
 from gr_membrane_model.core.membrane_profile import load_membrane
 from gr_membrane_model.core.paths import resolve_config
 from gr_tracking_bridge.cli.calibrate import IMU_COLUMNS, main
 from gr_tracking_bridge.core.tilt import offline as off
+import numpy as np
+import pytest
 from scipy.integrate import solve_ivp
 
 RATE_HZ = 200.0

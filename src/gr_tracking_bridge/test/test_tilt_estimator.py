@@ -2,15 +2,15 @@
 import math
 from pathlib import Path
 
-import numpy as np
-import pytest
-import yaml
 from gr_membrane_model.core.imu_model import ImuNoise
 from gr_membrane_model.core.membrane_profile import flat_floor, load_membrane
 from gr_membrane_model.core.paths import resolve_config
-from gr_tracking_bridge.core.tilt import (SlopeTable, SpeedInput, TiltFilter, TiltFilterParams,
-                                          kinematic_acceleration, slope_and_heading)
+from gr_tracking_bridge.core.tilt import (kinematic_acceleration, slope_and_heading, SlopeTable,
+                                          SpeedInput, TiltFilter, TiltFilterParams)
 from gr_tracking_bridge.core.tilt import offline as off
+import numpy as np
+import pytest
+import yaml
 
 RATE_HZ = 200.0
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
@@ -170,6 +170,5 @@ def test_every_shipped_tilt_parameter_file_loads():
     for f in files:
         doc = yaml.safe_load(f.read_text())
         params = TiltFilterParams.from_mapping(doc['/**']['ros__parameters'])
-        assert params == TiltFilterParams.from_mapping(
-            {k: v for k, v in doc['/**']['ros__parameters'].items()})
+        assert params == TiltFilterParams.from_mapping(dict(doc['/**']['ros__parameters']))
         resolve_config('membranes', params.membrane_file)

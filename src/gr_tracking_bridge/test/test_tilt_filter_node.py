@@ -4,7 +4,6 @@ import subprocess
 import sys
 import time
 
-import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from gr_membrane_model.core.imu_model import ImuNoise
@@ -12,9 +11,10 @@ from gr_membrane_model.core.membrane_profile import load_membrane
 from gr_membrane_model.core.paths import resolve_config
 from gr_tracking_bridge.core.tilt import offline as off
 from nav_msgs.msg import Odometry
+import pytest
 from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from ros_harness import ros_env
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import Imu
 
 RATE_HZ = 200.0

@@ -10,14 +10,14 @@ program (config/spacetimes/schwarzschild_isotropic.yaml when shipped, else the p
 """
 import math
 
-import numpy as np
-import pytest
 from gr_membrane_model.core.imu_model import ImuNoise
 from gr_membrane_model.core.membrane_profile import load_membrane
 from gr_membrane_model.core.paths import resolve_config
-from gr_tracking_bridge.core.tilt import TiltFilter, TiltFilterParams
 from gr_tracking_bridge.core.tilt import offline as off
+from gr_tracking_bridge.core.tilt import TiltFilter, TiltFilterParams
 from gr_tracking_bridge.core.tilt.calibration import fit_imu_mount
+import numpy as np
+import pytest
 
 RATE_HZ = 200.0
 MOUNT_TRUE = (0.012, -0.015, 0.0)      # ≈ 1.1° of mount tilt, as mounted by hand
@@ -93,8 +93,8 @@ def fast_circle(membrane):
     return traj, off.simulate_imu(membrane, traj, ImuNoise(seed=2), MOUNT_TRUE)
 
 
-def test_compensation_removes_the_orbit_bias_and_without_it_the_bias_shows(membrane, fast_circle,
-                                                                         mount):
+def test_compensation_removes_the_orbit_bias_and_without_it_the_bias_shows(
+        membrane, fast_circle, mount):
     traj, imu = fast_circle
     with_comp = _run(membrane, traj, imu, mount_rpy_rad=mount, initial_r_m=0.5)
     without = _run(membrane, traj, imu, mount_rpy_rad=mount, initial_r_m=0.5, compensate=False)

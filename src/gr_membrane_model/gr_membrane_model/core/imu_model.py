@@ -1,7 +1,8 @@
 """The IMU on the robot on the membrane: attitude, specific force and angular velocity.
 
 The robot sits on the axisymmetric surface z(r) of a `MembraneProfile`. Its body frame is FLU
-(REP 103): z_b is the unit surface normal, x_b the heading, tangent to the surface, y_b = z_b × x_b.
+(REP 103): z_b is the unit surface normal, x_b the heading, tangent to the surface,
+y_b = z_b × x_b.
 The heading is given as the azimuth ψ (CCW from membrane +x) of the horizontal projection of x_b.
 
 With p = (x, y), ∇z = z'(r) r̂ and the Hessian of z, H = z'' r̂ r̂ᵀ + (z'/r)(I − r̂ r̂ᵀ):
@@ -14,21 +15,22 @@ With p = (x, y), ∇z = z'(r) r̂ and the Hessian of z, H = z'' r̂ r̂ᵀ + (z'
     ω_b = (ẏ_b·z_b, ż_b·x_b, ẋ_b·y_b)                  (ė_i = ω × e_i)
 
 The kinematic acceleration of the base_link origin moving at speed v along x_b is
-a = v̇ x_b + v ẋ_b, i.e. a_b = (v̇, v ω_z, −v ω_y) in the body frame, and the accelerometer reads
-the specific force (REP 145: gravity included, +g on z at rest on a flat floor)
+a = v̇ x_b + v ẋ_b, i.e. a_b = (v̇, v ω_z, −v ω_y) in the body frame, and the accelerometer
+reads the specific force (REP 145: gravity included, +g on z at rest on a flat floor)
 
     f_b = a_b + g Rᵀ ẑ.
 
 The IMU is at the base_link origin (no lever arm); its sensor axes are rotated from base_link by
 `mount_rpy_rad` (R_mount = Rz(yaw) Ry(pitch) Rx(roll)), so it reads R_mountᵀ f_b and R_mountᵀ ω_b.
 
-Noise model (`ImuNoise`): per-sample white noise, a constant bias per axis, saturation at the range.
+Noise model (`ImuNoise`): per-sample white noise, a constant bias per axis, saturation at the
+range.
 The defaults describe a BMI088/ICM-42688-class MEMS IMU sampled at 200 Hz (see `ImuNoise`).
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
+import math
 
 import numpy as np
 from scipy.spatial.transform import Rotation

@@ -17,8 +17,8 @@ import argparse
 import csv
 import json
 import math
-import sys
 from pathlib import Path
+import sys
 
 import numpy as np
 
@@ -270,10 +270,10 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument('-o', '--output', help='write a tilt filter parameter overlay here')
     i.add_argument('--min-turns', type=float, default=1.0, help='whole turns required')
     i.set_defaults(func=_cmd_imu_mount)
-    k = sub.add_parser('k', help='C in k = C g |z\'| from a constant-speed run')
+    k = sub.add_parser('k', help="C in k = C g |z'| from a constant-speed run")
     k.add_argument('inputs', nargs='+', metavar='INPUT')
     k.add_argument('--membrane', required=True, help='membrane name or file the run was on')
-    k.add_argument('--name', help='name of the written membrane (default: the input\'s)')
+    k.add_argument('--name', help="name of the written membrane (default: the input's)")
     k.add_argument('-o', '--output', help='output membrane file (default '
                    'config/membranes/<name>.yaml)')
     k.add_argument('--window', type=int, default=31, help='Savitzky-Golay window [samples]')

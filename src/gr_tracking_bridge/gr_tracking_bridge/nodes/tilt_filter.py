@@ -15,21 +15,20 @@ import dataclasses
 import math
 import sys
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
 from gr_membrane_model.core.membrane_profile import load_membrane
 from gr_membrane_model.core.paths import resolve_config
+from gr_tracking_bridge.core.tilt import SpeedInput, TiltFilterParams
+from gr_tracking_bridge.core.tilt import TiltFilter as TiltCore
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
+import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
-
-from gr_tracking_bridge.core.tilt import SpeedInput, TiltFilterParams
-from gr_tracking_bridge.core.tilt import TiltFilter as TiltCore
 
 # Changes to these only retune the running filter; any other change rebuilds it (state reset).
 LIVE = {'sigma_gamma_rad', 'sigma_h', 'gamma_min_rad', 'q_r_mps', 'q_theta_radps',

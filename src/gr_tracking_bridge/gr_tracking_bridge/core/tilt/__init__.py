@@ -1,6 +1,6 @@
 """Tilt-IMU estimation of the membrane radius r and heading θ (ROS-free)."""
-from .estimator import (RThetaEkf, SlopeTable, SpeedInput, TiltCounters, TiltEstimate,
-                        TiltFilter, kinematic_acceleration, slope_and_heading, wrap_pi)
+from .estimator import (kinematic_acceleration, RThetaEkf, slope_and_heading, SlopeTable,
+                        SpeedInput, TiltCounters, TiltEstimate, TiltFilter, wrap_pi)
 from .params import TiltFilterParams
 
 __all__ = ['RThetaEkf', 'SlopeTable', 'SpeedInput', 'TiltCounters', 'TiltEstimate', 'TiltFilter',

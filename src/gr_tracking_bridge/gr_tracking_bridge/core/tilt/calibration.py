@@ -13,11 +13,11 @@
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
-import numpy as np
 from gr_membrane_model.core.membrane_profile import MembraneProfile
+import numpy as np
 
 
 class CalibrationError(ValueError):
@@ -136,7 +136,8 @@ def fit_membrane(x_m, y_m, z_m, *, name: str, radius_m: float = 1.2,
     if source == 'auto':
         source = 'imu' if acc is not None else 'heights'
     if source not in ('imu', 'heights'):
-        raise CalibrationError(f"slope_from must be 'auto', 'imu' or 'heights', got {slope_from!r}")
+        raise CalibrationError("slope_from must be 'auto', 'imu' or 'heights', "
+                               f'got {slope_from!r}')
     gam = None
     if acc is not None:
         a = acc[ok]

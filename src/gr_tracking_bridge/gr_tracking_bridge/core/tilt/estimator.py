@@ -12,13 +12,13 @@ Pipeline per IMU sample (imu_tilt_and_control.md §2–§6):
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
+import math
 
-import imufusion
-import numpy as np
 from gr_membrane_model.core.imu_model import mount_rotation
 from gr_membrane_model.core.membrane_profile import MembraneProfile
+import imufusion
+import numpy as np
 
 from .params import TiltFilterParams
 
@@ -380,7 +380,7 @@ class SpeedInput:
         self.dv = 0.0
         self._t: float | None = None
 
-    def set(self, t_s: float, v_mps: float, omega_radps: float = 0.0) -> bool:
+    def set(self, t_s: float, v_mps: float, omega_radps: float = 0.0) -> bool:  # noqa: A003
         if not (math.isfinite(v_mps) and math.isfinite(omega_radps) and math.isfinite(t_s)):
             return False
         self.v_in, self.omega_in, self.t_in = v_mps, omega_radps, t_s

@@ -6,12 +6,12 @@ projection of body x, surface speed v, v̇ and ψ̇.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
-import numpy as np
-from gr_membrane_model.core.imu_model import ImuNoise, ImuSimulator, body_frames
+from gr_membrane_model.core.imu_model import body_frames, ImuNoise, ImuSimulator
 from gr_membrane_model.core.membrane_profile import MembraneProfile
+import numpy as np
 
 from .estimator import TiltFilter
 
@@ -127,7 +127,7 @@ class OfflineRun:
     theta_rad: np.ndarray
     sigma_r_m: np.ndarray
     gamma_meas_rad: np.ndarray
-    filter: TiltFilter
+    filter: TiltFilter  # noqa: A003 - the filter that produced the run
 
     def mask(self, t_min_s: float = 0.0, r_lo_m: float = 0.0, r_hi_m: float = math.inf):
         return (self.t_s >= t_min_s) & (self.r_true_m >= r_lo_m) & (self.r_true_m <= r_hi_m)

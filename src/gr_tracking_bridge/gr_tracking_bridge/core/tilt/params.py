@@ -1,8 +1,8 @@
 """Parameters of the tilt filter (node `tilt_filter`): names, defaults, bounds, descriptions."""
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
+import math
 from typing import Any, Mapping
 
 # (name, lower, upper, description with unit and what a wrong value breaks)
@@ -18,7 +18,8 @@ _BOUNDS: dict[str, tuple[float | None, float | None, str]] = {
                                    'accelerometer this far from the attitude is ignored'),
     'rejection_timeout_s': (0.1, 60.0, 'imufusion recovery after this long rejecting [s]'),
     'startup_bias_s': (0.0, 60.0, 'stationary start-up window [s] averaged for the gyro bias'),
-    'bias_tau_s': (0.1, 1e4, 'time constant [s] of the stationary gyro-bias update after start-up'),
+    'bias_tau_s': (0.1, 1e4, 'time constant [s] of the stationary gyro-bias update after '
+                   'start-up'),
     'stationary_gyro_radps': (0.0, 1.0, 'gyro magnitude [rad/s] below which a robot with a zero '
                               'command counts as stationary (bias learning)'),
     'sigma_gamma_rad': (1e-6, 1.0, 'measurement noise σ of the slope γ [rad]'),
@@ -91,7 +92,8 @@ class TiltFilterParams:
             raise ValueError(f'speed_source must be one of {SPEED_SOURCES}, '
                              f'got {self.speed_source!r}')
         if not isinstance(self.membrane_file, str) or not self.membrane_file:
-            raise ValueError(f'membrane_file must be a non-empty string, got {self.membrane_file!r}')
+            raise ValueError('membrane_file must be a non-empty string, '
+                             f'got {self.membrane_file!r}')
         if not isinstance(self.compensate, bool):
             raise ValueError(f'compensate must be true or false, got {self.compensate!r}')
         m = self.mount_rpy_rad
@@ -133,7 +135,8 @@ class TiltFilterParams:
             'compensate': 'subtract the kinematic acceleration (false only to show the bias)',
             'frame_id': 'tilt/odom header frame (azimuth-free membrane frame)',
             'child_frame_id': 'tilt/odom child frame',
-            'mount_rpy_rad': 'IMU axes in base_link, roll pitch yaw [rad] (gr-calibrate imu-mount)',
+            'mount_rpy_rad': 'IMU axes in base_link, roll pitch yaw [rad] '
+                             '(gr-calibrate imu-mount)',
         }[name]
 
     @staticmethod
