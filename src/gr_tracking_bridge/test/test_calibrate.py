@@ -201,3 +201,33 @@ def test_mcap_bag_input_is_read_like_csv(membrane, tmp_path, capsys):
     s = _summary(capsys)
     assert s['mount_rpy_rad'][0] == pytest.approx(true_rpy[0], abs=0.003)
     assert s['mount_rpy_rad'][1] == pytest.approx(true_rpy[1], abs=0.003)
+
+
+def test_mcap_mocap_poses_feed_the_membrane_fit(membrane, tmp_path, capsys):
+    from gr_robot_control.core.bag.msgdefs import message_definition
+    from mcap_ros2.writer import Writer
+    rng = np.random.default_rng(5)
+    n = 200
+    r = np.sqrt(rng.uniform(0.0, 1.15 ** 2, n))
+    phi = rng.uniform(-math.pi, math.pi, n)
+    z = np.asarray(membrane.z_m(r)) + rng.normal(0, 0.001, n)
+    path = tmp_path / 'poses.mcap'
+    with open(path, 'wb') as fh:
+        w = Writer(fh)
+        schema = w.register_msgdef('geometry_msgs/msg/PoseStamped',
+                                   message_definition('geometry_msgs/msg/PoseStamped')[1])
+        for i in range(n):
+            t_ns = int((50.0 + 2.0 * i) * 1e9)
+            msg = {'header': {'stamp': {'sec': t_ns // 10 ** 9, 'nanosec': t_ns % 10 ** 9},
+                              'frame_id': 'membrane'},
+                   'pose': {'position': {'x': r[i] * math.cos(phi[i]),
+                                         'y': r[i] * math.sin(phi[i]), 'z': z[i]},
+                            'orientation': {'x': 0.0, 'y': 0.0, 'z': 0.0, 'w': 1.0}}}
+            w.write_message('/gr/mocap/pose', schema, msg, log_time=t_ns, publish_time=t_ns)
+        w.finish()
+    out = tmp_path / 'from_bag.yaml'
+    assert main(['membrane', str(path), '--name', 'from_bag', '-o', str(out)]) == 0
+    s = _summary(capsys)
+    assert s['fit_points'] == n and s['fit_slope_source'] == 'heights'
+    grid = np.linspace(0.15, 1.1, 40)
+    assert np.max(np.abs(load_membrane(out).z_m(grid) - membrane.z_m(grid))) < 0.004

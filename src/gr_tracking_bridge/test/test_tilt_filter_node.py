@@ -138,3 +138,35 @@ def test_node_starts_from_the_shipped_parameter_file_and_stops_cleanly(node_proc
     ros_graph.wait_for(lambda: pub.get_subscription_count() > 0 or not proc.alive(), 30.0,
                        'the tilt_filter process to subscribe')
     assert proc.alive(), proc.stderr()
+
+
+def test_speed_from_state_odom_when_configured(ros_graph, circle_samples):
+    traj, imu = circle_samples
+    node = _make_node(ros_graph, speed_source='odom', speed_filter_tau_s=0.0)
+    io = ros_graph.create_node('tilt_test_odom')
+    pub_imu = io.create_publisher(Imu, 'imu/data', qos_profile_sensor_data)
+    pub_odom = io.create_publisher(Odometry, 'state/odom', qos_profile_sensor_data)
+    got: list[Odometry] = []
+    io.create_subscription(Odometry, 'tilt/odom', got.append, qos_profile_sensor_data)
+    ros_graph.wait_for(lambda: pub_imu.get_subscription_count() > 0
+                       and pub_odom.get_subscription_count() > 0, 10.0, 'subscriptions')
+    n = int(5.0 * RATE_HZ)            # 1.5 s at rest, then 3.5 s of the orbit
+    for i in range(n):
+        t = T0_S + traj.t_s[i]
+        if i % 4 == 0:
+            od = Odometry()
+            _stamp(od.header, t)
+            od.twist.twist.linear.x = float(traj.v_mps[i])
+            pub_odom.publish(od)
+        m = Imu()
+        _stamp(m.header, t)
+        a, w = imu.linear_acceleration_mps2[i], imu.angular_velocity_radps[i]
+        m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = map(float, a)
+        m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = map(float, w)
+        pub_imu.publish(m)
+        time.sleep(0.002)
+    ros_graph.wait_for(lambda: got and got[-1].twist.twist.linear.x > 0.25, 10.0,
+                       'tilt/odom carrying the odometry speed')
+    assert got[-1].twist.twist.linear.x == pytest.approx(0.3, abs=1e-6)
+    assert got[-1].pose.pose.position.x == pytest.approx(0.5, abs=0.02)
+    assert node.params.speed_source == 'odom'
