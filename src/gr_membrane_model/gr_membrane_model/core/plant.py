@@ -42,6 +42,12 @@ class PlantConfig:
     real_time_factor: float = param(1.0, '', 'sim seconds per wall second (use_sim_time only)',
                                     min=0.0, min_open=True, max=100.0)
     substeps: int = param(4, '', 'RK4 steps per tick', min=1, max=100)
+    lockstep_rate_hz: float = param(
+        0.0, 'Hz', 'sim time only: before each tick wait (≤ lockstep_timeout_s wall) for the '
+        'command of the latest control instant at this rate, so an accelerated run has the '
+        'same command delay however loaded the machine is; 0 = free running', min=0.0)
+    lockstep_timeout_s: float = param(0.25, 's', 'longest wall wait for a lockstep command',
+                                      min=0.0, min_open=True)
     cmd_timeout_s: float = param(0.5, 's', 'motor watchdog: older commands are replaced by zero',
                                  min=0.0, min_open=True)
     initial_x_m: float = param(0.3, 'm', 'start position x (membrane frame)')

@@ -8,6 +8,7 @@ real_time_factor) wall seconds, and stamps everything with the sim time.
 from __future__ import annotations
 
 import math
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped
@@ -73,6 +74,10 @@ class Plant(Node):
                 self._imu = None
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._driven_clocks = []
+        self._started = False
+        self._commanded = False
+        self._wait_since = None
+        self.lockstep_timeouts = 0
         self._t0_wall_s = None
         self.pub_pose = self.create_publisher(PoseStamped, 'mocap/pose', qos_profile_sensor_data,
                                               event_callbacks=quiet_pub())
@@ -84,8 +89,8 @@ class Plant(Node):
         self.pub_clock = (self.create_publisher(ClockMsg, '/clock', 10,
                                                 event_callbacks=quiet_pub())
                           if self.sim_time else None)
-        self.create_subscription(TwistStamped, 'cmd_vel', self._on_cmd, CMD_QOS,
-                                 event_callbacks=quiet_sub())
+        self.sub_cmd = self.create_subscription(TwistStamped, 'cmd_vel', self._on_cmd, CMD_QOS,
+                                                event_callbacks=quiet_sub())
         self.create_subscription(Float64MultiArray, 'wheel_speeds', self._on_wheels, CMD_QOS,
                                  event_callbacks=quiet_sub())
         self.rejected_commands = 0
@@ -120,6 +125,7 @@ class Plant(Node):
         return s if s > 0 else self.sim.t_s     # unstamped: treat as fresh (diff_drive does)
 
     def _on_cmd(self, msg: TwistStamped) -> None:
+        self._commanded = True
         if not self.sim.set_command(msg.twist.linear.x, msg.twist.angular.z,
                                     self._cmd_stamp_s(msg)):
             self._reject('non-finite cmd_vel dropped')
@@ -164,8 +170,44 @@ class Plant(Node):
             self.sim.cmd = (0.0, 0.0)
             self.get_logger().error(f'plant step failed: {exc!r}', throttle_duration_sec=1.0)
 
+    def _connected(self) -> bool:
+        """Sim time starts once mocap/pose has a reader and cmd_vel a writer (at most 10 s
+        wall after start), so DDS discovery does not eat the first sim seconds open loop."""
+        if self._started:
+            return True
+        if self._t0_wall_s is None:
+            self._t0_wall_s = time.monotonic()
+        if (self.pub_pose.get_subscription_count() > 0
+                and self.sub_cmd.get_publisher_count() > 0) \
+                or time.monotonic() - self._t0_wall_s > 10.0:
+            self._started = True
+        return self._started
+
+    def _waiting_for_command(self, cfg) -> bool:
+        """Lockstep: hold the tick until the command of the latest control instant arrived."""
+        if not self._commanded:
+            return False
+        period_ns = int(round(1e9 / cfg.lockstep_rate_hz))
+        due_ns = (self.sim.t_ns // period_ns) * period_ns
+        stamp_ns = int(round((self.sim.cmd_stamp_s or 0.0) * 1e9))
+        if stamp_ns >= due_ns:
+            self._wait_since = None
+            return False
+        now = time.monotonic()
+        if self._wait_since is None:
+            self._wait_since = now
+        if now - self._wait_since > cfg.lockstep_timeout_s:
+            self.lockstep_timeouts += 1
+            self._wait_since = None
+            return False
+        return True
+
     def _step(self) -> None:
         cfg = self.params.config
+        if self.sim_time and not self._connected():
+            return
+        if self.sim_time and cfg.lockstep_rate_hz > 0 and self._waiting_for_command(cfg):
+            return
         if not self.sim_time:
             # wall mode: keep sim time on the node clock (ticks may jitter; integrate nominal dt)
             self.sim.t_s = max(self.sim.t_s, self._now_s() - self.sim.dt_s)
@@ -245,7 +287,8 @@ class Plant(Node):
         st.values = [KeyValue(key=k, value=str(v)) for k, v in (
             ('sim_time_s', f'{self.sim.t_s:.3f}'), ('ticks', self._ticks),
             ('r_m', f'{math.hypot(x, y):.4f}'), ('rejected_commands', self.rejected_commands),
-            ('watchdog_trips', self.sim.watchdog_trips))]
+            ('watchdog_trips', self.sim.watchdog_trips),
+            ('lockstep_timeouts', self.lockstep_timeouts))]
         msg = DiagnosticArray()
         msg.header.stamp = _stamp(self.sim.t_s) if self.sim_time else self.get_clock().now(
         ).to_msg()

@@ -69,7 +69,7 @@ def pre_periapsis_start(tables, r0_m: float, heading_deg: float, fraction: float
 
 def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float = 0.3,
              heading_deg: float = 90.0, orbits: int = 5, real_time_factor: float = 8.0,
-             start_before_periapsis: float = 0.06,
+             start_before_periapsis: float = 0.1, settle_s: float = 0.25,
              mocap_rate_hz: float = 100.0, control_rate_hz: float = 50.0,
              record: bool = False, namespace: str = 'gr', domain_id: int | None = None,
              quiet: bool = False, timeout_s: float = 600.0) -> dict:
@@ -91,10 +91,10 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
     # the offline orbit fixes how long to run: up to the (orbits + 1)-th periapsis, plus a bit,
     # so `orbits` full radial periods lie between detected periapses
     probe = predict_orbit(tables, r0_m, heading_rad=heading, t_end_s=400.0, n_samples=8000)
-    st = analyze_orbit(probe.t, probe.x_m, probe.y_m)
+    st = analyze_orbit(probe.t, probe.x_m, probe.y_m, smooth=False)
     t_radial = st.radial_period_s
     t_first = st.periapsis_times_s[0] if st.periapsis_times_s else t_radial
-    t_end = t_first + orbits * t_radial + 0.12 * t_radial
+    t_end = settle_s + t_first + orbits * t_radial + 0.12 * t_radial
     opts = GraphOptions(
         mode='sim', spacetime=str(path), namespace=namespace, record=record,
         record_dir=str(out), real_time_factor=real_time_factor,
@@ -115,10 +115,12 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
             if not quiet and time.monotonic() - last_print[0] > 10.0:
                 last_print[0] = time.monotonic()
                 print(f'  sim {plant.sim.t_s:6.1f} / {t_end:.1f} s', flush=True)
-            return plant.sim.t_s >= t_end
+            engaged = nodes['controller'].first_command_s
+            return engaged is not None and plant.sim.t_s >= engaged + t_end
         finished = bringup.spin_until(done, timeout_s)
         ctrl = nodes['controller']
         ctrl_mode = ctrl.core.safety.mode(plant.sim.t_s, ctrl.core.r_m)[0].value
+        t_engaged = ctrl.first_command_s
     finally:
         bringup.shutdown()
     wall = time.monotonic() - wall0
@@ -130,11 +132,22 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
         w.writerow(['t_s', 'x_m', 'y_m', 'z_m', 'yaw_rad', 'v_mps'])
         w.writerows(rows)
     data = np.asarray(rows)
+    # the experiment starts when the controller has taken over (its first command) and the
+    # motor lag has settled (settle_s); the offline prediction starts from the ground-truth
+    # state at that instant, rotated to φ = 0
+    if t_engaged is not None:
+        data = data[data[:, 0] >= t_engaged + settle_s - 1e-9]
     t, x, y = data[:, 0], data[:, 1], data[:, 2]
-    measured = analyze_orbit(t - t[0], x, y)
+    phi0 = math.atan2(y[0], x[0])
+    r0_m = math.hypot(x[0], y[0])
+    heading = (data[0, 4] - phi0 + math.pi) % (2 * math.pi) - math.pi
+    heading_deg = math.degrees(heading)
+    # the same function and settings for both: the sim ground truth is noise-free, so no
+    # smoothing (which would also hide a periapsis near either end of the window)
+    measured = analyze_orbit(t - t[0], x, y, smooth=False)
     pred = predict_orbit(tables, r0_m, heading_rad=heading, t_end_s=float(t[-1]),
                          n_samples=max(2000, len(t)))
-    predicted = analyze_orbit(pred.t, pred.x_m, pred.y_m)
+    predicted = analyze_orbit(pred.t, pred.x_m, pred.y_m, smooth=False)
     summary = {'spacetime': tables.name,
                'initial': {'r0_m': float(r0_m), 'heading_deg': float(heading_deg)},
                'measured': _figures(measured), 'predicted': _figures(predicted)}
@@ -144,6 +157,7 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
            'mocap_rate_hz': mocap_rate_hz, 'control_rate_hz': control_rate_hz,
            'controller_mode_at_end': ctrl_mode, 'spacetime_file': str(path),
            'content_hash': tables.content_hash(), 'samples': len(rows)}
+    run['controller_engaged_at_s'] = t_engaged
     (out / 'run.json').write_text(json.dumps(run, indent=2) + '\n')
     _plot(out / 'orbit.png', x, y, pred.x_m, pred.y_m, tables.name, summary)
     if not quiet:
@@ -194,7 +208,7 @@ def main(argv=None) -> int:
     ap.add_argument('--r0', type=float, default=0.3, help='orbit through this radius [m]')
     ap.add_argument('--heading-deg', type=float, default=90.0,
                     help='... with this θ: angle from the outward radial direction [deg]')
-    ap.add_argument('--start-before-periapsis', type=float, default=0.06, metavar='FRACTION',
+    ap.add_argument('--start-before-periapsis', type=float, default=0.1, metavar='FRACTION',
                     help='start that orbit this fraction of a radial period before a periapsis '
                          '(0: start at --r0, --heading-deg)')
     ap.add_argument('--orbits', type=int, default=5)

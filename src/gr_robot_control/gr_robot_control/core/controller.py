@@ -63,6 +63,9 @@ class ControllerConfig:
     frame_id: str = param('base_link', '', 'frame_id of cmd_vel')
     diagnostics_period_s: float = param(1.0, 's', 'period of /diagnostics',
                                         min=0.0, min_open=True)
+    lead_s: float = param(0.0, 's', 'latency compensation: evaluate the law at the state '
+                          'predicted this far ahead of the estimate (≈ motor lag + half a '
+                          'control period + transport); 0 = none', min=0.0, max=0.5)
 
     def __post_init__(self):
         validate_fields(self)
@@ -212,6 +215,7 @@ class Controller:
         self.theta_rad: float | None = None
         self._initialised = False
         self._last_t: float | None = None
+        self._rates = (0.0, 0.0, 0.0)
         self._ramp_from: tuple[float, float, float] | None = None  # (t0, v0, ω0)
         self._last = Command(0.0, 0.0, 0.0, 0.0, Mode.WAITING)
 
@@ -224,13 +228,15 @@ class Controller:
         self.safety.config = config
 
     def update_state(self, t_s: float, r_m: float, theta_rad: float,
-                     speed_mps: float | None = None) -> bool:
+                     speed_mps: float | None = None, yaw_rate_radps: float = 0.0) -> bool:
         """Accept a state estimate received at t_s; non-finite input is dropped (False)."""
-        vals = (t_s, r_m, theta_rad) + (() if speed_mps is None else (speed_mps,))
+        vals = (t_s, r_m, theta_rad, yaw_rate_radps) + (() if speed_mps is None
+                                                        else (speed_mps,))
         if not all(math.isfinite(x) for x in vals) or r_m < 0:
             self.safety.dropped_inputs += 1
             return False
         self.r_m, self.theta_rad = r_m, theta_rad
+        self._rates = (t_s, speed_mps or 0.0, yaw_rate_radps)
         self.safety.note_state(t_s)
         self.safety.check_position(r_m, self.law.contains(r_m))
         if not self._initialised and speed_mps is not None:
@@ -258,7 +264,7 @@ class Controller:
             self.limiter.reset(v0 * f)
             return self._out(v0 * f, w0 * f, mode, reason)
         self._ramp_from = None
-        r, theta = self.r_m, self.theta_rad
+        r, theta = self._predicted(t_s)
         v_target = self.law.target_speed_mps(r)
         if mode is Mode.SOFT:
             v_target = min(v_target, self.config.v_soft_cap_mps)
@@ -268,6 +274,21 @@ class Controller:
         else:
             omega = self.law.turn_accel_mps2(r, theta) / max(v, self.robot.v_min_mps)
         return self._out(v, omega, mode, reason)
+
+    def _predicted(self, t_s: float) -> tuple[float, float]:
+        """(r, θ) advanced by lead_s plus the estimate's age with the measured rates:
+        ṙ = v cos θ,  θ̇ = ω − v sin θ / r   (θ = ψ − φ, φ̇ = v sin θ / r)."""
+        r, theta = self.r_m, self.theta_rad
+        lead = self.config.lead_s
+        if lead <= 0.0:
+            return r, theta
+        t0, v, w = self._rates
+        h = lead + max(0.0, t_s - t0)
+        r_new = r + v * math.cos(theta) * h
+        theta_new = theta + (w - v * math.sin(theta) / max(r, 1e-3)) * h
+        if not self.law.contains(r_new):
+            return r, theta
+        return r_new, theta_new
 
     def _zero(self, mode: Mode, reason: str) -> Command:
         self.limiter.reset(0.0)

@@ -98,7 +98,10 @@ def describe(opts: GraphOptions) -> list[NodeSpec]:
         nodes.append(NodeSpec(
             'plant', 'gr_membrane_model', 'plant', 'gr_membrane_model.nodes.plant', 'Plant',
             {**common, 'robot': opts.robot, 'membrane': opts.membrane,
-             'real_time_factor': float(opts.real_time_factor), **opts.plant}))
+             'real_time_factor': float(opts.real_time_factor),
+             # accelerated sim: the plant waits for each control period's command
+             'lockstep_rate_hz': float(opts.controller.get('control_rate_hz', 100.0))
+             if opts.sim_time else 0.0, **opts.plant}))
     else:
         files = tuple(f for f in [package_config('gr_tracking_bridge', 'natnet_bridge.yaml')] if f)
         nodes.append(NodeSpec(

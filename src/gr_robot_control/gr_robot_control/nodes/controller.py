@@ -90,6 +90,7 @@ class ControllerNode(Node):
         self.diag_timer = self.create_timer(cfg.diagnostics_period_s, self._diagnostics)
         self.deadline_misses = 0
         self.commands = 0
+        self.first_command_s: float | None = None
         self._last_mode = None
         self._publish_spacetime()
         self.get_logger().info(
@@ -137,7 +138,8 @@ class ControllerNode(Node):
                 r, theta = p.x, yaw
             known = msg.twist.covariance[0] < 1e5   # the state node's "no velocity yet"
             ok = self.core.update_state(self._now_s(), r, theta,
-                                        msg.twist.twist.linear.x if known else None)
+                                        msg.twist.twist.linear.x if known else None,
+                                        msg.twist.twist.angular.z if known else 0.0)
         except Exception as exc:  # noqa: B902 - never raise from a callback
             ok = False
             self.core.safety.dropped_inputs += 1
@@ -190,6 +192,8 @@ class ControllerNode(Node):
         msg.twist.linear.x = float(v)
         msg.twist.angular.z = float(w)
         self.pub_cmd.publish(msg)
+        if self.commands == 0:
+            self.first_command_s = now.nanoseconds * 1e-9
         self.commands += 1
         if self.params.config.publish_wheel_speeds:
             self.pub_wheels.publish(Float64MultiArray(data=[float(left), float(right)]))

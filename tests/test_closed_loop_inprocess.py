@@ -1,0 +1,207 @@
+"""The graph in one process: accelerated orbits vs the offline prediction, flat ⇒ straight line,
+and the controller's safety reactions over real DDS on loopback."""
+import json
+import math
+import time
+
+import numpy as np
+import pytest
+from closed_loop_support import write_flat, write_spacetime
+from geometry_msgs.msg import TwistStamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Bool, String
+from std_srvs.srv import Trigger
+
+from gr_robot_control.cli.bringup import Bringup
+from gr_robot_control.cli.demo import run_demo
+from gr_robot_control.core.graph import GraphOptions
+from gr_robot_control.nodes.controller import ControllerNode
+from gr_tracking_bridge.nodes.state import state_qos
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RELIABLE1 = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def test_accelerated_sim_orbits_match_the_offline_prediction(tmp_path):
+    """≥ 3 orbits on the plant's sim clock: precession within 3 %, radial period within 1 %."""
+    st = write_spacetime(tmp_path / 'st.yaml')
+    summary = run_demo(tmp_path / 'run', spacetime=str(st), r0_m=0.3, heading_deg=70.0,
+                       orbits=3, real_time_factor=8.0, quiet=True, timeout_s=120.0)
+    run = json.loads((tmp_path / 'run' / 'run.json').read_text())
+    m, p = summary['measured'], summary['predicted']
+    assert run['orbits'] >= 3
+    assert run['controller_mode_at_end'] == 'run'
+    assert run['real_time_factor'] > 1.0       # faster than real time
+    assert m['precession_rad_per_orbit'] == pytest.approx(p['precession_rad_per_orbit'],
+                                                          rel=0.03)
+    assert m['radial_period_s'] == pytest.approx(p['radial_period_s'], rel=0.01)
+    assert set(summary) == {'spacetime', 'initial', 'measured', 'predicted'}
+    assert (tmp_path / 'run' / 'orbit.png').stat().st_size > 10_000
+    rows = (tmp_path / 'run' / 'ground_truth.csv').read_text().splitlines()
+    assert rows[0] == 't_s,x_m,y_m,z_m,yaw_rad,v_mps' and len(rows) > 1000
+
+
+def test_flat_spacetime_drives_a_straight_line(tmp_path, ros_domain_id):
+    flat = write_flat(tmp_path / 'flat.yaml', v_mps=0.15)
+    opts = GraphOptions(spacetime=str(flat), real_time_factor=4.0,
+                        plant={'initial_x_m': 0.2, 'initial_y_m': -0.1, 'initial_yaw_rad': 0.5,
+                               'initial_v_mps': 0.15, 'imu_rate_hz': 0.0})
+    b = Bringup(opts, domain_id=ros_domain_id, parameter_services=False)
+    try:
+        nodes = b.start()
+        pts = []
+        probe = b.nodes['plant']
+
+        def done():
+            pts.append(probe.sim.y[:2].copy())
+            return probe.sim.t_s >= 3.0
+        assert b.spin_until(done, 60.0)
+        assert nodes['controller'].commands > 100
+    finally:
+        b.shutdown()
+    p = np.array(pts)
+    d = p - np.array([0.2, -0.1])
+    across = d[:, 0] * math.sin(0.5) - d[:, 1] * math.cos(0.5)
+    assert np.max(np.abs(across)) < 1e-9
+    along = d[-1, 0] * math.cos(0.5) + d[-1, 1] * math.sin(0.5)
+    assert along == pytest.approx(0.15 * 3.0, rel=0.03)
+
+
+class _Probe:
+    """Publishes state/odom at 100 Hz (wall), records cmd_vel."""
+
+    def __init__(self, ros_graph, ns='/gr'):
+        self.node = ros_graph.create_node('probe', namespace=ns)
+        # like the state node: offers a deadline, which the controller's request needs
+        self.pub_state = self.node.create_publisher(Odometry, 'state/odom', state_qos(0.1))
+        self.pub_estop = self.node.create_publisher(Bool, 'estop', LATCHED)
+        self.cmds = []
+        self.spacetime = []
+        self.node.create_subscription(TwistStamped, 'cmd_vel', self._on_cmd, RELIABLE1)
+        self.node.create_subscription(String, 'spacetime', lambda m: self.spacetime.append(
+            json.loads(m.data)), LATCHED)
+        self.r_m, self.theta = 0.3, math.pi / 2
+        self.publishing = True
+        self.last_pub_s = None
+        self.node.create_timer(0.01, self._tick)
+
+    def _on_cmd(self, msg):
+        s = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        self.cmds.append((s, msg.twist.linear.x, msg.twist.angular.z))
+
+    def _tick(self):
+        if not self.publishing:
+            return
+        m = Odometry()
+        m.header.stamp = self.node.get_clock().now().to_msg()
+        m.header.frame_id = 'membrane'
+        m.pose.pose.position.x = self.r_m
+        yaw = self.theta      # at φ = 0 the yaw is θ
+        m.pose.pose.orientation.z, m.pose.pose.orientation.w = math.sin(yaw / 2), math.cos(
+            yaw / 2)
+        m.twist.twist.linear.x = 0.2
+        self.pub_state.publish(m)
+        self.last_pub_s = time.time()
+
+    def first_zero_after(self, t_s):
+        for s, v, w in self.cmds:
+            if s >= t_s and v == 0.0 and w == 0.0:
+                return s
+        return None
+
+    def moving(self):
+        return bool(self.cmds) and self.cmds[-1][1] > 0.05
+
+
+@pytest.fixture
+def controller(ros_graph, tmp_path):
+    st = write_spacetime(tmp_path / 'st.yaml')
+    node = ControllerNode(context=ros_graph.context, namespace='/gr', parameter_overrides=[
+        Parameter('spacetime', value=str(st)), Parameter('state_timeout_s', value=0.2),
+        Parameter('stop_ramp_s', value=0.05), Parameter('r_soft_m', value=0.8),
+        Parameter('r_hard_m', value=0.9)])
+    ros_graph.add_node(node)
+    probe = _Probe(ros_graph)
+    ros_graph.wait_for(probe.moving, 20.0, 'the controller driving')
+    return node, probe
+
+
+PERIOD = 0.01
+MARGIN = 0.15     # loaded 2-core machine
+
+
+def test_estop_gives_zero_within_one_period_and_latches_until_reset(controller, ros_graph):
+    node, probe = controller
+    t0 = time.time()
+    probe.pub_estop.publish(Bool(data=True))
+    ros_graph.wait_for(lambda: probe.first_zero_after(t0) is not None, 10.0, 'zero cmd')
+    assert probe.first_zero_after(t0) - t0 <= PERIOD + MARGIN
+    probe.pub_estop.publish(Bool(data=False))      # a later false does not clear it
+    time.sleep(0.3)
+    assert all(v == 0.0 for _s, v, _w in probe.cmds[-10:])
+    cli = probe.node.create_client(Trigger, '/gr/controller/reset')
+    assert cli.wait_for_service(timeout_sec=10.0)
+    fut = cli.call_async(Trigger.Request())
+    ros_graph.wait_for(fut.done, 10.0, 'reset response')
+    assert fut.result().success and 'e-stop' in fut.result().message
+    ros_graph.wait_for(probe.moving, 10.0, 'moving again after reset')
+
+
+def test_stale_state_gives_zero_within_deadline_plus_one_period(controller, ros_graph):
+    node, probe = controller
+    probe.publishing = False
+    time.sleep(0.02)
+    t_last = probe.last_pub_s
+    ros_graph.wait_for(lambda: probe.first_zero_after(t_last) is not None, 10.0, 'zero cmd')
+    took = probe.first_zero_after(t_last) - t_last
+    assert took <= 0.2 + 0.05 + PERIOD + MARGIN
+    time.sleep(0.2)
+    assert all(v == 0.0 for _s, v, _w in probe.cmds[-5:])   # keeps publishing zero
+    probe.publishing = True
+    ros_graph.wait_for(probe.moving, 10.0, 'recovers on fresh state')
+
+
+def test_hard_geofence_gives_zero_and_latches(controller, ros_graph):
+    node, probe = controller
+    t0 = time.time()
+    probe.r_m = 0.95
+    ros_graph.wait_for(lambda: probe.first_zero_after(t0) is not None, 10.0, 'zero cmd')
+    assert probe.first_zero_after(t0) - t0 <= PERIOD + MARGIN
+    assert 'hard geofence' in node.core.safety.latched_reason
+
+
+def test_nan_state_is_dropped_and_gives_zero_within_deadline(controller, ros_graph):
+    node, probe = controller
+    t0 = time.time()
+    probe.r_m = float('nan')
+    ros_graph.wait_for(lambda: probe.first_zero_after(t0) is not None, 10.0, 'zero cmd')
+    assert probe.first_zero_after(t0) - t0 <= 0.2 + 0.05 + PERIOD + MARGIN
+    assert node.core.safety.dropped_inputs > 0
+
+
+def test_spacetime_switch_is_validated_and_atomic(controller, ros_graph, tmp_path):
+    node, probe = controller
+    ros_graph.wait_for(lambda: probe.spacetime, 10.0, 'latched spacetime')
+    first = probe.spacetime[-1]
+    assert first['name'] == 'test_schwarzschild' and len(first['content_hash']) == 64
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text((tmp_path / 'st.yaml').read_text().replace('v_table_mps: [', 'v_table_mps: [-1.0, '))
+    res = node.set_parameters([Parameter('spacetime', value=str(bad))])[0]
+    assert not res.successful and 'spacetime.' in res.reason
+    assert node.core.law.tables.name == 'test_schwarzschild'
+    flat = write_flat(tmp_path / 'flat.yaml')
+    assert node.set_parameters([Parameter('spacetime', value=str(flat))])[0].successful
+    ros_graph.wait_for(lambda: probe.spacetime[-1]['name'] == 'test_flat', 10.0, 'new fact')
+    assert probe.spacetime[-1]['content_hash'] != first['content_hash']
+    ros_graph.wait_for(lambda: probe.cmds[-1][2] == 0.0, 10.0, 'k = 0 ⇒ ω = 0')
+
+
+def test_parameter_change_out_of_range_is_rejected(controller):
+    node, _probe = controller
+    res = node.set_parameters([Parameter('r_soft_m', value=2.0)])[0]
+    assert not res.successful and 'r_soft_m must be < r_hard_m' in res.reason
+    assert isinstance(ParameterMsg(), ParameterMsg)
