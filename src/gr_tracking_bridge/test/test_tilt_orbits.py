@@ -132,3 +132,25 @@ def test_without_the_mount_calibration_the_radius_is_off_by_centimetres(membrane
     run = _run(membrane, traj, imu)
     m = run.mask(t_min_s=7.0, r_lo_m=0.15, r_hi_m=1.0)
     assert run.r_rms_m(m) > 0.03
+
+
+def test_radial_legs_with_acceleration_keep_the_gamma_bias_small_only_with_compensation(
+        membrane, mount):
+    """§10: radial legs with v̇ ≠ 0 (±0.15 m/s², up to ≈ 0.3 m/s) out and back."""
+    out = off.radial_leg(membrane, 0.2, 0.9, 0.15, RATE_HZ, phi_rad=0.7)
+    back = off.radial_leg(membrane, 0.9, 0.2, 0.15, RATE_HZ, phi_rad=0.7)
+    turn = off.spin_in_place(out.x_m[-1], out.y_m[-1], 1.0, math.pi, RATE_HZ,
+                             heading0_rad=0.7)       # turn round in place at r = 0.9 m
+    leg = out.then(turn).then(back)
+    traj = off.rest(leg.x_m[0], leg.y_m[0], leg.heading_rad[0], 2.0, RATE_HZ).then(leg)
+    imu = off.simulate_imu(membrane, traj, ImuNoise(seed=6), MOUNT_TRUE)
+    runs = {c: _run(membrane, traj, imu, mount_rpy_rad=mount, initial_r_m=0.2, compensate=c)
+            for c in (True, False)}
+    m = runs[True].mask(t_min_s=4.0, r_lo_m=0.25, r_hi_m=0.85)
+    bias = {c: math.degrees(np.mean(np.abs(runs[c].gamma_meas_rad - runs[c].gamma_true_rad)[m]))
+            for c in runs}
+    print(f'mean |γ error| with {bias[True]:.3f}°, without {bias[False]:.3f}°; r RMS with '
+          f'{runs[True].r_rms_m(m) * 1e3:.1f} mm, without {runs[False].r_rms_m(m) * 1e3:.1f} mm')
+    assert bias[True] <= 0.2
+    assert bias[False] > 3 * bias[True]
+    assert runs[True].r_rms_m(m) <= 0.01

@@ -173,6 +173,11 @@ class TiltFilter(Node):
 
     def _on_imu(self, msg: Imu) -> None:
         try:
+            if msg.linear_acceleration_covariance[0] == -1.0 or \
+                    msg.angular_velocity_covariance[0] == -1.0:
+                self._bad('IMU message without acceleration or angular velocity (REP 145: '
+                          'covariance[0] = -1) dropped')
+                return
             t = self._msg_time_s(msg.header)
             a, w = msg.linear_acceleration, msg.angular_velocity
             v, dv, stationary = self.speed.at(t)

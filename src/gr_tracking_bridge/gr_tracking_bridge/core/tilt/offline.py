@@ -53,11 +53,12 @@ def rest(x_m: float, y_m: float, heading_rad: float, t_s: float, rate_hz: float)
 
 
 def spin_in_place(x_m: float, y_m: float, omega_radps: float, t_s: float,
-                  rate_hz: float) -> Trajectory:
+                  rate_hz: float, heading0_rad: float = 0.0) -> Trajectory:
     n = max(int(round(t_s * rate_hz)), 1)
     t = np.arange(n) / rate_hz
     z = np.zeros(n)
-    return Trajectory(t, z + x_m, z + y_m, omega_radps * t, z, z, z + omega_radps)
+    return Trajectory(t, z + x_m, z + y_m, heading0_rad + omega_radps * t, z, z,
+                      z + omega_radps)
 
 
 def circle(membrane: MembraneProfile, r_m: float, v_mps: float, t_s: float,
@@ -71,6 +72,36 @@ def circle(membrane: MembraneProfile, r_m: float, v_mps: float, t_s: float,
     z = np.zeros(n)
     return Trajectory(t, r_m * np.cos(phi), r_m * np.sin(phi), phi + sign * math.pi / 2,
                       z + v_mps, z, z + omega)
+
+
+def radial_leg(membrane: MembraneProfile, r0_m: float, r1_m: float, a_mps2: float,
+               rate_hz: float, phi_rad: float = 0.0) -> Trajectory:
+    """Straight along the meridian from r0 to r1: accelerate at a_mps2 (surface), then brake at
+    the same rate to stop at r1 (v̇ ≠ 0 throughout; the heading is radial, ψ̇ = 0)."""
+    from scipy.integrate import solve_ivp
+    sign = 1.0 if r1_m > r0_m else -1.0
+    # surface arc length between r0 and r1: ∫ Ψ dr
+    rr = np.linspace(r0_m, r1_m, 2001)
+    length = abs(float(np.trapezoid(np.asarray(membrane.psi(rr)), rr)))
+    t_half = math.sqrt(length / a_mps2)
+
+    def speed(t):
+        return a_mps2 * np.where(t < t_half, t, np.maximum(2 * t_half - t, 0.0))
+
+    def accel(t):
+        return np.where(t < t_half, a_mps2, np.where(t < 2 * t_half, -a_mps2, 0.0))
+
+    def fun(t, y):
+        return [sign * float(speed(t)) / float(membrane.psi(y[0]))]   # ṙ = v / Ψ
+
+    t = np.arange(0.0, 2 * t_half, 1.0 / rate_hz)
+    sol = solve_ivp(fun, (0.0, 2 * t_half), [r0_m], t_eval=t, rtol=1e-10, atol=1e-12,
+                    max_step=0.01)
+    r = sol.y[0]
+    heading = phi_rad if sign > 0 else phi_rad + math.pi
+    z = np.zeros_like(t)
+    return Trajectory(t, r * math.cos(phi_rad), r * math.sin(phi_rad), z + heading, speed(t),
+                      accel(t), z)
 
 
 def vehicle_trajectory(source, membrane: MembraneProfile, r0_m: float, heading_rad: float,
