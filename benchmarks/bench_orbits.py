@@ -18,21 +18,21 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 import sys
 import time
-from pathlib import Path
-
-import numpy as np
-from scipy.integrate import solve_ivp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import benchlib  # noqa: E402
 
 from gr_membrane_model.core.dynamics import simulate_vehicle  # noqa: E402
 from gr_membrane_model.core.metrics import make_metric  # noqa: E402
-from gr_membrane_model.core.orbits import (LD, analyze_result, precession_from_turning_points,  # noqa: E402,E501
-                                           precession_quadrature, precession_sweep)
+from gr_membrane_model.core.orbits import analyze_result, LD  # noqa: E402
+from gr_membrane_model.core.orbits import precession_from_turning_points  # noqa: E402
+from gr_membrane_model.core.orbits import precession_quadrature, precession_sweep  # noqa: E402
 from gr_membrane_model.core.programming import program_metric  # noqa: E402
+import numpy as np  # noqa: E402
+from scipy.integrate import solve_ivp  # noqa: E402
 
 RS = 0.0031
 N_PERIODS = 20

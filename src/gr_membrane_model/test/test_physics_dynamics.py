@@ -1,18 +1,16 @@
 """Dynamics and orbit analysis by invariants and independent references (issue 3 items 5, 6, 9)."""
 import math
 
-import numpy as np
-import pytest
-
 from gr_membrane_model.core.dynamics import (geodesic_invariants, simulate_geodesic,
                                              simulate_marble, simulate_vehicle, vehicle_rhs)
 from gr_membrane_model.core.metrics import make_metric, parabolic_membrane
 from gr_membrane_model.core.orbits import (analyze_orbit, analyze_result, kepler_fit,
-                                           precession_from_turning_points,
-                                           precession_quadrature, precession_slope,
-                                           precession_sweep, schwarzschild_precession,
-                                           turning_point_args)
+                                           precession_from_turning_points, precession_quadrature,
+                                           precession_slope, precession_sweep,
+                                           schwarzschild_precession, turning_point_args)
 from gr_membrane_model.core.programming import program_metric
+import numpy as np
+import pytest
 
 RS = 0.0031
 
@@ -107,8 +105,8 @@ def test_precession_equals_the_quadrature_reference(request, name):
 
 @pytest.mark.parametrize('kind, factor', [('schwarzschild_paper', 4.0),
                                           ('schwarzschild_isotropic', 3.0)])
-def test_weak_field_precession_slope_is_4pi_for_the_paper_form_and_3pi_for_isotropic(kind,
-                                                                                    factor):
+def test_weak_field_precession_slope_is_4pi_for_the_paper_form_and_3pi_for_isotropic(
+        kind, factor):
     metric = make_metric(kind, r_s_m=RS)
     x, y = [], []
     for A in (0.5, 0.7, 1.0, 1.5, 2.0):

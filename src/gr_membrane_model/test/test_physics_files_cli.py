@@ -2,23 +2,22 @@
 import csv
 import json
 import math
+from pathlib import Path
 import shlex
 import subprocess
 import sys
-from pathlib import Path
-
-import numpy as np
-import pytest
-import yaml
 
 from gr_membrane_model.cli import orbit as orbit_cli
 from gr_membrane_model.cli import spacetime as spacetime_cli
 from gr_membrane_model.core.orbits import metric_of_tables
 from gr_membrane_model.core.paths import resolve_config
 from gr_membrane_model.core.programming import Program
-from gr_membrane_model.core.spacetime_file import (SpacetimeFileError, dump_spacetime,
-                                                   load_spacetime)
+from gr_membrane_model.core.spacetime_file import (dump_spacetime, load_spacetime,
+                                                   SpacetimeFileError)
 from gr_membrane_model.core.spacetime_gen import check_parameters
+import numpy as np
+import pytest
+import yaml
 
 SHIPPED = ['flat', 'membrane_emergent', 'schwarzschild_paper', 'schwarzschild_isotropic']
 OFFDIAGONAL = 'kerr_slow_equatorial'

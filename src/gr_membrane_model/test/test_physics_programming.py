@@ -1,13 +1,12 @@
 """Metrics, the safe expression parser and inverse programming (issue 3 items 1, 2)."""
 import math
 
+from gr_membrane_model.core.expression import compile_expression, ExpressionError
+from gr_membrane_model.core.metrics import make_metric, metric_from_mapping
+from gr_membrane_model.core.programming import (integral_V, NotRealizableError, program_metric,
+                                                schwarzschild_paper_analytic)
 import numpy as np
 import pytest
-
-from gr_membrane_model.core.expression import ExpressionError, compile_expression
-from gr_membrane_model.core.metrics import make_metric, metric_from_mapping
-from gr_membrane_model.core.programming import (NotRealizableError, integral_V, program_metric,
-                                                schwarzschild_paper_analytic)
 
 RS = 0.0031
 

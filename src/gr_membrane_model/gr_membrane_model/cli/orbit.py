@@ -17,8 +17,8 @@ import argparse
 import importlib
 import json
 import math
-import sys
 from pathlib import Path
+import sys
 
 import numpy as np
 
@@ -145,8 +145,8 @@ def _plot(path: Path, res, tables, figures) -> None:
     ax[1].set_xlabel('t [s]')
     ax[1].set_ylabel('r [m]')
     p = figures['precession_rad_per_orbit']
-    ax[1].set_title(f'A = {figures["semi_major_axis_m"]:.4g} m, e = {figures["eccentricity"]:.3g}, '
-                    f'Δφ = {p:.5g} rad/orbit' if p == p else 'r(t)')
+    A, e = figures['semi_major_axis_m'], figures['eccentricity']
+    ax[1].set_title(f'A = {A:.4g} m, e = {e:.3g}, Δφ = {p:.5g} rad/orbit' if p == p else 'r(t)')
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -14,14 +14,14 @@ Examples:
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 import shlex
 import sys
-from pathlib import Path
 
 from gr_membrane_model.core.metrics import KINDS
-from gr_membrane_model.core.spacetime_file import SpacetimeFileError, dump_spacetime
-from gr_membrane_model.core.spacetime_gen import (OFFDIAGONAL_KIND, check_parameters,
-                                                   generate_parameters)
+from gr_membrane_model.core.spacetime_file import dump_spacetime, SpacetimeFileError
+from gr_membrane_model.core.spacetime_gen import (check_parameters, generate_parameters,
+                                                  OFFDIAGONAL_KIND)
 
 
 def parse_constant(text: str) -> tuple[str, object]:

@@ -21,16 +21,16 @@ Events (callables with `.terminal`/`.direction`): `periapsis_event`, `capture_ev
 """
 from __future__ import annotations
 
-import math
 from bisect import bisect_right
 from dataclasses import dataclass, field
+import math
 from typing import Any, Callable, Sequence
 
 import numpy as np
 from scipy.integrate import solve_ivp
 
 from .metrics import Metric
-from .programming import Program, closed_form_V, k_from_V
+from .programming import closed_form_V, k_from_V, Program
 
 # ------------------------------------------------------------------ results
 

@@ -88,7 +88,8 @@ def parse_expression(text: str, names: Iterable[str]) -> ast.Expression:
     try:
         tree = ast.parse(text.replace('^', '**').strip(), mode='eval')
     except SyntaxError as exc:
-        raise ExpressionError(f'{text!r}: syntax error at column {exc.offset}: {exc.msg}') from None
+        raise ExpressionError(
+            f'{text!r}: syntax error at column {exc.offset}: {exc.msg}') from None
     if sum(1 for _ in ast.walk(tree)) > MAX_NODES:
         raise ExpressionError(f'{text!r}: expression too long (more than {MAX_NODES} nodes)')
     _check(tree, set(names), text)

@@ -23,14 +23,14 @@ membrane_emergent          v_mps, energy (default 1), and the membrane: `membran
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
+import math
 from typing import Any, Callable, Mapping
 
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from .expression import ExpressionError, compile_expression
+from .expression import compile_expression, ExpressionError
 
 
 def _out(a):

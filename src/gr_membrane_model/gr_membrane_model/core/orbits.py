@@ -18,8 +18,8 @@ References independent of any integrator:
 """
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, field
+import math
 from typing import Callable, Sequence
 
 import numpy as np

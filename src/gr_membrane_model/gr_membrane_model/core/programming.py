@@ -19,8 +19,8 @@ for V or k outside it raises `NotRealizableError`.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 from typing import Callable
 
 import numpy as np
@@ -87,7 +87,8 @@ class Program:
             bad = r[~((r >= self.r_min_m) & (r <= self.r_max_m))] if r.ndim else r
             raise NotRealizableError(
                 f'r_m={np.ravel(bad)[0]!r} is outside the realizable interval '
-                f'[{self.r_min_m:.9g}, {self.r_max_m:.9g}] m of {self.metric!r} with E={self.energy}')
+                f'[{self.r_min_m:.9g}, {self.r_max_m:.9g}] m of {self.metric!r} '
+                f'with E={self.energy}')
         return r
 
     @staticmethod

@@ -8,7 +8,7 @@ Format (ROS 2 parameter YAML, usable with ``--ros-args --params-file``)::
           name: schwarzschild_isotropic
           description: ...
           metric:
-            kind: schwarzschild_isotropic     # flat | schwarzschild_paper | ... | expression | table
+            kind: schwarzschild_isotropic     # flat | schwarzschild_paper | ... | table
             r_s_m: 0.0031                     # constants of the kind, unit in the name
           r0_m: 0.05                          # boundary condition v(r0) = v0
           v0_mps: 0.225
@@ -28,16 +28,16 @@ The documented interpolant between table points is a not-a-knot cubic spline
 """
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 import hashlib
 import json
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
-import yaml
 from scipy.interpolate import CubicSpline
+import yaml
 
 
 class SpacetimeFileError(ValueError):
@@ -51,7 +51,8 @@ class OutOfTableError(ValueError):
 def _ros_parameters(doc: Any, source: str) -> Mapping:
     """The `ros__parameters` mapping of a ROS 2 parameter file (first node entry)."""
     if not isinstance(doc, Mapping) or not doc:
-        raise SpacetimeFileError(f'{source}: expected a ROS 2 parameter file mapping, got {doc!r:.80}')
+        raise SpacetimeFileError(
+            f'{source}: expected a ROS 2 parameter file mapping, got {doc!r:.80}')
     node_entry = next(iter(doc.values()))
     if not isinstance(node_entry, Mapping) or 'ros__parameters' not in node_entry:
         raise SpacetimeFileError(f'{source}: missing ros__parameters under {next(iter(doc))!r}')
@@ -143,8 +144,8 @@ class SpacetimeTables:
     def _check(self, r_m):
         r = np.asarray(r_m, dtype=float)
         if np.any(~(r >= self.r_min_m)) or np.any(~(r <= self.r_max_m)):
-            raise OutOfTableError(f'r_m={r_m!r} outside the table [{self.r_min_m}, {self.r_max_m}] m '
-                                  f'of spacetime {self.name!r}')
+            raise OutOfTableError(f'r_m={r_m!r} outside the table [{self.r_min_m}, '
+                                  f'{self.r_max_m}] m of spacetime {self.name!r}')
         return r
 
     def v_mps(self, r_m):
@@ -183,9 +184,11 @@ def _jsonable(value):
     return value
 
 
-def tables_from_parameters(params: Mapping[str, Any], source: str = '<parameters>') -> SpacetimeTables:
+def tables_from_parameters(params: Mapping[str, Any],
+                           source: str = '<parameters>') -> SpacetimeTables:
     """Validate dotted (`spacetime.r_table_m`) or nested parameters into tables."""
-    flat = flatten(params) if any(isinstance(v, Mapping) for v in params.values()) else dict(params)
+    nested = any(isinstance(v, Mapping) for v in params.values())
+    flat = flatten(params) if nested else dict(params)
     r = _array(flat, 'spacetime.r_table_m', source)
     v = _array(flat, 'spacetime.v_table_mps', source)
     k = _array(flat, 'spacetime.k_table_mps2', source)

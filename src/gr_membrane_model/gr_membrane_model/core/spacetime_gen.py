@@ -19,7 +19,7 @@ from typing import Any, Mapping
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from .metrics import Metric, make_metric, metric_from_mapping
+from .metrics import make_metric, Metric, metric_from_mapping
 from .programming import NotRealizableError, Program, program_metric
 from .spacetime_file import SpacetimeFileError, SpacetimeTables, tables_from_parameters
 
@@ -112,8 +112,8 @@ def generate_parameters(kind: str, constants: Mapping[str, Any], r0_m: float, v0
         metric_params = {'kind': kind, **metric.constants()}
     flat: dict[str, Any] = {
         'spacetime.name': name or kind,
-        'spacetime.description': description or f'{kind} programmed with v({r0_m} m) = '
-                                                 f'{v0_mps} m/s',
+        'spacetime.description': (description
+                                  or f'{kind} programmed with v({r0_m} m) = {v0_mps} m/s'),
     }
     for key, val in metric_params.items():
         flat[f'spacetime.metric.{key}'] = val
@@ -203,7 +203,8 @@ def check_parameters(params: Mapping[str, Any], source: str = '<parameters>',
         metric = metric_of_params(p, source)
         if metric is not None and 'spacetime.energy' in p:
             prog = Program(metric=metric, r0_m=float(p['spacetime.r0_m']),
-                           v0_mps=float(p['spacetime.v0_mps']), energy=float(p['spacetime.energy']),
+                           v0_mps=float(p['spacetime.v0_mps']),
+                           energy=float(p['spacetime.energy']),
                            r_min_m=tables.r_min_m, r_max_m=tables.r_max_m)
             r = tables.r_table_m
             with np.errstate(all='ignore'):
