@@ -17,6 +17,7 @@ import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.highlevel import AnyReader
+from rosgraph_msgs.msg import Clock
 import yaml
 
 POSE = 'geometry_msgs/msg/PoseStamped'
@@ -55,8 +56,11 @@ def test_playback_keeps_order_and_timing_within_5_ms(ros_graph, node_process, tm
         PoseStamped, '/gr/mocap/pose',
         lambda data, info: received.append((data, info['received_timestamp'])),
         QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE), raw=True)
+    clocks = []
+    node.create_subscription(Clock, '/clock', lambda m: clocks.append(
+        m.clock.sec * 10 ** 9 + m.clock.nanosec), 10)
     player = node_process('gr_robot_control.cli.bag', args=['play', str(tmp_path / 'paced'),
-                                                            '--delay', '2.0'])
+                                                            '--delay', '2.0', '--clock', '50'])
     ros_graph.wait_for(lambda: len(received) == len(log_times) or not player.alive(), 30.0,
                        'every played message')
     assert player.wait(10) == 0, player.stderr()
@@ -67,6 +71,9 @@ def test_playback_keeps_order_and_timing_within_5_ms(ros_graph, node_process, tm
     err_ms = np.abs(offset - np.median(offset)) / 1e6
     assert np.percentile(err_ms, 95) <= 5.0, f'p95 {np.percentile(err_ms, 95):.2f} ms'
     assert np.median(err_ms) <= 2.0
+    # --clock: /clock follows bag time during the replay
+    assert len(clocks) >= 20 and clocks == sorted(clocks)
+    assert log_times[0] <= clocks[0] and clocks[-1] <= log_times[-1] + 100_000_000
 
 
 def test_split_bags_read_as_one(tmp_path):

@@ -114,6 +114,10 @@ def test_session_reads_back_equal_through_rosbags_and_mcap_ros2(recorded):
     assert got['/gr/spacetime'][0].data == doc
     for topic, values in expect.items():
         assert [_fields(m) for m in got[topic]] == values, topic
+    # rosbags on the bare .mcap (no metadata.yaml: profile, schemas and channel QoS alone)
+    with AnyReader([bag / 'run1_0.mcap']) as reader:
+        bare = [(c.topic, reader.deserialize(raw, c.msgtype)) for c, _t, raw in reader.messages()]
+    assert [_fields(m) for t, m in bare if t == '/gr/imu/data'] == expect['/gr/imu/data']
     # mcap_ros2's own decoder, file by file
     got2: dict[str, list] = {}
     for f in sorted(bag.glob('*.mcap')):
