@@ -227,6 +227,8 @@ class TiltFilter:
         self.gyro_bias_radps = np.zeros(3)
         self._bias_sum = np.zeros(3)
         self._bias_n = 0
+        self._accel_sum = np.zeros(3)
+        self._attitude_from_rest = False
         self._t0: float | None = None
         self._t_prev: float | None = None
         self._dt_nominal = 1.0 / self.p.imu_rate_hz
@@ -244,6 +246,20 @@ class TiltFilter:
     def in_startup(self) -> bool:
         return self._t0 is None or (self._t_prev - self._t0) < self.p.startup_bias_s
 
+    def _set_attitude(self, accel) -> None:
+        """AHRS attitude from one gravity direction (yaw 0): R = Ry(pitch) Rx(roll), R ĝ = ẑ.
+
+        Replaces imufusion's 3 s start-up ramp: the filter starts from the (mean) reading."""
+        gx, gy, gz = (float(a) for a in accel)
+        n = math.sqrt(gx * gx + gy * gy + gz * gz)
+        if not n > 0:
+            return
+        roll = math.atan2(gy, gz)
+        pitch = math.atan2(-gx, math.hypot(gy, gz))
+        cr, sr, cp, sp = math.cos(roll / 2), math.sin(roll / 2), math.cos(pitch / 2), \
+            math.sin(pitch / 2)
+        self.ahrs.set_quaternion(np.array([cp * cr, cp * sr, sp * cr, -sp * sr]))   # w x y z
+
     def _learn_bias(self, gyro: np.ndarray, stationary: bool, dt: float) -> None:
         # |ω − b| small and a zero command: the robot is still, the gyro reads its bias
         if not stationary or float(np.linalg.norm(gyro - self.gyro_bias_radps)) > \
@@ -253,6 +269,7 @@ class TiltFilter:
             self._bias_sum += gyro
             self._bias_n += 1
             self.gyro_bias_radps = self._bias_sum / self._bias_n
+            self._accel_sum += self._last_accel
         else:
             self.gyro_bias_radps += (dt / self.p.bias_tau_s) * (gyro - self.gyro_bias_radps)
 
@@ -291,8 +308,16 @@ class TiltFilter:
                           m[2, 0] * wx + m[2, 1] * wy + m[2, 2] * wz)
         if stationary is None:
             stationary = abs(v_mps) < 1e-6
+        if self.counters.samples == 1:
+            self._set_attitude((ax, ay, az))
+            self.ahrs.skip_startup()
         if stationary:
+            self._last_accel = (ax, ay, az)
             self._learn_bias(np.array([wx, wy, wz]), stationary, min(dt, self._dt_max))
+        if not self._attitude_from_rest and not self.in_startup:
+            self._attitude_from_rest = True
+            if self._bias_n > 0:          # the mean reading at rest: the best start attitude
+                self._set_attitude(self._accel_sum / self._bias_n)
         b = self.gyro_bias_radps
         omega = (wx - b[0], wy - b[1], wz - b[2])
         if self.p.compensate:
