@@ -16,6 +16,7 @@ from typing import Any, Callable
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException
 
@@ -70,8 +71,17 @@ class SchemaParameters:
         self._names = [f.name for f in schema_fields(schema)]
         for f in schema_fields(schema):
             default = _default(f)
-            node.declare_parameter(f.name, list(default) if isinstance(default, tuple)
-                                   else default, descriptor_for(f))
+            try:
+                node.declare_parameter(f.name, list(default) if isinstance(default, tuple)
+                                       else default, descriptor_for(f))
+            except (InvalidParameterValueException, InvalidParameterTypeException) as exc:
+                # the descriptor's range rejected an override: say it in the schema's words
+                value = getattr(exc, 'value', None)
+                try:
+                    schema.from_mapping({f.name: value})
+                except ValueError as schema_exc:
+                    raise ConfigError(str(schema_exc)) from None
+                raise ConfigError(f'{f.name}: {exc}') from None
         values = {n: node.get_parameter(n).value for n in self._names}
         try:
             self.config = schema.from_mapping(values)
