@@ -55,6 +55,11 @@ class RecorderConfig:
     subscription_depth: int = 1000
 
     def __post_init__(self):
+        for f in fields(self):      # a wrong type is a ValueError naming the field, too
+            v, d = getattr(self, f.name), f.default
+            if (isinstance(d, bool) and not isinstance(v, bool)) or \
+                    (isinstance(d, str) and not isinstance(v, str)):
+                raise ValueError(f'{f.name} must be a {type(d).__name__}, got {v!r}')
         if not isinstance(self.output_dir, str) or not self.output_dir:
             raise ValueError(f'output_dir must be a non-empty path, got {self.output_dir!r}')
         if self.bag_name:
