@@ -96,6 +96,8 @@ def test_precession_equals_the_quadrature_reference(request, name):
     prog = request.getfixturevalue(name)
     th = math.radians(75)
     ref = precession_quadrature(prog.metric, prog.energy, prog.angular_momentum(0.3, th), 0.3)
+    found = precession_quadrature(prog.metric, prog.energy, prog.angular_momentum(0.3, th))
+    assert found['precession_rad'] == pytest.approx(ref['precession_rad'], rel=1e-11)
     veh = analyze_result(simulate_vehicle(prog, 0.3, th, n_orbits=5, rtol=1e-11))
     assert veh.precession_rad_per_orbit == pytest.approx(ref['precession_rad'], rel=1e-6)
     assert veh.radial_period_s == pytest.approx(ref['radial_period_s'], rel=1e-6)

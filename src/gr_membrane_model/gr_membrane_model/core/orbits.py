@@ -328,8 +328,27 @@ def turning_points(metric: Metric, E: float, L: float, r_guess_m: float,
     return first_root(grid_in), first_root(grid_out)
 
 
-def precession_quadrature(metric: Metric, E: float, L: float, r_guess_m: float) -> dict:
-    """Exact precession/radial period of the bound geodesic (E, L) of a diagonal metric (Ψ = 1)."""
+def precession_quadrature(metric: Metric, E: float, L: float,
+                          r_guess_m: float | None = None) -> dict:
+    """Exact precession/radial period of the bound geodesic (E, L) of a diagonal metric (Ψ = 1).
+
+    r_guess_m: a radius inside the radial motion (e.g. the start radius); by default the middle
+    of the outermost interval with R > 0 bounded on both sides, on a scan from the metric's
+    singular radius to 10 m (the region next to a horizon, where R > 0 too, is a plunge).
+    """
+    if r_guess_m is None:
+        R = _R_diag(metric, E, abs(L))
+        lo = max(metric.r_singular_m * 1.0001, 1e-6)
+        grid = np.geomspace(lo, 10.0, 6000)
+        with np.errstate(all='ignore'):
+            pos = np.array([R(float(r)) > 0 for r in grid])
+        edges = np.flatnonzero(np.diff(pos.astype(int)))
+        bound = [(edges[i] + 1, edges[i + 1]) for i in range(len(edges) - 1)
+                 if pos[edges[i] + 1]]
+        if not bound:
+            raise ValueError(f'no bound radial motion for E={E}, L={L}')
+        i0, i1 = bound[-1]
+        r_guess_m = float(grid[(i0 + i1) // 2])
     r_p, r_a = turning_points(metric, E, abs(L), r_guess_m)
     return precession_from_turning_points(*turning_point_args(metric, r_p, r_a))
 
@@ -354,6 +373,9 @@ def _binet_accel(metric: Metric, E2: float, L2, u):
     p2 = metric._p2(r)
     bracket = metric._dp2(r) * (E2 / a2 - 1.0) - p2 * E2 * metric._da2(r) / (a2 * a2)
     return -(r * r) * bracket / (2.0 * L2) - u
+
+
+binet_accel = _binet_accel      # public name (cli/orbit_sweep.py uses the private one)
 
 
 def orbit_equation_rhs(metric: Metric, E: float, L) -> Callable:
