@@ -39,6 +39,11 @@ def _check(node: ast.AST, names: set[str], text: str) -> None:
     elif isinstance(node, ast.Constant):
         if isinstance(node.value, bool) or not isinstance(node.value, (int, float)):
             raise ExpressionError(f'{text!r}: only numbers are allowed, got {node.value!r}')
+        try:
+            float(node.value)       # evaluation works on floats: a huge int literal overflows
+        except OverflowError:
+            raise ExpressionError(f'{text!r}: number {str(node.value)[:20]}... is too large '
+                                  f'for a float') from None
     elif isinstance(node, ast.Name):
         if node.id not in names:
             raise ExpressionError(f'{text!r}: unknown name {node.id!r} '
