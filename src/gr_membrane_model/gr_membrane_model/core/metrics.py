@@ -23,6 +23,7 @@ membrane_emergent          v_mps, energy (default 1), and the membrane: `membran
 """
 from __future__ import annotations
 
+from bisect import bisect_right
 from dataclasses import dataclass, field
 import math
 from typing import Any, Callable, Mapping
@@ -179,6 +180,22 @@ class SchwarzschildIsotropic(Metric):
         a, b = 1.0 - q, 1.0 + q
         b3 = b * b * b
         return (a * a) / (b * b), 4.0 * a / b3 * q / r, b3 * b, -4.0 * b3 * q / r
+
+
+def scalar_ppoly(pp) -> Callable[[float], float]:
+    """Pure-float evaluation of a scipy PPoly/CubicSpline (no numpy overhead per call)."""
+    x = pp.x.tolist()
+    c = pp.c.T.tolist()                      # per interval: highest power first
+    last = len(x) - 2
+
+    def f(r: float) -> float:
+        i = min(max(bisect_right(x, r) - 1, 0), last)
+        h = r - x[i]
+        acc = 0.0
+        for ci in c[i]:
+            acc = acc * h + ci
+        return acc
+    return f
 
 
 def _complex_step(f: Callable, r: np.ndarray, h: float = 1e-30) -> np.ndarray:
@@ -353,6 +370,16 @@ class MembraneEmergentMetric(Metric):
         self._kpsi = CubicSpline(r, dk)
         self._K = self._kpsi.antiderivative()
         self.r_edge_m = float(r[-1])
+
+    def parts(self, r):
+        if not hasattr(self, '_fK'):
+            self._fK, self._fkpsi = scalar_ppoly(self._K), scalar_ppoly(self._kpsi)
+        ra = abs(r)
+        e2, v2 = self.energy**2, self.v_mps**2
+        u = math.exp(-self._fK(ra) / v2)
+        kp = self._fkpsi(ra)
+        return (e2 * (1.0 - v2 * u), e2 * u * kp, e2 * u * (1.0 - v2 * u),
+                -e2 * u * kp / v2 * (1.0 - 2.0 * v2 * u))
 
     def K(self, r_m):
         """K(r) = ∫₀ʳ k Ψ ds [m²/s²]."""
