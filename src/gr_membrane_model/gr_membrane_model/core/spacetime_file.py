@@ -89,8 +89,14 @@ def nest(flat: Mapping[str, Any]) -> dict:
 def _array(params: Mapping, name: str, source: str) -> np.ndarray:
     if name not in params:
         raise SpacetimeFileError(f'{source}: missing {name}')
+    value = params[name]
+    # checked before numpy sees it: YAML aliases nest a short file into 10^9 elements
+    if isinstance(value, (list, tuple)) and any(isinstance(x, (list, tuple, dict))
+                                                for x in value):
+        raise SpacetimeFileError(f'{source}: {name} must be a flat list of numbers, '
+                                 f'got a nested list')
     try:
-        arr = np.asarray(params[name], dtype=float)
+        arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
         raise SpacetimeFileError(f'{source}: {name} must be a list of numbers ({exc})') from None
     if arr.ndim != 1 or arr.size < 4:
