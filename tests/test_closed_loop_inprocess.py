@@ -189,7 +189,8 @@ def test_spacetime_switch_is_validated_and_atomic(controller, ros_graph, tmp_pat
     first = probe.spacetime[-1]
     assert first['name'] == 'test_schwarzschild' and len(first['content_hash']) == 64
     bad = tmp_path / 'bad.yaml'
-    bad.write_text((tmp_path / 'st.yaml').read_text().replace('v_table_mps: [', 'v_table_mps: [-1.0, '))
+    text = (tmp_path / 'st.yaml').read_text()
+    bad.write_text(text.replace('v_table_mps: [', 'v_table_mps: [-1.0, '))
     res = node.set_parameters([Parameter('spacetime', value=str(bad))])[0]
     assert not res.successful and 'spacetime.' in res.reason
     assert node.core.law.tables.name == 'test_schwarzschild'

@@ -260,7 +260,7 @@ class PlantSim:
                            quaternion_xyzw(R))
 
     def mocap(self) -> list[tuple[float, float, float, float, tuple]]:
-        """Mocap samples due now: (capture t, x, y, z, quaternion), noise/latency/dropout applied."""
+        """Mocap samples due now: (capture t, x, y, z, quaternion); noise, latency, dropouts."""
         c = self.config
         tr = self.truth()
         if c.mocap_dropout_prob <= 0 or self.rng.random() >= c.mocap_dropout_prob:

@@ -23,8 +23,7 @@ from std_msgs.msg import Float64MultiArray
 
 from gr_membrane_model.core.membrane_profile import flat_floor, load_membrane
 from gr_membrane_model.core.paths import resolve_config
-from gr_membrane_model.core.plant import PlantConfig, PlantSim, WheelGeometry, \
-    read_wheel_geometry
+from gr_membrane_model.core.plant import PlantConfig, PlantSim, read_wheel_geometry
 from gr_membrane_model.nodes.ros_params import ConfigError, quiet_pub, quiet_sub, \
     SchemaParameters, run_node
 

@@ -75,7 +75,7 @@ class Bringup:
             self.executor.add_node(node)
         plant = self.nodes.get('plant')
         if plant is not None and self.opts.sim_time and hasattr(plant, 'drive_clocks'):
-            plant.drive_clocks([n for n in self.nodes.values()])
+            plant.drive_clocks(list(self.nodes.values()))
         return self.nodes
 
     def add_node(self, node) -> None:

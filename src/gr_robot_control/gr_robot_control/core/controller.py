@@ -89,6 +89,7 @@ class ControlLaw:
     def __init__(self, tables: SpacetimeTables, membrane: MembraneProfile):
         self.tables = tables
         self.membrane = membrane
+        self._flat = membrane.is_flat
 
     def contains(self, r_m: float) -> bool:
         return self.tables.contains(r_m)
@@ -98,8 +99,9 @@ class ControlLaw:
 
     def turn_accel_mps2(self, r_m: float, theta_rad: float) -> float:
         """Normal acceleration the wheels must add: (k(r) − k_mem(r)) sin θ."""
-        k = self.tables.k_mps2(r_m) - (0.0 if self.membrane.is_flat
-                                        else self.membrane.k_mps2(r_m))
+        k = self.tables.k_mps2(r_m)
+        if not self._flat:
+            k -= self.membrane.k_mps2(r_m)
         return k * math.sin(theta_rad)
 
 

@@ -118,7 +118,9 @@ def describe(opts: GraphOptions) -> list[NodeSpec]:
         'controller', 'gr_robot_control', 'controller', 'gr_robot_control.nodes.controller',
         'ControllerNode',
         {**common, 'spacetime': opts.spacetime, 'robot': opts.robot, 'membrane': opts.membrane,
-         'state_source': opts.state_source, **opts.controller}))
+         'state_source': opts.state_source,
+         # a QoS deadline is wall time; on a sim clock that may pause, only the age check fits
+         'use_qos_deadline': not opts.sim_time, **opts.controller}))
     if opts.record:
         nodes.append(NodeSpec('recorder', 'gr_robot_control', 'recorder',
                               'gr_robot_control.nodes.recorder', 'Recorder',
@@ -204,3 +206,46 @@ def launch_description(mode: str):
     return LaunchDescription(
         [DeclareLaunchArgument(name, default_value=default, description=desc)
          for name, (default, desc) in args.items()] + [OpaqueFunction(function=_nodes)])
+
+
+def topic_table() -> str:
+    lines = ['| topic | type | from | to |', '|---|---|---|---|']
+    lines += [f'| `{t}` | {ty} | {a} | {b} |' for t, ty, a, b in TOPICS]
+    return '\n'.join(lines)
+
+
+def parameter_tables() -> str:
+    """Markdown tables of every parameter of the nodes C owns, generated from their schemas."""
+    from gr_membrane_model.core.param_schema import markdown_table
+    from gr_membrane_model.core.plant import PlantConfig
+    from gr_robot_control.core.controller import ControllerConfig
+    from gr_robot_control.core.robot import RobotParams
+    from gr_tracking_bridge.core.state_estimator import StateConfig
+    parts = []
+    for title, schema in (('controller (`ros2 run gr_robot_control controller`)',
+                           ControllerConfig),
+                          ('state (`ros2 run gr_tracking_bridge state`)', StateConfig),
+                          ('plant (`ros2 run gr_membrane_model plant`)', PlantConfig),
+                          ('robot file (`config/robots/*.yaml`, under `robot:`)', RobotParams)):
+        parts.append(f'### {title}\n\n{markdown_table(schema)}\n')
+    return '\n'.join(parts)
+
+
+GENERATED_BEGIN = '<!-- generated: gr_robot_control.core.graph (do not edit by hand) -->'
+GENERATED_END = '<!-- end generated -->'
+
+
+def render_docs(text: str) -> str:
+    """`text` with the generated block (topic table + parameter tables) refreshed."""
+    block = (f'{GENERATED_BEGIN}\n## Topics\n\n{topic_table()}\n\n## Parameters\n\n'
+             f'{parameter_tables()}\n{GENERATED_END}')
+    if GENERATED_BEGIN in text and GENERATED_END in text:
+        head, rest = text.split(GENERATED_BEGIN, 1)
+        return head + block + rest.split(GENERATED_END, 1)[1]
+    return text.rstrip('\n') + '\n\n' + block + '\n'
+
+
+if __name__ == '__main__':   # python -m gr_robot_control.core.graph docs/closed_loop.md
+    import sys
+    target = Path(sys.argv[1])
+    target.write_text(render_docs(target.read_text() if target.exists() else ''))

@@ -89,7 +89,8 @@ def load_robot(path: str | Path) -> RobotParams:
         raise RobotFileError(f'{path}: robot.{exc}') from None
 
 
-def wheel_speeds_radps(robot: RobotParams, v_mps: float, omega_radps: float) -> tuple[float, float]:
+def wheel_speeds_radps(robot: RobotParams, v_mps: float,
+                       omega_radps: float) -> tuple[float, float]:
     """(left, right) wheel speeds: v_L,R = v ∓ ω b/2, φ̇ = v_wheel / R_w."""
     half = 0.5 * robot.wheel_separation_m
     return ((v_mps - omega_radps * half) / robot.wheel_radius_m,
