@@ -1,0 +1,124 @@
+"""The one graph description: both start paths, the launch files, the generated docs."""
+import ast
+import sys
+import types
+from pathlib import Path
+
+import pytest
+
+from gr_robot_control.core import graph
+from gr_robot_control.core.graph import describe, GraphOptions
+
+ROOT = Path(__file__).resolve().parents[1]
+LAUNCH = ROOT / 'src' / 'gr_robot_control' / 'launch'
+
+
+def test_sim_and_hardware_differ_only_by_the_pose_source():
+    sim = describe(GraphOptions(mode='sim'))
+    hw = describe(GraphOptions(mode='hardware'))
+    assert [n.name for n in sim] == ['plant', 'state', 'controller']
+    assert [n.name for n in hw] == ['natnet_bridge', 'state', 'controller']
+    assert sim[1].module == hw[1].module and sim[2].module == hw[2].module
+    assert sim[2].parameters['use_sim_time'] is True
+    assert hw[2].parameters['use_sim_time'] is False
+
+
+def test_options_add_tilt_filter_and_recorder():
+    names = [n.name for n in describe(GraphOptions(state_source='tilt', record=True,
+                                                   record_dir='/tmp/x'))]
+    assert names == ['plant', 'state', 'tilt_filter', 'controller', 'recorder']
+    ctrl = [n for n in describe(GraphOptions(state_source='tilt'))
+            if n.name == 'controller'][0]
+    assert ctrl.parameters['state_source'] == 'tilt'
+
+
+@pytest.mark.parametrize('kwargs, match', [({'mode': 'real'}, 'mode must be one of sim'),
+                                           ({'state_source': 'gps'}, 'state_source must be'),
+                                           ({'spacetime': ''}, 'spacetime must be')])
+def test_invalid_options_name_the_field(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        GraphOptions(**kwargs)
+
+
+def test_every_module_and_class_of_the_graph_exists():
+    import importlib
+    for opts in (GraphOptions(mode='sim', record=True), GraphOptions(mode='hardware')):
+        for spec in describe(opts):
+            mod = importlib.import_module(spec.module)
+            assert hasattr(mod, spec.class_name), spec
+
+
+def _fake_launch_modules(monkeypatch):
+    """Minimal stand-ins for launch/launch_ros (not installed here): record what is built."""
+    built = {}
+
+    class Node:
+        def __init__(self, **kw):
+            built.setdefault('nodes', []).append(kw)
+
+    class DeclareLaunchArgument:
+        def __init__(self, name, default_value=None, description=''):
+            built.setdefault('args', {})[name] = default_value
+
+    class OpaqueFunction:
+        def __init__(self, function):
+            self.function = function
+
+    class LaunchConfiguration:
+        def __init__(self, name):
+            self.name = name
+
+        def perform(self, context):
+            return context[self.name]
+
+    class LaunchDescription(list):
+        pass
+
+    mods = {'launch': types.SimpleNamespace(LaunchDescription=LaunchDescription),
+            'launch.actions': types.SimpleNamespace(DeclareLaunchArgument=DeclareLaunchArgument,
+                                                    OpaqueFunction=OpaqueFunction),
+            'launch.substitutions': types.SimpleNamespace(
+                LaunchConfiguration=LaunchConfiguration),
+            'launch_ros': types.SimpleNamespace(), 'launch_ros.actions':
+                types.SimpleNamespace(Node=Node)}
+    for name, mod in mods.items():
+        monkeypatch.setitem(sys.modules, name, mod)
+    return built, OpaqueFunction
+
+
+@pytest.mark.parametrize('mode', ['sim', 'hardware'])
+def test_launch_file_builds_the_nodes_of_the_description(monkeypatch, mode):
+    path = LAUNCH / f'{mode}.launch.py'
+    tree = ast.parse(path.read_text())
+    top_imports = [n for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))]
+    assert not top_imports          # launch is imported inside generate_launch_description
+    built, opaque = _fake_launch_modules(monkeypatch)
+    ns = {}
+    exec(compile(path.read_text(), str(path), 'exec'), ns)
+    ld = ns['generate_launch_description']()
+    assert set(built['args']) == {'spacetime', 'robot', 'membrane', 'namespace',
+                                  'state_source', 'record'}
+    ctx = dict(built['args'], record='true', state_source='tilt')
+    fn = [a for a in ld if isinstance(a, opaque)][0].function
+    fn(ctx)
+    names = [n['name'] for n in built['nodes']]
+    want = [s.name for s in describe(graph.options_from_launch(mode, ctx))]
+    assert names == want and 'recorder' in names and 'tilt_filter' in names
+    assert all(n['namespace'] == 'gr' for n in built['nodes'])
+
+
+def test_docs_tables_are_generated_from_the_schemas():
+    text = (ROOT / 'docs' / 'closed_loop.md').read_text()
+    assert graph.render_docs(text) == text, 'run: python -m gr_robot_control.core.graph ' \
+        'docs/closed_loop.md'
+    for name in ('control_rate_hz', 'state_timeout_s', 'mocap_rate_hz', 'velocity_cutoff_hz',
+                 'wheel_separation_m', 'sim/ground_truth'):
+        assert name in text
+
+
+def test_foxglove_layout_is_json_naming_our_topics():
+    import json
+    layout = json.loads((ROOT / 'config' / 'foxglove' / 'gr_robot.json').read_text())
+    text = json.dumps(layout)
+    for topic in ('/gr/state/odom', '/gr/cmd_vel', '/gr/spacetime', '/gr/estop'):
+        assert topic in text
