@@ -11,6 +11,7 @@
     imu_rate_hz: 200.0
     cmd_timeout_s: 0.5
     speed_filter_tau_s: 0.05
+    max_accel_mps2: 2.0
     ahrs_gain: 0.5
     acceleration_rejection_deg: 10.0
     rejection_timeout_s: 5.0

@@ -151,6 +151,15 @@ def test_speed_input_low_pass_and_stale_commands():
     assert not s.set(2.0, math.nan)
 
 
+def test_speed_input_caps_the_acceleration_of_a_command_step():
+    s = SpeedInput(tau_s=0.05, timeout_s=0.5, max_accel_mps2=2.0)
+    s.set(0.0, 0.5)
+    v, dv, _ = s.at(0.0)
+    assert dv == 2.0                          # not (0.5 − 0) / 0.05 = 10 m/s²
+    v, dv, _ = s.at(0.01)
+    assert v == pytest.approx(0.02)
+
+
 @pytest.mark.parametrize('mapping,match', [
     ({'q_r_mps': -1.0}, r'q_r_mps must be in \[0.0, 10.0\], got -1.0'),
     ({'speed_source': 'gps'}, 'speed_source must be one of'),

@@ -67,7 +67,8 @@ class TiltFilter(Node):
             description='alias of membrane_file (non-empty overrides it); set by the bringup'))
         self.params = TiltFilterParams.from_mapping(self._values())
         self.core = self._build(self.params)
-        self.speed = SpeedInput(self.params.speed_filter_tau_s, self.params.cmd_timeout_s)
+        self.speed = SpeedInput(self.params.speed_filter_tau_s, self.params.cmd_timeout_s,
+                                self.params.max_accel_mps2)
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
         self._pending: TiltFilterParams | None = None
@@ -140,7 +141,8 @@ class TiltFilter(Node):
             except (ValueError, OSError) as exc:
                 self.get_logger().error(f'cannot rebuild the tilt filter: {exc}')
                 return
-            self.speed = SpeedInput(new.speed_filter_tau_s, new.cmd_timeout_s)
+            self.speed = SpeedInput(new.speed_filter_tau_s, new.cmd_timeout_s,
+                                    new.max_accel_mps2)
             self.get_logger().warn(f'tilt filter rebuilt (state reset) for {sorted(diff)}')
 
     # ---------------------------------------------------------------- callbacks

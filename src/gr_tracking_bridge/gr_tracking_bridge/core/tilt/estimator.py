@@ -393,10 +393,12 @@ class SpeedInput:
     A first-order low-pass of time constant tau_s stands in for the drive's response:
     v̇ = (v_in − v)/τ, v ← v + v̇ Δt. With tau_s = 0 the input is used as it is and v̇ = 0.
     An input older than timeout_s counts as v_in = 0 (the drive brakes on stale commands).
+    |v̇| is capped at max_accel_mps2 (what the drive can do).
     """
 
-    def __init__(self, tau_s: float, timeout_s: float):
+    def __init__(self, tau_s: float, timeout_s: float, max_accel_mps2: float = math.inf):
         self.tau_s = tau_s
+        self.max_accel_mps2 = max_accel_mps2
         self.timeout_s = timeout_s
         self.v_in = 0.0
         self.omega_in = 0.0
@@ -420,9 +422,11 @@ class SpeedInput:
             self.v, self.dv = target, 0.0
         else:
             dt = 0.0 if self._t is None else min(max(t_s - self._t, 0.0), 1.0)
-            self.dv = (target - self.v) / self.tau_s
+            lim = self.max_accel_mps2
+            self.dv = min(max((target - self.v) / self.tau_s, -lim), lim)
             a = 1.0 - math.exp(-dt / self.tau_s)
-            self.v += (target - self.v) * a
+            step = (target - self.v) * a
+            self.v += min(max(step, -lim * dt), lim * dt)
         self._t = t_s
         stationary = abs(target) < 1e-6 and abs(omega) < 1e-6 and abs(self.v) < 1e-3
         return self.v, self.dv, stationary

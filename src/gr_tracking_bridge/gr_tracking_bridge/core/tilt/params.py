@@ -13,6 +13,8 @@ _BOUNDS: dict[str, tuple[float | None, float | None, str]] = {
                       'compensates a stopped robot as if it still drove'),
     'speed_filter_tau_s': (0.0, 5.0, 'time constant [s] of the low-pass that turns the speed '
                            'input into v and dv/dt (0 = use the input as it is, dv/dt = 0)'),
+    'max_accel_mps2': (0.01, 100.0, 'cap on |dv/dt| [m/s²] from the speed input (the drive '
+                       'cannot do more; a command step would otherwise fake a tilt)'),
     'ahrs_gain': (0.0, 20.0, 'imufusion AHRS gain (accelerometer feedback) [1]; 0 = gyro only'),
     'acceleration_rejection_deg': (0.0, 90.0, 'imufusion bump guard [deg]: a compensated '
                                    'accelerometer this far from the attitude is ignored'),
@@ -58,6 +60,7 @@ class TiltFilterParams:
     imu_rate_hz: float = 200.0
     cmd_timeout_s: float = 0.5
     speed_filter_tau_s: float = 0.05
+    max_accel_mps2: float = 2.0
     ahrs_gain: float = 0.5
     acceleration_rejection_deg: float = 10.0
     rejection_timeout_s: float = 5.0
