@@ -27,6 +27,8 @@ def isotropic():
 
 @pytest.fixture(scope='module')
 def membrane():
+    # the parabolic sag: its orbits are well conditioned (on the lab model at 0.2 m/s the
+    # vehicle loops on ~4 cm circles and grazes r = 0, where trajectories diverge)
     return program_metric(make_metric('membrane_emergent', v_mps=0.2), 0.3, 0.2, r_min_m=0.0,
                           r_max_m=1.2)
 

@@ -43,12 +43,14 @@ def test_integral_solution_agrees_with_the_closed_form(kind, consts, r0, v0):
     assert prog.V(r0) == pytest.approx(v0**2, rel=1e-13)
 
 
-def test_membrane_emergent_metric_programs_back_to_constant_speed_and_its_own_k():
-    metric = make_metric('membrane_emergent', v_mps=0.2)
+@pytest.mark.parametrize('membrane', [None, 'lab_spandex_analytic'])
+def test_membrane_emergent_metric_programs_back_to_constant_speed_and_its_own_k(membrane):
+    metric = make_metric('membrane_emergent', v_mps=0.2, membrane=membrane)
     prog = program_metric(metric, 0.3, 0.2, r_min_m=0.0, r_max_m=1.2)
+    assert (prog.r_min_m, prog.r_max_m) == (0.0, 1.2)
     r = np.linspace(0.0, 1.2, 13)
-    # 1 − α²/E² = v² e^{−K/v²} is ~1e-9 at the rim: the closed form loses ~1e-8 there
-    np.testing.assert_allclose(prog.v_mps(r), 0.2, rtol=1e-7)
+    # 1 − α²/E² = v² e^{−K/v²} reaches 1e-17 at the rim: computed without cancellation
+    np.testing.assert_allclose(prog.v_mps(r), 0.2, rtol=1e-13)
     mem = metric.membrane
     np.testing.assert_allclose(prog.k_mps2(r), mem.k_mps2(r) * mem.psi(r), rtol=1e-6, atol=1e-12)
 

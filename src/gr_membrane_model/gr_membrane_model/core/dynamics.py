@@ -159,11 +159,14 @@ def _scalar_spline(spline) -> Callable[[float], float]:
 def scalar_speed_and_turning(source) -> Callable[[float], tuple[float, float, float]]:
     """vkd(r) -> (v, k, δ) on one float radius (δ = 0 unless off-diagonal tables)."""
     if isinstance(source, Program):
-        parts, e2 = source.metric.parts, source.energy ** 2
+        metric, energy = source.metric, source.energy
+        parts, e2 = metric.parts, energy ** 2
+        exact_deficit = type(metric).alpha2_deficit is not Metric.alpha2_deficit
 
         def vkd(r):
             a2, da2, p2, dp2 = parts(r)
-            V = a2 / p2 * (1.0 - a2 / e2)                # closed form of Eqs. prog1/2
+            deficit = float(metric.alpha2_deficit(r, energy)) if exact_deficit else 1.0 - a2 / e2
+            V = a2 / p2 * deficit                        # closed form of Eqs. prog1/2
             return math.sqrt(V), (da2 - dp2 * V) / (2.0 * p2), 0.0
         return vkd
     if hasattr(source, '_v') and hasattr(source, '_k'):

@@ -18,7 +18,8 @@ expression                 alpha2, phi2: text in r (restricted parser, core/expr
 table                      r_table_m, alpha2_table, phi2_table: not-a-knot cubic splines
 membrane_emergent          v_mps, energy (default 1), and the membrane: `membrane` (a
                            MembraneProfile, or a file name/path) or the analytic parabolic sag
-                           sag_depth_m, radius_m, k_coefficient (Eqs. alpha1, Phi1)
+                           sag_depth_m, radius_m, k_coefficient; membrane=lab_spandex_analytic
+                           is P2's smooth lab model (Eqs. alpha1, Phi1)
 =========================  ==================================================================
 """
 from __future__ import annotations
@@ -72,6 +73,11 @@ class Metric:
     def constants(self) -> dict:
         """The constants `make_metric(self.kind, **constants)` rebuilds this metric from."""
         return {}
+
+    def alpha2_deficit(self, r_m, energy: float):
+        """1 − α²(r)/E²: the factor of V in the closed form (Eqs. prog1/2), overridable where
+        it is a small difference (the emergent metric far from the centre)."""
+        return _out(1.0 - self._a2(_r(r_m)) / energy**2)
 
     def parts(self, r: float) -> tuple[float, float, float, float]:
         """(α², (α²)', Φ², (Φ²)') at one float radius: the integrators' fast scalar path."""
@@ -325,6 +331,56 @@ class ParabolicMembrane:
         return _out(self.k_coefficient * self.g_mps2 * np.abs(self.dz_dr(r_m)))
 
 
+@dataclass(frozen=True)
+class AnalyticMembraneAdapter:
+    """A smooth analytic z(r) model (P2's core/membrane.AnalyticMembrane) with the parts of the
+    MembraneProfile interface the physics uses: k = C g |z'|, Ψ = √(1 + z'²), analytically."""
+
+    model: Any
+    k_coefficient: float = 0.7
+    name: str = 'lab_spandex_analytic'
+
+    @property
+    def radius_m(self) -> float:
+        return float(self.model.radius_m)
+
+    @property
+    def g_mps2(self) -> float:
+        return float(self.model.g_mps2)
+
+    @property
+    def r_table_m(self) -> np.ndarray:
+        return np.array([0.0, self.radius_m])
+
+    def z_m(self, r_m):
+        return _out(self.model.z_m(r_m))
+
+    def dz_dr(self, r_m):
+        r = np.abs(_r(r_m))
+        return _out(np.where(r <= self.radius_m, self.model.dz_dr(r), 0.0))
+
+    def d2z_dr2(self, r_m, h: float = 1e-6):
+        r = np.abs(_r(r_m))
+        return _out((np.asarray(self.model.dz_dr(r + h)) - np.asarray(self.model.dz_dr(
+            np.maximum(r - h, 0.0)))) / (r + h - np.maximum(r - h, 0.0)))
+
+    def gamma_rad(self, r_m):
+        return _out(np.arctan(self.dz_dr(r_m)))
+
+    def psi(self, r_m):
+        return _out(np.sqrt(1.0 + np.square(self.dz_dr(r_m))))
+
+    def k_mps2(self, r_m):
+        return _out(self.k_coefficient * self.g_mps2 * np.abs(self.dz_dr(r_m)))
+
+
+def lab_membrane_analytic(k_coefficient: float | None = None) -> AnalyticMembraneAdapter:
+    """The paper's lab membrane as P2's smooth analytic model (sag + actuator + dimple)."""
+    from .membrane import LAB_K_COEFFICIENT, lab_spandex_analytic
+    c = LAB_K_COEFFICIENT if k_coefficient is None else float(k_coefficient)
+    return AnalyticMembraneAdapter(lab_spandex_analytic(), c)
+
+
 def parabolic_membrane(sag_depth_m: float = 0.1, radius_m: float = 1.2,
                        k_coefficient: float = 0.7) -> ParabolicMembrane:
     """The analytic parabolic-sag membrane (defaults: 0.1 m deep, 1.2 m radius, C = 0.7)."""
@@ -359,6 +415,8 @@ class MembraneEmergentMetric(Metric):
         _positive('energy', self.energy)
         if self.membrane is None:
             self.membrane = parabolic_membrane()
+        elif self.membrane == 'lab_spandex_analytic':
+            self.membrane = lab_membrane_analytic()
         elif isinstance(self.membrane, str):
             from .membrane_profile import load_membrane
             from .paths import resolve_config
@@ -380,6 +438,11 @@ class MembraneEmergentMetric(Metric):
         kp = self._fkpsi(ra)
         return (e2 * (1.0 - v2 * u), e2 * u * kp, e2 * u * (1.0 - v2 * u),
                 -e2 * u * kp / v2 * (1.0 - 2.0 * v2 * u))
+
+    def alpha2_deficit(self, r_m, energy: float):
+        """1 − α²/E'² = (1 − E²/E'²) + (E²/E'²) v² e^{−K/v²}, without the cancellation."""
+        q = self.energy**2 / energy**2
+        return _out((1.0 - q) + q * self.v_mps**2 * self._u(_r(r_m)))
 
     def K(self, r_m):
         """K(r) = ∫₀ʳ k Ψ ds [m²/s²]."""

@@ -36,7 +36,7 @@ class NotRealizableError(ValueError):
 def closed_form_V(metric: Metric, energy: float, r_m):
     """V(r) = (α²/Φ²)(1 − α²/E²) (closed form of Eqs. prog1, prog2)."""
     a2, p2 = np.asarray(metric.alpha2(r_m)), np.asarray(metric.phi2(r_m))
-    return a2 / p2 * (1.0 - a2 / energy**2)
+    return a2 / p2 * np.asarray(metric.alpha2_deficit(r_m, energy))
 
 
 def closed_form_dV_dr(metric: Metric, energy: float, r_m):
@@ -44,7 +44,7 @@ def closed_form_dV_dr(metric: Metric, energy: float, r_m):
     a2, p2 = np.asarray(metric.alpha2(r_m)), np.asarray(metric.phi2(r_m))
     da2, dp2 = np.asarray(metric.dalpha2_dr(r_m)), np.asarray(metric.dphi2_dr(r_m))
     ratio_d = (da2 * p2 - a2 * dp2) / p2**2
-    return ratio_d * (1.0 - a2 / energy**2) - a2 / p2 * da2 / energy**2
+    return ratio_d * np.asarray(metric.alpha2_deficit(r_m, energy)) - a2 / p2 * da2 / energy**2
 
 
 def k_from_V(metric: Metric, r_m, V):
