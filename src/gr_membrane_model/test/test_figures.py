@@ -2,13 +2,12 @@
 import json
 import math
 
-import numpy as np
-import pytest
-from scipy.integrate import quad
-
 from gr_membrane_model.cli import orbit, orbit_figures
 from gr_membrane_model.core.membrane_profile import load_membrane
 from gr_membrane_model.core.paths import resolve_config
+import numpy as np
+import pytest
+from scipy.integrate import quad
 
 
 @pytest.fixture(scope='module')
@@ -62,8 +61,9 @@ def test_emergent_metric_of_the_lab_membrane_follows_alpha1_phi1(lab):
     assert c['alpha2'][0] == pytest.approx(1 - v ** 2, rel=1e-12)
     assert c['phi2'][0] == pytest.approx(1 - v ** 2, rel=1e-12)
     # at the rim, K = ∫ k Ψ dr by an independent quadrature
-    big_k, _ = quad(lambda r: lab.k_mps2(r) * lab.psi(r), 0.0, lab.radius_m, limit=400,
-                    points=list(lab.r_table_m[1:40]))
+    nodes = lab.r_table_m                       # integrate piecewise: the PCHIP is smooth inside
+    big_k = sum(quad(lambda r: lab.k_mps2(r) * lab.psi(r), a, b, epsabs=1e-13)[0]
+                for a, b in zip(nodes[:-1], nodes[1:]))
     u = math.exp(-big_k / v ** 2)
     assert c['alpha2'][-1] == pytest.approx(1 - v ** 2 * u, rel=1e-5)
     assert c['phi2'][-1] == pytest.approx(u * (1 - v ** 2 * u), rel=1e-4)

@@ -1,14 +1,13 @@
-"""Membrane profiles, the linear-elastic solver and the inverse design, by independent references."""
+"""Membrane profiles, the elastic solver and the inverse design, by independent references."""
 import math
 
+from gr_membrane_model.core import membrane as mem
+from gr_membrane_model.core.membrane_profile import (flat_floor, load_membrane,
+                                                     MembraneFileError, MembraneProfile)
+from gr_membrane_model.core.paths import resolve_config
 import numpy as np
 import pytest
 from scipy.integrate import solve_bvp
-
-from gr_membrane_model.core import membrane as mem
-from gr_membrane_model.core.membrane_profile import (MembraneFileError, MembraneProfile,
-                                                     flat_floor, load_membrane)
-from gr_membrane_model.core.paths import resolve_config
 
 R = mem.LAB_RADIUS_M
 
@@ -114,7 +113,7 @@ def test_design_names_why_a_negative_k_cannot_be_built():
 def test_design_names_where_a_loaded_membrane_cannot_be_flat():
     with pytest.raises(mem.MembraneDesignError, match='E would be infinite'):
         mem.design_modulus(lambda r: np.where(r < 0.6, 0.3, 0.0), inner_radius_m=0.05,
-                          center_force_n=0.5)
+                           center_force_n=0.5)
 
 
 def test_design_names_the_slope_limit_near_the_horizon():

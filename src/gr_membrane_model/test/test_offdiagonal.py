@@ -1,12 +1,11 @@
 """Off-diagonal (slow-rotation Kerr) programming: vehicle law a = k(sin θ + δ) vs geodesics."""
 import math
 
-import numpy as np
-import pytest
-
 from gr_membrane_model.core import offdiagonal as od
 from gr_membrane_model.core.metrics import make_metric
 from gr_membrane_model.core.programming import closed_form_V, k_from_V
+import numpy as np
+import pytest
 
 R_S = 0.0031
 SPIN = 0.5

@@ -2,12 +2,11 @@
 import json
 import math
 
-import numpy as np
-import pytest
-
 from gr_membrane_model.cli import orbit, orbit_sweep
 from gr_membrane_model.core.metrics import make_metric
 from gr_membrane_model.core.orbits import precession_from_turning_points, turning_point_args
+import numpy as np
+import pytest
 
 R_S = 0.0031
 

@@ -19,11 +19,11 @@ Writes into DIR (matplotlib, Agg backend):
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass
 import json
 import math
-import time
-from dataclasses import dataclass
 from pathlib import Path
+import time
 from typing import Callable
 
 import numpy as np

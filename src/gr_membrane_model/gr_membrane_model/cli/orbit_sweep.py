@@ -25,14 +25,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import time
 from pathlib import Path
-
-import numpy as np
-from scipy.integrate import solve_ivp
+import time
 
 from gr_membrane_model.core.metrics import make_metric
 from gr_membrane_model.core.orbits import _binet_accel, kepler_fit
+import numpy as np
+from scipy.integrate import solve_ivp
 
 KINDS = ('schwarzschild_paper', 'schwarzschild_isotropic')
 TWO_PI = 2.0 * math.pi
@@ -219,8 +218,8 @@ def plot_precession(path: Path, results: dict) -> Path:
     for kind, res in results.items():
         x = np.array([1 / o['latus_rectum_m'] for o in res['orbits']])
         y = np.array([o['precession_rad_per_orbit'] for o in res['orbits']])
-        ax.plot(x, y, 'o', label=f"{kind} (weak-field slope "
-                                 f"{res['weak_field_slope_over_pi_r_s']:.3f} π r_s)")
+        c = res['weak_field_slope_over_pi_r_s']
+        ax.plot(x, y, 'o', label=f'{kind} (weak-field slope {c:.3f} π r_s)')
         x_max = max(x_max, float(np.max(x)))
         r_s = res['r_s_m']
     xs = np.linspace(0, x_max * 1.05, 50)

@@ -25,17 +25,17 @@ or, with a rigid actuator disc of radius a carrying the total force F_c (z' = 0 
 from __future__ import annotations
 
 import argparse
-import math
-import sys
 from dataclasses import dataclass
+import math
 from pathlib import Path
+import sys
 from typing import Callable, Sequence
 
 import numpy as np
 from scipy.integrate import cumulative_trapezoid
 from scipy.optimize import brentq, lsq_linear
 
-from .membrane_profile import G_MPS2, MembraneProfile, flat_floor
+from .membrane_profile import flat_floor, G_MPS2, MembraneProfile
 
 #: Lab membrane of the paper: circular spandex on a 2.4 m diameter frame.
 LAB_RADIUS_M = 1.2
@@ -99,7 +99,8 @@ class AnalyticMembrane:
     def _dimple(self, r):
         f_v = self.vehicle_mass_kg * self.g_mps2
         big_r, b = self.radius_m, self.vehicle_contact_radius_m
-        return f_v * np.log1p((big_r ** 2 - r ** 2) / (big_r * b)) / (2.0 * np.pi * self.tension_npm)
+        return (f_v * np.log1p((big_r ** 2 - r ** 2) / (big_r * b))
+                / (2.0 * np.pi * self.tension_npm))
 
     def _actuator_shape(self, r):
         a2, big_r2 = self.actuator_radius_m ** 2, self.radius_m ** 2
@@ -298,7 +299,7 @@ def _target_slope(target_k, r, k_coefficient, g_mps2):
         i = int(np.flatnonzero(k < 0)[0])
         raise MembraneDesignError(
             f'target k is {k[i]:.6g} m/s² < 0 at r={r[i]:.6g} m: a membrane gives '
-            'k = C g |z\'| >= 0 (it can only attract)')
+            "k = C g |z'| >= 0 (it can only attract)")
     if not (k_coefficient > 0 and g_mps2 > 0):
         raise MembraneDesignError(f'k_coefficient and g_mps2 must be > 0, got {k_coefficient}, '
                                   f'{g_mps2}')
@@ -337,7 +338,7 @@ def _check_slope(slope, r, max_slope):
     if np.any(slope > max_slope):
         i = int(np.flatnonzero(slope > max_slope)[0])
         raise MembraneDesignError(
-            f'target needs slope z\'={slope[i]:.4g} (γ={math.degrees(math.atan(slope[i])):.1f}°) '
+            f"target needs slope z'={slope[i]:.4g} (γ={math.degrees(math.atan(slope[i])):.1f}°) "
             f'at r={r[i]:.6g} m, steeper than max_slope={max_slope} '
             '(the linear small-slope membrane model and the vehicle fail there)')
 
@@ -428,7 +429,7 @@ def design_load(target_k, *, modulus_npm=150.0, radius_m: float = LAB_RADIUS_M,
     out = ~np.isfinite(pa) | (pa < lo - 1e-12) | (pa > hi)
     if np.any(out):
         i = int(np.flatnonzero(out)[0])
-        why = ('r E z\' decreases there, so the load would pull the membrane up'
+        why = ("r E z' decreases there, so the load would pull the membrane up"
                if pa[i] < 0 else f'outside the available range [{lo:g}, {hi:g}] N/m²')
         raise MembraneDesignError(f'needs load P={pa[i]:.4g} N/m² at r={ra[i]:.6g} m: {why}')
     load = np.empty_like(r)

@@ -27,8 +27,8 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
-import yaml
 from scipy.interpolate import PchipInterpolator
+import yaml
 
 from .spacetime_file import _array, _ros_parameters, flatten
 
@@ -103,7 +103,8 @@ class MembraneProfile:
 
 def membrane_from_parameters(params: Mapping[str, Any],
                              source: str = '<parameters>') -> MembraneProfile:
-    flat = flatten(params) if any(isinstance(v, Mapping) for v in params.values()) else dict(params)
+    nested = any(isinstance(v, Mapping) for v in params.values())
+    flat = flatten(params) if nested else dict(params)
     try:
         r = _array(flat, 'membrane.r_table_m', source)
         z = _array(flat, 'membrane.z_table_m', source)
@@ -120,7 +121,8 @@ def membrane_from_parameters(params: Mapping[str, Any],
         raise MembraneFileError(f'{source}: membrane.r_table_m[0] is {r[0]}, must be >= 0')
     name = flat.get('membrane.name')
     if not isinstance(name, str) or not name:
-        raise MembraneFileError(f'{source}: membrane.name must be a non-empty string, got {name!r}')
+        raise MembraneFileError(f'{source}: membrane.name must be a non-empty string, '
+                                f'got {name!r}')
     values = {}
     for key, default, lo in (('radius_m', float(r[-1]), 0.0), ('k_coefficient', 1.0, None),
                              ('g_mps2', G_MPS2, 0.0)):

@@ -40,9 +40,9 @@ is the Lense–Thirring term, Δφ_retro − Δφ_pro ≈ 16 π a sqrt(M) / ℓ^
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 import math
 import warnings
-from dataclasses import dataclass
 
 import numpy as np
 from scipy.integrate import IntegrationWarning, quad, solve_ivp
