@@ -219,3 +219,19 @@ def test_offdiagonal_tables_reproduce_their_program_and_precess_with_chirality()
     # prograde (with the spin) precesses less than the diagonal base, retrograde more
     assert prec[1] < p0.precession_rad_per_orbit < prec[-1]
     assert prec[-1] - prec[1] > 0.05 * p0.precession_rad_per_orbit
+
+
+def test_predict_orbit_is_the_geodesic_from_the_vehicles_initial_state():
+    from gr_membrane_model.core.dynamics import simulate_vehicle
+    from gr_membrane_model.core.orbits import predict_orbit
+    tables = load_spacetime(resolve_config('spacetimes', 'schwarzschild_isotropic'))
+    pred = predict_orbit(tables, 0.3, heading_deg=75.0, t_end_s=60.0, n_samples=300)
+    assert pred.model == 'geodesic'
+    veh = simulate_vehicle(tables, 0.3, math.radians(75.0), t_end_s=60.0, t_eval=pred.t)
+    # the tables hold v, k to 1e-6: over two radial periods the paths agree to ~0.1 mm
+    assert np.max(np.hypot(veh.x_m - pred.x_m, veh.y_m - pred.y_m)) < 1e-4
+    off = predict_orbit(load_spacetime(resolve_config('spacetimes', OFFDIAGONAL)), 0.3,
+                        heading_rad=1.2, t_end_s=5.0, n_samples=20)
+    assert off.model == 'vehicle'
+    with pytest.raises(ValueError, match='exactly one of heading_rad or heading_deg'):
+        predict_orbit(tables, 0.3, t_end_s=1.0)
