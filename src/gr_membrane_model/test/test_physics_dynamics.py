@@ -175,3 +175,18 @@ def test_batch_vehicle_matches_single_runs(paper):
     for i in range(3):
         one = simulate_vehicle(paper, r0[i], th[i], t_end_s=40.0, t_eval=batch['t'])
         np.testing.assert_allclose(batch['x_m'][i], one.x_m, atol=1e-7)
+
+
+def test_marble_loses_energy_at_the_coulomb_rate():
+    # H = (7/10)(Ψ² ṙ² + r² φ̇²) + g z per unit mass; Rayleigh D = μ g v ⇒ dH/dt = −μ g v
+    mem = parabolic_membrane()
+    mu = 0.08
+    res = simulate_marble(mem, 0.5, math.radians(80), 0.4, t_end_s=3.0, mu=mu, rtol=1e-11)
+    t = np.linspace(0.0, res.t[-1], 20001)
+    s = res.sol(t)
+    r = np.hypot(s[0], s[1])
+    rdot = (s[0] * s[2] + s[1] * s[3]) / r
+    v = np.hypot(s[2], s[3])
+    H = 0.7 * (v**2 + (mem.dz_dr(r) * rdot) ** 2) + mem.g_mps2 * mem.z_m(r)
+    lost = mu * mem.g_mps2 * np.trapezoid(v, t)
+    assert H[0] - H[-1] == pytest.approx(lost, rel=1e-6)
