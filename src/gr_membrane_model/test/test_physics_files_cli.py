@@ -64,6 +64,13 @@ def test_shipped_files_are_ros2_parameter_files_and_pass_check():
         doc = yaml.safe_load(path.read_text())
         assert list(doc) == ['/**'] and 'ros__parameters' in doc['/**']
         assert spacetime_cli.main(['check', str(path)]) == 0
+        # every value has one ROS parameter type: double, string or double array
+        from gr_membrane_model.core.spacetime_file import flatten
+        for key, value in flatten(doc['/**']['ros__parameters']).items():
+            if isinstance(value, list):
+                assert all(type(x) is float for x in value), key
+            else:
+                assert type(value) in (float, str), key
 
 
 def _params(name='schwarzschild_paper'):
