@@ -25,6 +25,7 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
@@ -286,7 +287,7 @@ def main(args=None) -> int:
     try:
         try:
             node = TiltFilter()
-        except (ValueError, OSError) as exc:
+        except (ValueError, OSError, ParameterException) as exc:   # rclpy: out of range
             print(f'[FATAL] [tilt_filter]: invalid configuration: {exc}', file=sys.stderr,
                   flush=True)
             return 1
