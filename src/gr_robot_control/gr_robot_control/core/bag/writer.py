@@ -24,7 +24,7 @@ LIBRARY = 'gr_robot_control (mcap-python)'
 
 def check_name(name: str, what: str = 'bag name') -> str:
     """A bag name is one plain path component: letters, digits, '.', '_', '-'; no '..'."""
-    if not isinstance(name, str) or not _NAME_RE.match(name) or '..' in name:
+    if not isinstance(name, str) or not _NAME_RE.fullmatch(name) or '..' in name:
         raise BagNameError(f'{what} must be a plain name of letters, digits, ".", "_", "-" '
                            f'(no "/" and no ".."), got {name!r}')
     return name
