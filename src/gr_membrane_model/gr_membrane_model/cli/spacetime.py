@@ -99,7 +99,7 @@ def _check(args) -> int:
             print(f'{f}: OK ({t.name}, {t.r_table_m.size} points, r in [{t.r_min_m:.6g}, '
                   f'{t.r_max_m:.6g}] m)')
         except (SpacetimeFileError, ValueError) as exc:
-            print(f'error: {exc}', file=sys.stderr)
+            print('error: ' + ' '.join(str(exc).split()), file=sys.stderr)  # one line
             status = 1
     return status
 
@@ -115,7 +115,7 @@ def main(argv=None) -> int:
         print('\n'.join(KINDS + (OFFDIAGONAL_KIND,)))
         return 0
     except (ValueError, FileNotFoundError) as exc:
-        print(f'error: {exc}', file=sys.stderr)
+        print('error: ' + ' '.join(str(exc).split()), file=sys.stderr)   # YAML errors: 1 line
         return 1
 
 
