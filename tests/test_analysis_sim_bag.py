@@ -16,6 +16,7 @@ import time
 from gr_membrane_model.core.dynamics import simulate_vehicle
 from gr_membrane_model.core.spacetime_file import dump_spacetime, tables_from_parameters
 from gr_membrane_model.core.spacetime_gen import generate_parameters
+from gr_robot_control.cli.analyze import main as analyze_main
 from gr_robot_control.core.analysis import analyze_bags
 from gr_robot_control.core.bag.cdr import parse_pose
 from gr_robot_control.nodes.recorder import Recorder
@@ -54,9 +55,10 @@ def _odometry(t_s, x, y, yaw):
     return m
 
 
-def _record_sim_run(ros_graph, tmp_path, tables, name='sim_run', publish_spacetime=True):
-    res = simulate_vehicle(tables, 0.15, math.radians(90.0), t_end_s=T_END_S, method='RK45',
-                           rtol=1e-9, t_eval=np.arange(0.0, T_END_S, 1.0 / RATE_HZ))
+def _record_sim_run(ros_graph, tmp_path, tables, name='sim_run', publish_spacetime=True,
+                    t_end_s=T_END_S):
+    res = simulate_vehicle(tables, 0.15, math.radians(90.0), t_end_s=t_end_s, method='RK45',
+                           rtol=1e-9, t_eval=np.arange(0.0, t_end_s, 1.0 / RATE_HZ))
     c, s = math.cos(PHI0), math.sin(PHI0)
     x, y = c * res.x_m - s * res.y_m, s * res.x_m + c * res.y_m
     yaw = res.extra['psi_rad'] + PHI0
@@ -119,23 +121,23 @@ def test_gr_analyze_reproduces_the_prediction_within_closed_loop_tolerances(
     assert set(report2['figures']) == {'precession_vs_inv_latus', 'kepler'}
 
 
-def test_analysis_errors_are_one_clear_line(ros_graph, tmp_path, spacetime):
+def test_analysis_errors_are_one_clear_line(ros_graph, tmp_path, spacetime, capsys):
     bag, _res = _record_sim_run(ros_graph, tmp_path, spacetime, name='no_st',
-                                publish_spacetime=False)
+                                publish_spacetime=False, t_end_s=3.0)
 
-    def analyze(*args):
-        return subprocess.run([sys.executable, '-m', 'gr_robot_control.cli.analyze', *args,
-                               '--out', str(tmp_path / 'r')], capture_output=True, text=True,
-                              timeout=120)
-    out = analyze(str(bag))
-    assert out.returncode == 1 and out.stderr.count('\n') == 1
+    out = subprocess.run([sys.executable, '-m', 'gr_robot_control.cli.analyze', str(bag),
+                          '--out', str(tmp_path / 'r')], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 1 and out.stderr.count('\n') == 1, out.stderr
     assert out.stderr.startswith('gr-analyze: error:') and 'no spacetime' in out.stderr
-    out = analyze(str(bag), '--spacetime', 'test_strong_field')
-    assert out.returncode == 0, out.stderr
-    out = analyze(str(bag), '--topic', 'state/odom')
-    assert out.returncode == 1 and 'no pose/odometry topic' in out.stderr
-    out = analyze(str(tmp_path / 'nope'))
-    assert out.returncode == 1 and 'no such bag' in out.stderr and 'Traceback' not in out.stderr
+    assert 'Traceback' not in out.stderr
+    for args, code, needle in (([str(bag), '--spacetime', 'test_strong_field'], 0, ''),
+                               ([str(bag), '--topic', 'state/odom'], 1, 'no pose/odometry topic'),
+                               ([str(tmp_path / 'nope')], 1, 'no such bag')):
+        capsys.readouterr()
+        assert analyze_main([*args, '--out', str(tmp_path / 'r')]) == code, args
+        err = capsys.readouterr().err
+        assert needle in err and err.count('\n') == (1 if code else 0), err
 
 
 def test_pose_parser_agrees_with_rclpy_serialisation():

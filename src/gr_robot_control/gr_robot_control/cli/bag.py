@@ -2,6 +2,7 @@
 
     gr-bag info BAG [--json]
     gr-bag play BAG [--rate X] [--topics T ...] [--clock [HZ]] [--delay S]
+                    [--wait-for-subscribers S]
     gr-bag recover BAG [--force]
     gr-bag export BAG --topic T --csv [--out FILE]
 
@@ -11,6 +12,7 @@ one line `gr-bag: error: ...` to stderr and exits with code 1 (2 for usage error
 from __future__ import annotations
 
 import argparse
+import collections
 import csv
 from datetime import datetime, timezone
 import json
@@ -144,6 +146,7 @@ def cmd_export(args) -> int:
 
 def cmd_play(args) -> int:
     import rclpy
+    from rclpy.duration import Duration
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
 
@@ -184,15 +187,29 @@ def cmd_play(args) -> int:
                             clock_pub.publish(msg)
                 clock_thread = threading.Thread(target=publish_clock, daemon=True)
                 clock_thread.start()
+            if args.wait_for_subscribers:
+                deadline = time.monotonic() + args.wait_for_subscribers
+                while time.monotonic() < deadline and not all(
+                        p.get_subscription_count() > 0 for p in pubs.values()):
+                    time.sleep(0.05)
             time.sleep(args.delay)
             n, late = 0, 0.0
-            for m in r.messages(list(pubs)):
+            ahead = ReadAhead(r.messages(list(pubs)))
+            while True:
+                m = ahead.pop()
+                if m is None:
+                    break
+                # read ahead while the next message is not yet due: no I/O on the critical path
+                ahead.fill_until(pacer.due_s(m.log_time_ns) - READ_AHEAD_MARGIN_S,
+                                 pacer.clock)
                 late = max(late, pacer.wait(m.log_time_ns))
                 pubs[m.topic].publish(m.data)
                 n += 1
-            stop.set()
+            stop.set()                # /clock stops with the last message
             if clock_thread:
                 clock_thread.join(timeout=2.0)
+            for p in pubs.values():   # reliable subscribers get the tail before we exit
+                p.wait_for_all_acked(Duration(seconds=2))
             print(f'played {n} messages of {len(pubs)} topic(s) at rate {args.rate}; '
                   f'largest lateness {late * 1e3:.2f} ms', file=sys.stderr)
         except KeyboardInterrupt:
@@ -201,6 +218,37 @@ def cmd_play(args) -> int:
             node.destroy_node()
             rclpy.try_shutdown()
     return 0
+
+
+READ_AHEAD_MARGIN_S = 0.002
+READ_AHEAD_MAX = 20_000
+
+
+class ReadAhead:
+    """A bounded buffer in front of the bag's message iterator."""
+
+    def __init__(self, iterator):
+        self._it = iter(iterator)
+        self._buf: collections.deque = collections.deque()
+        self._done = False
+        self._read(256)
+
+    def _read(self, n: int) -> None:
+        for _ in range(n):
+            try:
+                self._buf.append(next(self._it))
+            except StopIteration:
+                self._done = True
+                return
+
+    def pop(self):
+        if not self._buf and not self._done:
+            self._read(1)
+        return self._buf.popleft() if self._buf else None
+
+    def fill_until(self, deadline_s: float, clock) -> None:
+        while not self._done and len(self._buf) < READ_AHEAD_MAX and clock() < deadline_s:
+            self._read(16)
 
 
 def _positive(text: str) -> float:
@@ -232,6 +280,8 @@ def parser() -> argparse.ArgumentParser:
                    metavar='HZ', help='publish /clock from bag time at HZ (default 100)')
     p.add_argument('--delay', type=_non_negative, default=0.0,
                    help='seconds to wait after creating publishers (discovery) [s]')
+    p.add_argument('--wait-for-subscribers', type=_non_negative, default=0.0, metavar='S',
+                   help='first wait up to S seconds until every topic has a subscriber [s]')
     p.add_argument('--ros-args', nargs=argparse.REMAINDER, default=[], dest='ros_args',
                    help='ROS arguments for the player node (e.g. -r __ns:=/replay)')
     p.set_defaults(func=cmd_play)

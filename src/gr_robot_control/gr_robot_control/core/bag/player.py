@@ -17,6 +17,7 @@ class Pacer:
         if not rate > 0:
             raise ValueError(f'rate must be > 0, got {rate}')
         self.rate = float(rate)
+        self.clock = clock
         self._clock = clock
         self._sleep = sleep
         self.bag_t0_ns: int | None = None
