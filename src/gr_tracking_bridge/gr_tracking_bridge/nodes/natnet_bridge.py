@@ -25,6 +25,10 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 
+# distinct body names tracked (publishers, counters, diagnostics keys): a corrupt or hostile
+# stream of random body ids must not grow them without bound
+MAX_BODIES = 64
+
 
 def declare_schema(node: Node, specs) -> dict:
     """Declare every (name, default, metadata) with a descriptor; return the values."""
@@ -63,6 +67,7 @@ class NatNetBridge(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.published = 0
         self.lost: dict[str, int] = {}
+        self.ignored_bodies = 0
         self.last_valid: dict[str, float] = {}
         self._stale_warned: set[str] = set()
         self._rate_window: list[float] = []
@@ -123,6 +128,11 @@ class NatNetBridge(Node):
         sec, nsec = divmod(stamp_ns, 1_000_000_000)
         for rb in frame.rigid_bodies:
             name = names.get(rb.id, f'id{rb.id}')
+            if name not in self.last_valid and name not in self.lost and \
+                    len(self.last_valid) + len(self.lost) >= MAX_BODIES and \
+                    name not in (cfg.vehicle_body, cfg.calibration_body):
+                self.ignored_bodies += 1
+                continue
             if not rb.tracking_valid:
                 self.lost[name] = self.lost.get(name, 0) + 1
                 continue
@@ -219,6 +229,7 @@ class NatNetBridge(Node):
             'published_poses': self.published, 'frame_gaps': st.gaps,
             'duplicate_frames': st.duplicates, 'malformed_packets': dec.malformed,
             'partial_frames': dec.partial, 'rejected_source_packets': st.rejected_source,
+            'ignored_bodies_over_limit': self.ignored_bodies,
             'reconnects': st.reconnects, 'modeldef_requests': st.modeldef_requests,
             'motive_latency_ms': ('' if self._latency_s is None
                                   else f'{self._latency_s * 1e3:.3f}'),
