@@ -134,8 +134,16 @@ def run_node(node_cls, args=None, name: str | None = None) -> int:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception as exc:  # noqa: B902 - e.g. an rcl error racing a Ctrl-C shutdown
+        if rclpy.ok():
+            print(f'[FATAL] [{name or node_cls.__name__}]: {exc!r}', file=sys.stderr,
+                  flush=True)
+            return 1
     finally:
         if node is not None:
-            node.destroy_node()
+            try:
+                node.destroy_node()
+            except Exception:  # noqa: B902 - already torn down by the shutdown
+                pass
         rclpy.try_shutdown()
     return 0

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 import time
 from typing import Callable
@@ -55,6 +56,14 @@ class Bringup:
                          else SingleThreadedExecutor(context=context))
         self.nodes = {}
         self.specs = describe(opts)
+        self.stop_requested = False
+
+    def handle_signals(self) -> None:
+        """Ctrl-C / SIGTERM end spin_until cleanly (replaces rclpy's handler for this process)."""
+        def stop(_sig, _frame):
+            self.stop_requested = True
+        signal.signal(signal.SIGINT, stop)
+        signal.signal(signal.SIGTERM, stop)
 
     def start(self) -> dict:
         from rclpy.parameter import Parameter
@@ -89,7 +98,7 @@ class Bringup:
                    timeout_s: float | None = None) -> bool:
         """Spin until done() (True) or the wall timeout (False)."""
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        while self.context.ok():
+        while self.context.ok() and not self.stop_requested:
             self.executor.spin_once(timeout_sec=0.05)
             if done is not None and done():
                 return True
@@ -159,6 +168,7 @@ def main(argv=None) -> int:
         return 2
     from rclpy.executors import ExternalShutdownException
     bringup = Bringup(opts, multithreaded=a.multithreaded)
+    bringup.handle_signals()
     try:
         try:
             bringup.start()

@@ -69,10 +69,11 @@ def pre_periapsis_start(tables, r0_m: float, heading_deg: float, fraction: float
 
 def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float = 0.3,
              heading_deg: float = 90.0, orbits: int = 5, real_time_factor: float = 8.0,
-             start_before_periapsis: float = 0.1, settle_s: float = 0.25,
-             mocap_rate_hz: float = 100.0, control_rate_hz: float = 50.0,
+             start_before_periapsis: float = 0.25, settle_s: float = 0.25,
+             mocap_rate_hz: float = 50.0, control_rate_hz: float = 50.0,
              record: bool = False, namespace: str = 'gr', domain_id: int | None = None,
-             quiet: bool = False, timeout_s: float = 600.0) -> dict:
+             quiet: bool = False, timeout_s: float = 600.0,
+             handle_signals: bool = False) -> dict:
     """Run, record, analyse and plot; returns the summary dict."""
     import numpy as np
 
@@ -104,6 +105,8 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
         controller={'control_rate_hz': control_rate_hz})
     wall0 = time.monotonic()
     bringup = Bringup(opts, domain_id=domain_id, parameter_services=False)
+    if handle_signals:
+        bringup.handle_signals()
     try:
         nodes = bringup.start()
         collector = TruthCollector(bringup.context, namespace)
@@ -111,12 +114,29 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
         plant = nodes['plant']
         last_print = [time.monotonic()]
 
+        track = {'r': [], 'minima': []}
+
         def done() -> bool:
+            # stop 0.12 T after the (orbits + 1)-th periapsis of the measured window (the sim is
+            # noise-free: a periapsis is a local minimum of r), or at the planned end
+            t = plant.sim.t_s
+            engaged = nodes['controller'].first_command_s
             if not quiet and time.monotonic() - last_print[0] > 10.0:
                 last_print[0] = time.monotonic()
-                print(f'  sim {plant.sim.t_s:6.1f} / {t_end:.1f} s', flush=True)
-            engaged = nodes['controller'].first_command_s
-            return engaged is not None and plant.sim.t_s >= engaged + t_end
+                print(f'  sim {t:6.1f} / ~{t_end:.1f} s, periapses {len(track["minima"])}',
+                      flush=True)
+            if engaged is None or t < engaged + settle_s:
+                return False
+            r = track['r']
+            if not r or t > r[-1][0]:
+                r.append((t, float(np.hypot(*plant.sim.y[:2]))))
+                if len(r) >= 3 and r[-2][1] < r[-3][1] and r[-2][1] <= r[-1][1]:
+                    track['minima'].append(r[-2][0])
+                del r[:-3]
+            m = track['minima']
+            if len(m) >= orbits + 1:
+                return t >= m[orbits] + 0.12 * t_radial
+            return t >= engaged + 2.0 * t_end
         finished = bringup.spin_until(done, timeout_s)
         ctrl = nodes['controller']
         ctrl_mode = ctrl.core.safety.mode(plant.sim.t_s, ctrl.core.r_m)[0].value
@@ -124,6 +144,8 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
     finally:
         bringup.shutdown()
     wall = time.monotonic() - wall0
+    if bringup.stop_requested:
+        raise KeyboardInterrupt
     if not finished:
         raise RuntimeError(f'demo did not reach {t_end:.1f} sim s within {timeout_s} s wall')
     rows = collector.rows
@@ -208,7 +230,7 @@ def main(argv=None) -> int:
     ap.add_argument('--r0', type=float, default=0.3, help='orbit through this radius [m]')
     ap.add_argument('--heading-deg', type=float, default=90.0,
                     help='... with this θ: angle from the outward radial direction [deg]')
-    ap.add_argument('--start-before-periapsis', type=float, default=0.1, metavar='FRACTION',
+    ap.add_argument('--start-before-periapsis', type=float, default=0.25, metavar='FRACTION',
                     help='start that orbit this fraction of a radial period before a periapsis '
                          '(0: start at --r0, --heading-deg)')
     ap.add_argument('--orbits', type=int, default=5)
@@ -218,7 +240,8 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     try:
         run_demo(a.out, a.spacetime, a.r0, a.heading_deg, a.orbits, a.real_time_factor,
-                 start_before_periapsis=a.start_before_periapsis, record=a.record)
+                 start_before_periapsis=a.start_before_periapsis, record=a.record,
+                 handle_signals=True)
     except (ValueError, OSError, RuntimeError) as exc:
         print(f'gr-demo: {exc}', file=sys.stderr)
         return 1

@@ -63,6 +63,10 @@ class ControllerConfig:
     frame_id: str = param('base_link', '', 'frame_id of cmd_vel')
     diagnostics_period_s: float = param(1.0, 's', 'period of /diagnostics',
                                         min=0.0, min_open=True)
+    trigger: str = param('timer', '', 'timer: step at control_rate_hz on the node clock; state: '
+                         'step when a state estimate reaches the next control instant (the '
+                         'accelerated sim in lockstep: deterministic, no timer phase), the '
+                         'timer still covers a silent input', choices=('timer', 'state'))
     lead_s: float = param(0.0, 's', 'latency compensation: evaluate the law at the state '
                           'predicted this far ahead of the estimate (≈ motor lag + half a '
                           'control period + transport); 0 = none', min=0.0, max=0.5)

@@ -120,7 +120,10 @@ def describe(opts: GraphOptions) -> list[NodeSpec]:
         {**common, 'spacetime': opts.spacetime, 'robot': opts.robot, 'membrane': opts.membrane,
          'state_source': opts.state_source,
          # a QoS deadline is wall time; on a sim clock that may pause, only the age check fits
-         'use_qos_deadline': not opts.sim_time, **opts.controller}))
+         'use_qos_deadline': not opts.sim_time,
+         # lockstep sim: command at the control instants the state stamps reach
+         'trigger': 'state' if opts.mode == 'sim' and opts.sim_time else 'timer',
+         **opts.controller}))
     if opts.record:
         nodes.append(NodeSpec('recorder', 'gr_robot_control', 'recorder',
                               'gr_robot_control.nodes.recorder', 'Recorder',

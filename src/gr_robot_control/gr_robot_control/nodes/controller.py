@@ -91,6 +91,7 @@ class ControllerNode(Node):
         self.deadline_misses = 0
         self.commands = 0
         self.first_command_s: float | None = None
+        self._next_due_ns = 0
         self._last_mode = None
         self._publish_spacetime()
         self.get_logger().info(
@@ -147,6 +148,12 @@ class ControllerNode(Node):
                                     throttle_duration_sec=1.0)
         if not ok:
             self.get_logger().warning('non-finite state dropped', throttle_duration_sec=1.0)
+        elif self.params.config.trigger == 'state':
+            now_ns = self.get_clock().now().nanoseconds
+            period_ns = int(round(1e9 / self.params.config.control_rate_hz))
+            if now_ns >= self._next_due_ns:
+                self._next_due_ns = (now_ns // period_ns + 1) * period_ns
+                self._control()
 
     def _on_deadline(self, _info) -> None:
         self.deadline_misses += 1
@@ -167,6 +174,14 @@ class ControllerNode(Node):
 
     # --- the loop -------------------------------------------------------------------------
     def _on_timer(self) -> None:
+        if self.params.config.trigger == 'state':
+            # the state trigger commands each control instant; the timer covers silence
+            period_ns = int(round(1e9 / self.params.config.control_rate_hz))
+            if self.get_clock().now().nanoseconds < self._next_due_ns + period_ns:
+                return
+        self._control()
+
+    def _control(self) -> None:
         now = self.get_clock().now()
         try:
             cmd = self.core.step(now.nanoseconds * 1e-9)
