@@ -8,7 +8,9 @@ Writes into DIR (matplotlib, Agg backend):
                                 start position and velocity: trajectory, r(t), speed(t)
   fig6a_speed_and_turning.png   v(r) and k(r) programming Schwarzschild, r_s = 3.1 mm,
                                 v(0.05 m) = 0.225 m/s, both forms; inset: an orbit with A ≈ 0.3 m
-  fig6b_precession.png          precession vs 1/ℓ with the 3π and 4π r_s/ℓ lines, both forms
+  fig6b_precession.png          precession vs 1/ℓ with the 3π and 4π r_s/ℓ lines, both forms;
+                                dots: orbits with their own E (A = 0.3–0.9 m), crosses: the
+                                paper's orbits sharing one table (start 0.3 m, θ = 40–90°)
   fig6c_kepler.png              orbital period T vs A with Kepler's T = 2π √(A³/M)
   fig7_horizon.png              orbits near the horizon (captured at r = r_s) and inside it
                                 (repelled: k < 0 there), paper's analytic program
@@ -157,6 +159,28 @@ def plot_speed_and_turning(path: Path, data: dict, r_s_m: float = R_S) -> None:
     plt.close(fig)
 
 
+def paper_one_table_orbits(r_s_m: float = R_S, r0_m: float = R0, v0_mps: float = V0,
+                           start_m: float = 0.3, headings_deg=(40, 50, 60, 70, 80, 90),
+                           n_periods: int = 5) -> dict:
+    """The paper's Fig. 6b orbits: one table (one E from v(r0) = v0), start 0.3 m, θ varied.
+
+    P1's batch `orbits.precession_sweep`; all share E, hence A ≈ 0.32 m (paper form).
+    """
+    from gr_membrane_model.core.metrics import make_metric
+    from gr_membrane_model.core.orbits import precession_sweep
+    from gr_membrane_model.core.programming import energy_for
+    out = {}
+    th = np.radians(np.asarray(headings_deg, float))
+    for kind in ('schwarzschild_paper', 'schwarzschild_isotropic'):
+        m = make_metric(kind, r_s_m=r_s_m)
+        res = precession_sweep(m, energy_for(m, r0_m, v0_mps), np.full(th.size, start_m), th,
+                               n_periods=n_periods)
+        out[kind] = {k: np.asarray(res[k]) for k in ('precession_rad_per_orbit',
+                                                     'latus_rectum_m', 'semi_major_axis_m',
+                                                     'eccentricity')}
+    return out
+
+
 # ---------------------------------------------------------------------------- Fig. 7
 def horizon_orbits(r_s_m: float = R_S, r0_m: float = R0, v0_mps: float = V0,
                    starts_m=(0.012, 0.009, 0.0065, 0.0045), inside_m: float = 0.0025,
@@ -263,6 +287,8 @@ def _jsonable(x):
         return [_jsonable(v) for v in x]
     if isinstance(x, (np.floating, np.integer)):
         return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
     return x
 
 
@@ -295,12 +321,21 @@ def figures_command(args) -> int:
                                        np.geomspace(0.2, 1.0, n_k), 0.3, periods,
                                        progress=not args.no_progress)
                for kind in orbit_sweep.KINDS}
-    orbit_sweep.plot_precession(out / 'fig6b_precession.png', results)
+    one = paper_one_table_orbits()
+    orbit_sweep.plot_precession(out / 'fig6b_precession.png', results,
+                                {k: (1 / v['latus_rectum_m'], v['precession_rad_per_orbit'])
+                                 for k, v in one.items()})
     orbit_sweep.plot_kepler(out / 'fig6c_kepler.png', results)
     summary['fig6b_precession'] = {k: {'weak_field_slope_over_pi_r_s':
                                        r['weak_field_slope_over_pi_r_s'],
                                        'straight_line_slope_over_pi_r_s':
-                                       r['precession_slope_over_pi_r_s']}
+                                       r['precession_slope_over_pi_r_s'],
+                                       'one_table_ratio_over_pi_r_s_per_latus': (
+                                           one[k]['precession_rad_per_orbit']
+                                           * one[k]['latus_rectum_m'] / (math.pi * R_S)),
+                                       'one_table_semi_major_axis_m':
+                                           one[k]['semi_major_axis_m'],
+                                       'one_table_eccentricity': one[k]['eccentricity']}
                                    for k, r in results.items()}
     summary['fig6c_kepler'] = {k: {'kepler_exponent': r['kepler_exponent']}
                                for k, r in results.items()}

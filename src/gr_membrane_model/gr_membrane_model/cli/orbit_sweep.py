@@ -209,7 +209,8 @@ def sweep(kind: str, r_s_m: float = 0.0031, a_values=None, e_values=(0.1, 0.3, 0
             'kepler_orbits': rows(kep), 'nfev': prec['nfev'] + kep['nfev']}
 
 
-def plot_precession(path: Path, results: dict) -> Path:
+def plot_precession(path: Path, results: dict, one_table: dict | None = None) -> Path:
+    """Precession vs 1/ℓ; `one_table` adds {kind: (1/ℓ, Δφ)} orbits sharing one E (crosses)."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -219,9 +220,14 @@ def plot_precession(path: Path, results: dict) -> Path:
         x = np.array([1 / o['latus_rectum_m'] for o in res['orbits']])
         y = np.array([o['precession_rad_per_orbit'] for o in res['orbits']])
         c = res['weak_field_slope_over_pi_r_s']
-        ax.plot(x, y, 'o', label=f'{kind} (weak-field slope {c:.3f} π r_s)')
+        line = ax.plot(x, y, 'o', label=f'{kind} (weak-field slope {c:.3f} π r_s)')[0]
         x_max = max(x_max, float(np.max(x)))
         r_s = res['r_s_m']
+        if one_table and kind in one_table:
+            xo, yo = one_table[kind]
+            ax.plot(xo, yo, 'x', color=line.get_color(),
+                    label=f'{kind}, one table v(0.05 m) = 0.225 m/s')
+            x_max = max(x_max, float(np.max(xo)))
     xs = np.linspace(0, x_max * 1.05, 50)
     ax.plot(xs, 3 * np.pi * r_s * xs, 'k--', label='3π r_s/ℓ (GR)')
     ax.plot(xs, 4 * np.pi * r_s * xs, 'k:', label='4π r_s/ℓ (paper form)')
