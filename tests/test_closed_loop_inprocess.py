@@ -206,3 +206,29 @@ def test_parameter_change_out_of_range_is_rejected(controller):
     res = node.set_parameters([Parameter('r_soft_m', value=2.0)])[0]
     assert not res.successful and 'r_soft_m must be < r_hard_m' in res.reason
     assert isinstance(ParameterMsg(), ParameterMsg)
+
+
+def test_tilt_source_reads_r_from_position_x_and_theta_from_yaw(ros_graph, tmp_path):
+    st = write_spacetime(tmp_path / 'st.yaml')
+    node = ControllerNode(context=ros_graph.context, namespace='/gr', parameter_overrides=[
+        Parameter('spacetime', value=str(st)), Parameter('state_source', value='tilt')])
+    ros_graph.add_node(node)
+    probe = ros_graph.create_node('tilt_probe', namespace='/gr')
+    pub = probe.create_publisher(Odometry, 'tilt/odom', 10)
+    cmds = []
+    probe.create_subscription(TwistStamped, 'cmd_vel', cmds.append, RELIABLE1)
+    theta = [math.pi / 2]
+
+    def publish():
+        m = Odometry()
+        m.header.stamp = probe.get_clock().now().to_msg()
+        m.pose.pose.position.x = 0.3            # r, azimuth-free
+        m.pose.pose.orientation.z = math.sin(theta[0] / 2)
+        m.pose.pose.orientation.w = math.cos(theta[0] / 2)
+        m.twist.twist.linear.x = 0.2
+        pub.publish(m)
+    probe.create_timer(0.01, publish)
+    ros_graph.wait_for(lambda: cmds and cmds[-1].twist.angular.z > 0, 20.0, 'left turn')
+    assert node.core.r_m == pytest.approx(0.3)
+    theta[0] = -math.pi / 2
+    ros_graph.wait_for(lambda: cmds[-1].twist.angular.z < 0, 10.0, 'right turn')

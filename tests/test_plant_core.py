@@ -165,3 +165,18 @@ def test_closed_loop_without_ros_follows_the_offline_orbit(tmp_path):
     assert got.n_orbits >= 2
     assert got.precession_rad_per_orbit == pytest.approx(want.precession_rad_per_orbit, rel=0.03)
     assert got.radial_period_s == pytest.approx(want.radial_period_s, rel=0.01)
+
+
+def test_wheel_speed_command_is_the_same_motion_as_the_twist():
+    a = PlantSim(PlantConfig(), flat_floor(), NO_LAG)
+    b = PlantSim(PlantConfig(), flat_floor(), NO_LAG)
+    w = b.wheels
+    v, om = 0.2, 0.5
+    left = (v - om * w.wheel_separation_m / 2) / w.wheel_radius_m
+    right = (v + om * w.wheel_separation_m / 2) / w.wheel_radius_m
+    for _ in range(100):
+        a.set_command(v, om, a.t_s)
+        b.set_wheel_command(left, right, b.t_s)
+        a.tick()
+        b.tick()
+    np.testing.assert_allclose(a.y, b.y, atol=1e-12)

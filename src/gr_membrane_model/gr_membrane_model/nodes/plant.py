@@ -75,6 +75,9 @@ class Plant(Node):
         self._driven_clocks = []
         self._started = False
         self._commanded = False
+        self._blocked = False
+        self._last_tick_wall = 0.0
+        self._tick_wall_s = 1.0 / (cfg.mocap_rate_hz * cfg.real_time_factor)
         self._wait_since = None
         self.lockstep_timeouts = 0
         self._t0_wall_s = None
@@ -128,6 +131,8 @@ class Plant(Node):
         if not self.sim.set_command(msg.twist.linear.x, msg.twist.angular.z,
                                     self._cmd_stamp_s(msg)):
             self._reject('non-finite cmd_vel dropped')
+        if self._blocked and time.monotonic() - self._last_tick_wall >= self._tick_wall_s:
+            self._tick()    # lockstep: the awaited command is here, do not wait for the timer
 
     def _on_wheels(self, msg: Float64MultiArray) -> None:
         data = list(msg.data)
@@ -205,8 +210,11 @@ class Plant(Node):
         cfg = self.params.config
         if self.sim_time and not self._connected():
             return
-        if self.sim_time and cfg.lockstep_rate_hz > 0 and self._waiting_for_command(cfg):
+        self._blocked = bool(self.sim_time and cfg.lockstep_rate_hz > 0
+                             and self._waiting_for_command(cfg))
+        if self._blocked:
             return
+        self._last_tick_wall = time.monotonic()
         if not self.sim_time:
             # wall mode: keep sim time on the node clock (ticks may jitter; integrate nominal dt)
             self.sim.t_s = max(self.sim.t_s, self._now_s() - self.sim.dt_s)
