@@ -195,3 +195,23 @@ def test_design_depth_is_reported():
     d = mem.design_load(lambda r: 0.3 + 0 * r, inner_radius_m=0.05)
     assert d.depth_m == pytest.approx(0.3 / (0.7 * 9.80665) * (R - 0.05), rel=1e-3)
     assert math.isfinite(d.center_force_n)
+
+
+def test_design_command_builds_the_paper_spacetime_on_the_lab_membrane(tmp_path, capsys):
+    from gr_membrane_model.core.spacetime_file import load_spacetime
+    assert mem.main(['--design', 'schwarzschild_paper', '--out', str(tmp_path)]) == 0
+    prof = load_membrane(tmp_path / 'schwarzschild_paper_modulus_design.yaml')
+    tables = load_spacetime(resolve_config('spacetimes', 'schwarzschild_paper'))
+    r = np.linspace(0.07, 0.6, 25)
+    np.testing.assert_allclose(prof.k_mps2(r), tables.k_mps2(r), rtol=5e-3)
+    rows = np.loadtxt(tmp_path / 'schwarzschild_paper_modulus_design.csv', delimiter=',',
+                      skiprows=1)
+    assert np.all(rows[:, 1] > 0)                      # E(r) > 0 everywhere
+    assert 'depth' in capsys.readouterr().out
+
+
+def test_design_command_explains_an_impossible_load_design(tmp_path, capsys):
+    code = mem.main(['--design', 'schwarzschild_paper', '--vary', 'load', '--out',
+                     str(tmp_path)])
+    assert code == 1
+    assert 'pull the membrane up' in capsys.readouterr().err

@@ -281,11 +281,13 @@ def solve_elastic(modulus_npm, load_npm2, *, radius_m: float = LAB_RADIUS_M,
     if np.any(~np.isfinite(p)):
         raise ValueError('load_npm2 must be finite')
     q = _q_of_r(r, p, center_force_n, inner_radius_m)      # z' = 0 inside the disc
+    outer = r >= inner_radius_m if inner_radius_m > 0 else np.ones(r.size, bool)
     with np.errstate(divide='ignore', invalid='ignore'):
-        dz = np.where(r > inner_radius_m, q / (r * e), 0.0)
-    if inner_radius_m == 0.0:
-        dz[0] = 0.0                                   # z'(0) = 0 by symmetry (z' ≈ P r / 2E)
-    z = -(np.trapezoid(dz, r) - cumulative_trapezoid(dz, r, initial=0.0))   # z = −∫_r^R z' ds
+        dz = np.where(outer & (r > 0), q / (r * e), 0.0)   # z'(0) = 0 by symmetry
+    ro, dzo = r[outer], dz[outer]
+    z = np.empty_like(r)
+    z[outer] = -(np.trapezoid(dzo, ro) - cumulative_trapezoid(dzo, ro, initial=0.0))
+    z[~outer] = z[outer][0]                            # the rigid disc is flat: z = z(a)
     return ElasticSolution(r_m=r, z_m=z, dz_dr=dz, modulus_npm=e, load_npm2=p,
                            center_force_n=float(center_force_n))
 
@@ -497,11 +499,94 @@ def shipped_membranes() -> dict[str, tuple[MembraneProfile, str, dict]]:
     }
 
 
+def spacetime_target_k(tables, radius_m: float = LAB_RADIUS_M) -> Callable:
+    """k(r) of a spacetime file as a design target on [0, radius_m].
+
+    Inside the table: its documented interpolant. Beyond the realizable interval (where the
+    vehicle cannot be programmed anyway) the target continues as the Newtonian tail
+    k(r_max)(r_max/r)², below it as the value at r_min (the design's inner disc covers it).
+    """
+    lo, hi = float(tables.r_table_m[0]), float(tables.r_table_m[-1])
+
+    def k(r):
+        r = np.asarray(r, dtype=float)
+        inside = np.clip(r, lo, hi)
+        val = np.asarray(tables.k_mps2(inside), dtype=float)
+        tail = float(tables.k_mps2(hi)) * (hi / np.maximum(r, hi)) ** 2
+        return np.where(r > hi, tail, val)
+    return k
+
+
+def _design_command(args) -> int:
+    from .paths import resolve_config
+    from .spacetime_file import load_spacetime
+    tables = load_spacetime(resolve_config('spacetimes', args.design))
+    target = spacetime_target_k(tables)
+    common = {'inner_radius_m': args.inner_radius, 'k_coefficient': args.k_coefficient,
+              'max_slope': args.max_slope, 'max_depth_m': args.max_depth}
+    try:
+        if args.vary == 'modulus':
+            design = design_modulus(target, load_npm2=args.load, center_force_n=args.center_force,
+                                    **common)
+        else:
+            design = design_load(target, modulus_npm=args.modulus, **common)
+    except MembraneDesignError as exc:
+        print(f'error: {tables.name}: {exc}', file=sys.stderr)
+        return 1
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    name = f'{tables.name}_{args.vary}_design'
+    prof = design.profile(name)
+    r = design.r_m
+    k_design = design.k_coefficient * design.g_mps2 * np.abs(design.solution.dz_dr)
+    rows = np.c_[r, design.modulus_npm, design.load_npm2, design.solution.z_m, target(r),
+                 k_design]
+    np.savetxt(out / f'{name}.csv', rows, delimiter=',', comments='',
+               header='r_m,modulus_npm,load_npm2,z_m,k_target_mps2,k_design_mps2')
+    write_membrane_file(
+        prof, out / f'{name}.yaml',
+        f'Membrane designed for the k(r) of spacetime {tables.name} by varying {args.vary} '
+        f'(core.membrane.design_{args.vary}); depth {design.depth_m:.4g} m',
+        {'center_force_n': float(design.center_force_n)},
+        command='python -m gr_membrane_model.core.membrane ' + ' '.join(sys.argv[1:]))
+    print(f'{name}: depth {design.depth_m:.4g} m, central force {design.center_force_n:.4g} N, '
+          f'E {np.min(design.modulus_npm):.4g}..{np.max(design.modulus_npm):.4g} N/m, '
+          f'P {np.min(design.load_npm2):.4g}..{np.max(design.load_npm2):.4g} N/m²')
+    print(out / f'{name}.yaml')
+    return 0
+
+
 def main(argv=None) -> int:
-    """python -m gr_membrane_model.core.membrane --out config/membranes"""
-    parser = argparse.ArgumentParser(description='Write the shipped membrane files.')
-    parser.add_argument('--out', required=True, help='directory to write <name>.yaml into')
+    """Write the shipped membrane files, or design a membrane for a spacetime's k(r).
+
+    python -m gr_membrane_model.core.membrane --out config/membranes
+    python -m gr_membrane_model.core.membrane --design SPACETIME [--vary modulus|load] --out DIR
+    """
+    parser = argparse.ArgumentParser(description=main.__doc__.splitlines()[0])
+    parser.add_argument('--out', required=True, help='directory to write into')
+    parser.add_argument('--design', metavar='SPACETIME',
+                        help='spacetime file or bare name: design E(r) or P(r) for its k(r)')
+    parser.add_argument('--vary', choices=('modulus', 'load'), default='modulus',
+                        help='what varies with r (default modulus E(r))')
+    parser.add_argument('--inner-radius', type=float, default=0.05,
+                        help='actuator disc radius a [m] (design starts there)')
+    parser.add_argument('--center-force', type=float, default=0.5,
+                        help='actuator force F_c [N] (--vary modulus)')
+    parser.add_argument('--load', type=float, default=2.45,
+                        help='membrane weight per area P [N/m²] (--vary modulus)')
+    parser.add_argument('--modulus', type=float, default=150.0,
+                        help='tension/modulus E [N/m] (--vary load)')
+    parser.add_argument('--k-coefficient', type=float, default=LAB_K_COEFFICIENT,
+                        help="C in k = C g |z'|")
+    parser.add_argument('--max-slope', type=float, default=1.0, help="largest z' allowed")
+    parser.add_argument('--max-depth', type=float, default=0.5, help='largest depth [m]')
     args = parser.parse_args(argv)
+    if args.design:
+        try:
+            return _design_command(args)
+        except (ValueError, FileNotFoundError) as exc:
+            print(f'error: {exc}', file=sys.stderr)
+            return 1
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for name, (profile, description, extra) in shipped_membranes().items():
