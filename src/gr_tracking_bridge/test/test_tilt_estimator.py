@@ -5,8 +5,10 @@ from pathlib import Path
 from gr_membrane_model.core.imu_model import ImuNoise
 from gr_membrane_model.core.membrane_profile import flat_floor, load_membrane
 from gr_membrane_model.core.paths import resolve_config
-from gr_tracking_bridge.core.tilt import (kinematic_acceleration, slope_and_heading, SlopeTable,
-                                          SpeedInput, TiltFilter, TiltFilterParams)
+from gr_tracking_bridge.core.tilt import (kinematic_acceleration, slope_and_heading,
+                                          SlopeTable, SpeedInput,
+                                          surface_to_horizontal_heading, TiltFilter,
+                                          TiltFilterParams)
 from gr_tracking_bridge.core.tilt import offline as off
 import numpy as np
 import pytest
@@ -181,3 +183,21 @@ def test_every_shipped_tilt_parameter_file_loads():
         params = TiltFilterParams.from_mapping(doc['/**']['ros__parameters'])
         assert params == TiltFilterParams.from_mapping(dict(doc['/**']['ros__parameters']))
         resolve_config('membranes', params.membrane_file)
+
+
+def test_surface_heading_projects_on_the_horizontal_heading_of_the_pose(membrane):
+    """θ in the surface (what gravity gives) vs yaw − φ in the plane (physics.md θ)."""
+    rng = np.random.default_rng(3)
+    n = 200
+    r, phi, yaw = rng.uniform(0.1, 1.1, n), rng.uniform(-3, 3, n), rng.uniform(-3, 3, n)
+    z = np.zeros(n)
+    traj = off.Trajectory(z, r * np.cos(phi), r * np.sin(phi), yaw, z, z, z)
+    theta_s = off.true_theta(membrane, traj)
+    for i in range(n):
+        th_h, d = surface_to_horizontal_heading(theta_s[i], float(membrane.gamma_rad(r[i])))
+        assert math.remainder(th_h - (yaw[i] - phi[i]), 2 * math.pi) == pytest.approx(0, abs=1e-9)
+        h = 1e-6
+        num = (surface_to_horizontal_heading(theta_s[i] + h, float(membrane.gamma_rad(r[i])))[0]
+               - surface_to_horizontal_heading(theta_s[i] - h,
+                                               float(membrane.gamma_rad(r[i])))[0]) / (2 * h)
+        assert d == pytest.approx(num, rel=1e-5)

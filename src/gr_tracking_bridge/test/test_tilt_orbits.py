@@ -75,6 +75,8 @@ def test_r_and_theta_rms_on_a_schwarzschild_orbit_meet_the_issue_bounds(membrane
     print(f'r RMS {r_rms * 1e3:.2f} mm, θ RMS {math.degrees(th_rms):.3f}°')
     assert r_rms <= 0.01
     assert math.degrees(th_rms) <= 2.0
+    # and the published heading, projected on the horizontal plane (physics.md θ)
+    assert math.degrees(run.theta_horizontal_rms_rad(m)) <= 2.0
     assert run.filter.counters.resets == 0
 
 

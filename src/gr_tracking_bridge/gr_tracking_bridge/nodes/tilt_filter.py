@@ -219,13 +219,15 @@ class TiltFilter(Node):
         out.pose.pose.position.x = est.r_m
         out.pose.pose.position.y = 0.0
         out.pose.pose.position.z = float(membrane.z_m(est.r_m))
-        out.pose.pose.orientation.z = math.sin(est.theta_rad / 2.0)
-        out.pose.pose.orientation.w = math.cos(est.theta_rad / 2.0)
+        # yaw = θ of physics.md: the heading in the horizontal plane from the outward radial
+        th = est.theta_horizontal_rad
+        out.pose.pose.orientation.z = math.sin(th / 2.0)
+        out.pose.pose.orientation.w = math.cos(th / 2.0)
         cov = [0.0] * 36
         dz = float(membrane.dz_dr(est.r_m))
         cov[0] = est.var_r_m2                                   # x = r
-        cov[5] = cov[30] = est.cov_r_theta                      # r–θ
-        cov[35] = est.var_theta_rad2                            # yaw = θ
+        cov[5] = cov[30] = est.cov_r_theta_horizontal           # r–θ
+        cov[35] = est.var_theta_horizontal_rad2                 # yaw = θ
         cov[14] = dz * dz * est.var_r_m2                        # z = z(r)
         cov[21] = cov[28] = p.sigma_gamma_rad ** 2              # roll, pitch: slope noise
         out.pose.covariance = cov
@@ -266,7 +268,8 @@ class TiltFilter(Node):
             if est is not None:
                 vals.update({'r_m': f'{est.r_m:.4f}',
                              'sigma_r_m': f'{math.sqrt(max(est.var_r_m2, 0)):.4f}',
-                             'theta_deg': f'{math.degrees(est.theta_rad):.2f}',
+                             'theta_deg': f'{math.degrees(est.theta_horizontal_rad):.2f}',
+                             'theta_surface_deg': f'{math.degrees(est.theta_rad):.2f}',
                              'sigma_theta_deg':
                                  f'{math.degrees(math.sqrt(max(est.var_theta_rad2, 0))):.2f}',
                              'gamma_meas_deg': f'{math.degrees(est.gamma_meas_rad):.3f}',

@@ -47,6 +47,16 @@ def slope_and_heading(g_b) -> tuple[float, float]:
     return gamma, wrap_pi(math.pi - beta)
 
 
+def surface_to_horizontal_heading(theta_rad: float, gamma_rad: float) -> tuple[float, float]:
+    """(θ_h, dθ_h/dθ): the in-surface heading from the outward meridian, projected on the
+    horizontal plane. With x_b = (h, z′ cos θ_h)/|X| and e_r = (r̂, z′)/Ψ:
+    cos θ = cos θ_h Ψ/|X|, sin θ = sin θ_h/|X|, so tan θ_h = Ψ tan θ (Ψ = 1/cos γ)."""
+    psi = 1.0 / math.cos(gamma_rad)
+    s, c = math.sin(theta_rad), math.cos(theta_rad)
+    th_h = math.atan2(psi * s, c)
+    return th_h, psi / (c * c + psi * psi * s * s)
+
+
 class SlopeTable:
     """γ(r) and γ′(r) of a membrane profile on a uniform grid, for fast lookups in the EKF."""
 
@@ -80,7 +90,13 @@ class SlopeTable:
 
 @dataclass
 class TiltEstimate:
-    """One output of the filter (azimuth-free: the robot on +x at r, heading θ)."""
+    """One output of the filter (azimuth-free: the robot on +x at r, heading θ).
+
+    theta_rad is the EKF state, the heading measured in the surface (angle between body x and
+    the outward meridian tangent); theta_horizontal_rad is the same heading projected on the
+    horizontal plane, the θ of physics.md and the controller (sin θ = r φ̇ / v_h):
+    tan θ_h = Ψ tan θ, Ψ = √(1 + z′²). var/cov_*_horizontal carry the covariance through it.
+    """
 
     t_s: float
     r_m: float
@@ -88,6 +104,9 @@ class TiltEstimate:
     var_r_m2: float
     var_theta_rad2: float
     cov_r_theta: float
+    theta_horizontal_rad: float
+    var_theta_horizontal_rad2: float
+    cov_r_theta_horizontal: float
     gamma_meas_rad: float
     gamma_model_rad: float
     theta_meas_rad: float
@@ -377,9 +396,11 @@ class TiltFilter:
                                        self.p.initial_sigma_r_m ** 2,
                                        var_theta if theta_row else math.pi ** 2)
         r, th = ekf.r, ekf.th
+        th_h, dth = surface_to_horizontal_heading(th, self.table.lookup(r)[0])
         est = TiltEstimate(
             t_s=t_s, r_m=r, theta_rad=th, var_r_m2=ekf.p00,
-            var_theta_rad2=ekf.p11, cov_r_theta=ekf.p01,
+            var_theta_rad2=ekf.p11, cov_r_theta=ekf.p01, theta_horizontal_rad=th_h,
+            var_theta_horizontal_rad2=dth * dth * ekf.p11, cov_r_theta_horizontal=dth * ekf.p01,
             gamma_meas_rad=gamma_m, gamma_model_rad=self.table.lookup(r)[0],
             theta_meas_rad=theta_m, v_mps=v_mps, omega_z_radps=omega[2],
             initialized=ekf.initialized, updated=updated)

@@ -158,6 +158,8 @@ class OfflineRun:
     theta_rad: np.ndarray
     sigma_r_m: np.ndarray
     gamma_meas_rad: np.ndarray
+    theta_horizontal_rad: np.ndarray     # the published yaw (physics.md θ)
+    theta_horizontal_true_rad: np.ndarray
     filter: TiltFilter  # noqa: A003 - the filter that produced the run
 
     def mask(self, t_min_s: float = 0.0, r_lo_m: float = 0.0, r_hi_m: float = math.inf):
@@ -168,6 +170,10 @@ class OfflineRun:
 
     def theta_rms_rad(self, m) -> float:
         d = np.angle(np.exp(1j * (self.theta_rad - self.theta_true_rad)))
+        return float(np.sqrt(np.mean(d[m] ** 2)))
+
+    def theta_horizontal_rms_rad(self, m) -> float:
+        d = np.angle(np.exp(1j * (self.theta_horizontal_rad - self.theta_horizontal_true_rad)))
         return float(np.sqrt(np.mean(d[m] ** 2)))
 
     def gamma_bias_rad(self, m) -> float:
@@ -186,7 +192,7 @@ def run_filter(tilt: TiltFilter, traj: Trajectory, accel, gyro, t0_s: float = 0.
     """Feed every sample (except indices where drop[i] is true) with the true surface speed
     (× speed_scale, a wheel-odometry scale error) and its derivative."""
     n = len(traj)
-    r_est, th_est, sig, gam = (np.full(n, np.nan) for _ in range(4))
+    r_est, th_est, sig, gam, th_h = (np.full(n, np.nan) for _ in range(5))
     v, dv, t = traj.v_mps * speed_scale, traj.dv_dt_mps2 * speed_scale, traj.t_s + t0_s
     last = None
     for i in range(n):
@@ -198,10 +204,15 @@ def run_filter(tilt: TiltFilter, traj: Trajectory, accel, gyro, t0_s: float = 0.
         if last is not None:
             r_est[i], th_est[i] = last.r_m, last.theta_rad
             sig[i], gam[i] = math.sqrt(max(last.var_r_m2, 0.0)), last.gamma_meas_rad
+            th_h[i] = last.theta_horizontal_rad
     m = membrane_of(tilt)
     return OfflineRun(t_s=t, r_true_m=traj.r_m, theta_true_rad=true_theta(m, traj),
                       gamma_true_rad=np.asarray(m.gamma_rad(traj.r_m)), r_m=r_est,
-                      theta_rad=th_est, sigma_r_m=sig, gamma_meas_rad=gam, filter=tilt)
+                      theta_rad=th_est, sigma_r_m=sig, gamma_meas_rad=gam,
+                      theta_horizontal_rad=th_h,
+                      theta_horizontal_true_rad=np.angle(np.exp(1j * (
+                          traj.heading_rad - np.arctan2(traj.y_m, traj.x_m)))),
+                      filter=tilt)
 
 
 def membrane_of(tilt: TiltFilter) -> MembraneProfile:
