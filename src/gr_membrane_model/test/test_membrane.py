@@ -55,6 +55,8 @@ def test_analytic_slope_matches_its_height_by_finite_differences():
     r = np.linspace(0.01, R - 0.01, 50)
     h = 1e-6
     np.testing.assert_allclose(m.dz_dr(r), (m.z_m(r + h) - m.z_m(r - h)) / (2 * h), rtol=1e-6)
+    np.testing.assert_allclose(m.d2z_dr2(r), (m.dz_dr(r + h) - m.dz_dr(r - h)) / (2 * h),
+                               rtol=1e-5)
 
 
 def test_elastic_solver_agrees_with_a_boundary_value_solver_for_radial_modulus():

@@ -129,6 +129,17 @@ class AnalyticMembrane:
             / (2.0 * np.pi * t)
         return sag + act + dimple
 
+    def d2z_dr2(self, r_m):
+        """z''(r) [1/m], analytic (smooth: no table kinks for the marble's Eq. passive1)."""
+        r = np.clip(np.abs(np.asarray(r_m, dtype=float)), 0.0, self.radius_m)
+        t, a2 = self.tension_npm, self.actuator_radius_m ** 2
+        f_v = self.vehicle_mass_kg * self.g_mps2
+        d = self.radius_m * self.vehicle_contact_radius_m + self.radius_m ** 2 - r ** 2
+        sag = self.load_npm2 / (2.0 * t)
+        act = self.actuator_force_n * (a2 - r ** 2) / (2.0 * np.pi * t * (r ** 2 + a2) ** 2)
+        dimple = f_v * (2.0 * d + 4.0 * r ** 2) / d ** 2 / (2.0 * np.pi * t)
+        return sag + act + dimple
+
     def profile(self, name: str = 'analytic', k_coefficient: float = 1.0,
                 r_table_m: np.ndarray | None = None) -> MembraneProfile:
         r = radial_grid(self.radius_m) if r_table_m is None else np.asarray(r_table_m, float)
