@@ -1,8 +1,8 @@
 """The one graph description: both start paths, the launch files, the generated docs."""
 import ast
+from pathlib import Path
 import sys
 import types
-from pathlib import Path
 
 import pytest
 

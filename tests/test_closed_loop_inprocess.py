@@ -4,17 +4,17 @@ import json
 import math
 import time
 
-import numpy as np
-import pytest
-from closed_loop_support import write_flat, write_spacetime
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
+import numpy as np
+import pytest
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool, String
 from std_srvs.srv import Trigger
 
+from closed_loop_support import write_flat, write_spacetime
 from gr_robot_control.cli.bringup import Bringup
 from gr_robot_control.cli.demo import run_demo
 from gr_robot_control.core.graph import GraphOptions

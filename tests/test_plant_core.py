@@ -3,8 +3,8 @@ import math
 
 import numpy as np
 import pytest
-from closed_loop_support import write_spacetime
 
+from closed_loop_support import write_spacetime
 from gr_membrane_model.core.dynamics import simulate_vehicle
 from gr_membrane_model.core.membrane_profile import flat_floor, load_membrane
 from gr_membrane_model.core.orbits import analyze_orbit

@@ -2,16 +2,16 @@
 import math
 from pathlib import Path
 
-import numpy as np
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+import numpy as np
+import pytest
 
 from gr_membrane_model.core.membrane_profile import flat_floor, load_membrane
 from gr_membrane_model.core.paths import resolve_config
 from gr_membrane_model.core.spacetime_file import SpacetimeTables
-from gr_robot_control.core.controller import Command, ControlLaw, Controller, \
-    ControllerConfig, Mode, RateLimiter, SafetyMonitor
+from gr_robot_control.core.controller import Command, ControlLaw, Controller, ControllerConfig, \
+    Mode, RateLimiter, SafetyMonitor
 from gr_robot_control.core.robot import load_robot, RobotFileError, RobotParams, saturate, \
     wheel_speeds_radps
 

@@ -13,9 +13,9 @@ Orientation: body x along the surface in the heading direction, body z the surfa
 """
 from __future__ import annotations
 
-import math
 from collections import deque
 from dataclasses import dataclass
+import math
 from pathlib import Path
 from typing import Any, Mapping
 

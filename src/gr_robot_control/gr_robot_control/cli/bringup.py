@@ -20,7 +20,7 @@ from typing import Callable
 
 import yaml
 
-from gr_robot_control.core.graph import GraphOptions, NodeSpec, describe
+from gr_robot_control.core.graph import describe, GraphOptions, NodeSpec
 
 
 def _node_class(spec: NodeSpec):

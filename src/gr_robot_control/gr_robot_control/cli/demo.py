@@ -20,9 +20,9 @@ import argparse
 import csv
 import json
 import math
+from pathlib import Path
 import sys
 import time
-from pathlib import Path
 
 ORBIT_KEYS = ('precession_rad_per_orbit', 'radial_period_s', 'semi_major_axis_m', 'eccentricity')
 

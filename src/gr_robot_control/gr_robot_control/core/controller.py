@@ -18,16 +18,15 @@ Safety (a pure class driven by time, `SafetyMonitor`):
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 import enum
 import math
-from dataclasses import dataclass
 from typing import Any, Mapping
 
 from gr_membrane_model.core.membrane_profile import MembraneProfile
 from gr_membrane_model.core.param_schema import from_mapping, param, validate_fields
 from gr_membrane_model.core.spacetime_file import SpacetimeTables
-
-from .robot import RobotParams, saturate, wheel_speeds_radps
+from gr_robot_control.core.robot import RobotParams, saturate, wheel_speeds_radps
 
 
 @dataclass(frozen=True)
@@ -192,6 +191,12 @@ class SafetyMonitor:
 
     def mode(self, t_s: float, r_m: float | None) -> tuple[Mode, str]:
         c = self.config
+        # the clock jumped backwards (sim restart, a bag looped with --clock): an input stamped
+        # in the future would look fresh until the clock caught up; count its age from now
+        if self.last_state_t is not None and self.last_state_t > t_s:
+            self.last_state_t = t_s
+        if self.last_estop_t is not None and self.last_estop_t > t_s:
+            self.last_estop_t = t_s
         if (c.estop_timeout_s > 0 and self.last_estop_t is not None
                 and t_s - self.last_estop_t > c.estop_timeout_s):
             self.latch(f'e-stop heartbeat silent for > {c.estop_timeout_s} s')

@@ -20,8 +20,8 @@ preserved (diff_drive_controller clamps v and ω separately, which bends the pat
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 from pathlib import Path
 from typing import Any, Mapping
 

@@ -16,15 +16,15 @@ from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.duration import Duration
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from gr_membrane_model.core.paths import resolve_config
 from gr_membrane_model.core.spacetime_file import load_spacetime
 from gr_membrane_model.nodes.plant import load_membrane_named
-from gr_membrane_model.nodes.ros_params import ConfigError, quiet_pub, quiet_sub, \
-    SchemaParameters, run_node
+from gr_membrane_model.nodes.ros_params import ConfigError, quiet_pub, quiet_sub, run_node, \
+    SchemaParameters
 from gr_robot_control.core.controller import ControlLaw, Controller, ControllerConfig, Mode
 from gr_robot_control.core.robot import load_robot
 from gr_tracking_bridge.core.state_estimator import yaw_from_quaternion

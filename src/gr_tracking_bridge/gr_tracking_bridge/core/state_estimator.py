@@ -11,8 +11,8 @@ new pose (a real relocation, e.g. the robot was carried).
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 from typing import Any, Mapping
 
 from gr_membrane_model.core.param_schema import from_mapping, param, validate_fields

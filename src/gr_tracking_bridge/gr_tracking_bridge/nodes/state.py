@@ -12,9 +12,9 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.duration import Duration
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.qos import qos_profile_sensor_data, QoSProfile
 
-from gr_membrane_model.nodes.ros_params import quiet_pub, quiet_sub, SchemaParameters, run_node
+from gr_membrane_model.nodes.ros_params import quiet_pub, quiet_sub, run_node, SchemaParameters
 from gr_tracking_bridge.core.state_estimator import PoseDifferentiator, StateConfig, \
     yaw_from_quaternion
 
