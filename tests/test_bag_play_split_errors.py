@@ -10,6 +10,7 @@ from geometry_msgs.msg import PoseStamped
 from gr_robot_control.core.bag import metadata as md
 from gr_robot_control.core.bag import qos
 from gr_robot_control.core.bag.errors import BagError, BagNameError
+from gr_robot_control.core.bag.player import Pacer, Ticker
 from gr_robot_control.core.bag.reader import BagReader
 from gr_robot_control.core.bag.writer import bag_path, BagWriter, WriterOptions
 import numpy as np
@@ -84,6 +85,23 @@ def test_playback_keeps_order_and_timing_within_5_ms(ros_graph, node_process, tm
     # --clock: /clock follows bag time during the replay
     assert len(clocks) >= 20 and clocks == sorted(clocks)
     assert log_times[0] <= clocks[0] and clocks[-1] <= log_times[-1] + 100_000_000
+
+
+def test_pacer_schedules_by_log_time_at_rate_and_ticks_the_clock():
+    now = [100.0]
+    ticks = []
+    pacer = Pacer(2.0, clock=lambda: now[0], sleep=lambda s: now.__setitem__(0, now[0] + s))
+    pacer.ticker = Ticker(10.0, ticks.append)
+    assert pacer.wait(T0_NS) == 0.0 and now[0] == 100.0       # the first message: at once
+    assert pacer.wait(T0_NS + 1_000_000_000) == 0.0          # 1 s of bag time at rate 2
+    assert now[0] == pytest.approx(100.5)
+    assert len(ticks) == 6 and ticks == sorted(ticks)        # 10 Hz wall clock, bag time
+    assert ticks[1] - ticks[0] == pytest.approx(200_000_000, abs=10)
+    now[0] = 102.0                                           # starved: late, no tick burst
+    assert pacer.wait(T0_NS + 2_000_000_000) == pytest.approx(1.0)
+    assert len(ticks) == 7
+    with pytest.raises(ValueError, match='rate must be > 0'):
+        Pacer(0.0)
 
 
 def test_split_bags_read_as_one(tmp_path):

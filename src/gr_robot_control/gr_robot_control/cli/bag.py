@@ -18,11 +18,10 @@ from datetime import datetime, timezone
 import json
 import os
 import sys
-import threading
 import time
 
 from gr_robot_control.core.bag.errors import BagError
-from gr_robot_control.core.bag.player import Pacer
+from gr_robot_control.core.bag.player import Pacer, Ticker
 from gr_robot_control.core.bag.reader import BagReader
 from gr_robot_control.core.bag.recovery import recover_bag
 
@@ -171,22 +170,16 @@ def cmd_play(args) -> int:
                                              playback_qos(r.topics[t].offered_qos_profiles))
                     for t, cls in classes.items()}
             pacer = Pacer(args.rate)
-            stop = threading.Event()
-            clock_thread = None
             if args.clock:
                 clock_pub = node.create_publisher(Clock, '/clock', QoSProfile(
                     depth=1, reliability=ReliabilityPolicy.RELIABLE,
                     durability=DurabilityPolicy.VOLATILE))
+                clock_msg = Clock()
 
-                def publish_clock():
-                    msg = Clock()
-                    while not stop.wait(1.0 / args.clock):
-                        ns = pacer.bag_time_ns()
-                        if ns:
-                            msg.clock.sec, msg.clock.nanosec = divmod(ns, 10 ** 9)
-                            clock_pub.publish(msg)
-                clock_thread = threading.Thread(target=publish_clock, daemon=True)
-                clock_thread.start()
+                def publish_clock(ns: int) -> None:
+                    clock_msg.clock.sec, clock_msg.clock.nanosec = divmod(ns, 10 ** 9)
+                    clock_pub.publish(clock_msg)
+                pacer.ticker = Ticker(args.clock, publish_clock)
             if args.wait_for_subscribers:
                 deadline = time.monotonic() + args.wait_for_subscribers
                 while time.monotonic() < deadline and not all(
@@ -205,9 +198,7 @@ def cmd_play(args) -> int:
                 late = max(late, pacer.wait(m.log_time_ns))
                 pubs[m.topic].publish(m.data)
                 n += 1
-            stop.set()                # /clock stops with the last message
-            if clock_thread:
-                clock_thread.join(timeout=2.0)
+            # /clock stopped with the last message (it is ticked from this loop)
             for p in pubs.values():   # reliable subscribers get the tail before we exit
                 p.wait_for_all_acked(Duration(seconds=2))
             print(f'played {n} messages of {len(pubs)} topic(s) at rate {args.rate}; '

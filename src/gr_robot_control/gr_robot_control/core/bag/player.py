@@ -22,6 +22,7 @@ class Pacer:
         self._sleep = sleep
         self.bag_t0_ns: int | None = None
         self.wall_t0_s = 0.0
+        self.ticker: Ticker | None = None
 
     def due_s(self, log_time_ns: int) -> float:
         """Wall time (clock units) at which a message of this log time is due."""
@@ -39,14 +40,39 @@ class Pacer:
 
     def wait(self, log_time_ns: int, stop: Callable[[], bool] = lambda: False,
              max_sleep_s: float = 0.1) -> float:
-        """Sleep until the message is due (in slices ≤ max_sleep_s, checking `stop`).
+        """Sleep until the message is due (in slices ≤ max_sleep_s, checking `stop`), calling
+        the ticker's callback at its period on the way.
 
         Returns the lateness in seconds (≥ 0 when late, ~0 when on time).
         """
         due = self.due_s(log_time_ns)
         while not stop():
-            remaining = due - self._clock()
+            now = self._clock()
+            if self.ticker is not None:
+                self.ticker.run_due(now, self)
+            remaining = due - now
             if remaining <= 0:
                 return -remaining
-            self._sleep(min(remaining, max_sleep_s))
+            wake = now + min(remaining, max_sleep_s)
+            if self.ticker is not None:
+                wake = min(wake, self.ticker.next_s)
+            self._sleep(max(0.0, wake - now))
         return 0.0
+
+
+class Ticker:
+    """A periodic callback driven from the pacing loop itself (no second thread, so no GIL
+    hand-off can delay a due message): used for `/clock` at `rate_hz` with the bag time."""
+
+    def __init__(self, rate_hz: float, callback: Callable[[int], None]):
+        if not rate_hz > 0:
+            raise ValueError(f'rate_hz must be > 0, got {rate_hz}')
+        self.period_s = 1.0 / rate_hz
+        self.callback = callback
+        self.next_s = float('-inf')
+
+    def run_due(self, now_s: float, pacer: 'Pacer') -> None:
+        if now_s >= self.next_s and pacer.bag_t0_ns is not None:
+            self.callback(pacer.bag_time_ns(now_s))
+            nxt = self.next_s + self.period_s
+            self.next_s = nxt if nxt > now_s else now_s + self.period_s   # never a burst
