@@ -1,6 +1,7 @@
 """SIGKILL of the recorder process mid-run loses at most 1 s of messages after recovery."""
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import time
@@ -8,6 +9,7 @@ import time
 from geometry_msgs.msg import PoseStamped
 from gr_robot_control.core.bag.reader import BagReader
 from gr_robot_control.core.bag.recovery import is_unfinished
+import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosbags.highlevel import AnyReader
 
@@ -57,6 +59,8 @@ def test_sigkill_loses_at_most_one_second_after_recovery(ros_graph, node_process
     assert indices[0] <= 5, 'messages after subscription were missed'
     last = indices[-1]
     lost_s = t_kill - sent[last]
+    print(f'SIGKILL at 200 msg/s, flush every 0.5 s: {len(sent) - 1 - last} of {len(sent)} '
+          f'messages lost = {lost_s:.3f} s')
     assert lost_s <= 1.0, f'lost {lost_s:.2f} s ({len(sent) - 1 - last} messages)'
 
 
@@ -79,3 +83,21 @@ def test_recorder_recovers_unfinished_bags_at_start(ros_graph, node_process, tmp
     assert rec2.alive()
     with BagReader(tmp_path / 'first') as r:
         assert r.message_count > 50
+
+
+def test_a_live_recording_is_never_taken_for_a_crashed_one(tmp_path):
+    from rclpy.serialization import serialize_message
+
+    from gr_robot_control.core.bag.errors import BagError
+    from gr_robot_control.core.bag.recovery import find_unfinished, recover_bag
+    from gr_robot_control.core.bag.writer import BagWriter
+    w = BagWriter(tmp_path / 'live')
+    w.add_topic('/gr/mocap/pose', 'geometry_msgs/msg/PoseStamped')
+    w.write('/gr/mocap/pose', serialize_message(PoseStamped()), 1, 1)
+    w.flush()
+    assert find_unfinished(tmp_path) == []
+    with pytest.raises(BagError, match='being recorded right now'):
+        recover_bag(tmp_path / 'live')
+    os.close(w._lock_fd)          # what the kernel does when the recorder dies
+    assert find_unfinished(tmp_path) == [tmp_path / 'live']
+    assert recover_bag(tmp_path / 'live').message_count == 1

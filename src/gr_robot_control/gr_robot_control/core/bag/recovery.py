@@ -17,7 +17,7 @@ from gr_robot_control.core.bag import metadata as md
 from gr_robot_control.core.bag import qos
 from gr_robot_control.core.bag.errors import BagError
 from gr_robot_control.core.bag.reader import split_files
-from gr_robot_control.core.bag.writer import COMPRESSIONS, LIBRARY
+from gr_robot_control.core.bag.writer import COMPRESSIONS, is_recording, LIBRARY
 from mcap.reader import make_reader
 from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
@@ -45,10 +45,11 @@ class RecoveryReport:
 
 
 def is_unfinished(bag_dir: Path) -> bool:
-    """A directory holding split files but no metadata.yaml: a recording that never closed."""
+    """A directory holding split files but no metadata.yaml, whose writer is gone: a recording
+    that never closed (a live recording holds its lock and is not unfinished)."""
     bag_dir = Path(bag_dir)
     return bag_dir.is_dir() and not (bag_dir / 'metadata.yaml').exists() and \
-        bool(split_files(bag_dir))
+        bool(split_files(bag_dir)) and not is_recording(bag_dir)
 
 
 def find_unfinished(output_dir: Path) -> list[Path]:
@@ -136,6 +137,8 @@ def recover_bag(bag_dir: str | os.PathLike, compression: str = 'zstd',
     bag_dir = Path(bag_dir)
     if not bag_dir.is_dir():
         raise BagError(f'{bag_dir}: not a bag directory')
+    if is_recording(bag_dir):
+        raise BagError(f'{bag_dir}: is being recorded right now (its writer holds the lock)')
     if (bag_dir / 'metadata.yaml').exists() and not force:
         raise BagError(f'{bag_dir}: has a metadata.yaml already (finished bag); '
                        f'use --force to rebuild it')

@@ -5,6 +5,7 @@ Not thread-safe: one thread (the recorder's writer thread) calls everything.
 from __future__ import annotations
 
 from dataclasses import dataclass
+import fcntl
 import os
 from pathlib import Path
 import re
@@ -20,6 +21,23 @@ COMPRESSIONS = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
                 'none': CompressionType.NONE}
 DEFAULT_CHUNK_SIZE = 1024 * 1024
 LIBRARY = 'gr_robot_control (mcap-python)'
+LOCK_NAME = '.recording.lock'
+
+
+def is_recording(bag_dir: str | os.PathLike) -> bool:
+    """Whether a live BagWriter (any process) holds this bag directory's lock."""
+    path = Path(bag_dir) / LOCK_NAME
+    try:
+        fd = os.open(path, os.O_RDWR)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        return True
+    finally:
+        os.close(fd)
+    return False
 
 
 def check_name(name: str, what: str = 'bag name') -> str:
@@ -109,6 +127,9 @@ class BagWriter:
         if self.bag_dir.exists() and any(self.bag_dir.iterdir()):
             raise BagError(f'{self.bag_dir}: bag directory exists and is not empty')
         self.bag_dir.mkdir(parents=True, exist_ok=True)
+        # held while recording (released by the kernel even on SIGKILL): recovery skips live bags
+        self._lock_fd = os.open(self.bag_dir / LOCK_NAME, os.O_CREAT | os.O_RDWR, 0o644)
+        fcntl.flock(self._lock_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         self.topics: dict[str, md.TopicRecord] = {}
         self._definitions: dict[str, tuple[str, str]] = {}
         self.files: list[md.FileRecord] = []
@@ -231,6 +252,8 @@ class BagWriter:
         self.closed = True
         meta = self._metadata()
         md.write_atomic(self.bag_dir, meta)
+        os.unlink(self.bag_dir / LOCK_NAME)
+        os.close(self._lock_fd)
         return meta
 
     @property
