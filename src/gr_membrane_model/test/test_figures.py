@@ -69,6 +69,7 @@ def test_emergent_metric_of_the_lab_membrane_follows_alpha1_phi1(lab):
     assert c['phi2'][-1] == pytest.approx(u * (1 - v ** 2 * u), rel=1e-4)
 
 
+@pytest.mark.slow
 def test_figures_command_writes_every_figure(tmp_path):
     out = tmp_path / 'figs'
     assert orbit.main(['figures', '--out', str(out), '--quick', '--no-progress']) == 0

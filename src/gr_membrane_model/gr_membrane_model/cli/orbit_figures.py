@@ -302,7 +302,7 @@ def figures_command(args) -> int:
     t0 = time.perf_counter()
     summary = {}
 
-    ap = active_vs_passive(profile)
+    ap = active_vs_passive(profile, t_end_s=8.0 if args.quick else 15.0)
     plot_active_vs_passive(out / 'fig2c_active_vs_passive.png', ap, profile)
     summary['fig2c_active_vs_passive'] = ap['summary']
 
