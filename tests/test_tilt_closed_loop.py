@@ -61,7 +61,10 @@ def _run(tmp_path, domain_id, state_source: str, t_end_s: float) -> dict:
         truth.node.create_subscription(
             Odometry, 'tilt/odom',
             lambda m: tilt_rows.append((m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec,
-                                        m.pose.pose.position.x)), qos_profile_sensor_data)
+                                        m.pose.pose.position.x,
+                                        2 * math.atan2(m.pose.pose.orientation.z,
+                                                       m.pose.pose.orientation.w))),
+            qos_profile_sensor_data)
         sim = nodes['plant'].sim
         assert b.spin_until(lambda: sim.t_s >= t_end_s, 240.0), 'sim did not reach the end'
         ctrl = nodes['controller']
@@ -85,6 +88,12 @@ def _run(tmp_path, domain_id, state_source: str, t_end_s: float) -> dict:
         r_true = np.interp(tr[:, 0], t, np.hypot(x, y))
         keep = tr[:, 0] >= t[moving[0]]
         out['tilt_r_rms_m'] = float(np.sqrt(np.mean((tr[keep, 1] - r_true[keep]) ** 2)))
+        # θ (physics.md, horizontal) of the truth: yaw − φ, interpolated on unwrapped angles
+        yaw_u = np.unwrap(rows[:, 4])
+        phi_u = np.unwrap(np.arctan2(y, x))
+        th_true = np.interp(tr[:, 0], t, yaw_u) - np.interp(tr[:, 0], t, phi_u)
+        d = np.angle(np.exp(1j * (tr[:, 2] - th_true)))[keep]
+        out['tilt_theta_rms_deg'] = float(np.degrees(np.sqrt(np.mean(d ** 2))))
         out['tilt_gated'] = counters.gated_2dof + counters.gated_1dof
         out['tilt_resets'] = counters.resets
     return out
@@ -112,6 +121,7 @@ def test_closed_loop_on_the_tilt_estimate_completes_3_orbits_near_the_mocap_prec
     assert tilt['mode_at_end'] == 'run'
     assert tilt['tilt_resets'] == 0
     assert tilt['tilt_r_rms_m'] < 0.01
+    assert tilt['tilt_theta_rms_deg'] < 2.0
     assert mocap['orbits'] >= 2
     # reported above; the loop itself (controller, sim pacing on a loaded machine) moves the
     # mocap-state precession by 5-15 % between runs, so only a sanity bound here
