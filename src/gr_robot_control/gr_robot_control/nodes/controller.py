@@ -151,7 +151,9 @@ class ControllerNode(Node):
         elif self.params.config.trigger == 'state':
             now_ns = self.get_clock().now().nanoseconds
             period_ns = int(round(1e9 / self.params.config.control_rate_hz))
-            if now_ns >= self._next_due_ns:
+            # (or the clock jumped backwards: without this the loop would stay silent until
+            # the clock caught up with the old due time)
+            if now_ns >= self._next_due_ns or now_ns < self._next_due_ns - 2 * period_ns:
                 self._next_due_ns = (now_ns // period_ns + 1) * period_ns
                 self._control()
 
@@ -177,7 +179,8 @@ class ControllerNode(Node):
         if self.params.config.trigger == 'state':
             # the state trigger commands each control instant; the timer covers silence
             period_ns = int(round(1e9 / self.params.config.control_rate_hz))
-            if self.get_clock().now().nanoseconds < self._next_due_ns + period_ns:
+            now_ns = self.get_clock().now().nanoseconds
+            if self._next_due_ns - 2 * period_ns <= now_ns < self._next_due_ns + period_ns:
                 return
         self._control()
 
