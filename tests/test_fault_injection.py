@@ -317,3 +317,53 @@ def test_kill_9_of_the_controller_stops_the_plant_and_a_restart_rejoins(node_pro
     t_restart = time.time()
     ros_graph.wait_for(lambda: moving_since(t_restart) or not ctrl2.alive(), 60.0, 'rejoined')
     assert ctrl2.alive() and plant.alive()
+
+
+def test_sim_clock_jump_backwards_keeps_the_state_triggered_controller_commanding(ros_graph,
+                                                                                 tmp_path):
+    """use_sim_time with trigger=state (the accelerated sim's setting); a second /clock source
+    (e.g. a bag played with --clock by mistake) jumps time back by 90 s: commands must go on
+    (not stop until the clock catches up), and stop within the state timeout if the state goes
+    silent right after the jump."""
+    from rosgraph_msgs.msg import Clock
+    from gr_robot_control.nodes.controller import ControllerNode
+    from gr_tracking_bridge.nodes.state import state_qos
+    st = write_spacetime(tmp_path / 'st.yaml')
+    node = ControllerNode(context=ros_graph.context, namespace='/gr', parameter_overrides=[
+        Parameter('spacetime', value=str(st)), Parameter('use_sim_time', value=True),
+        Parameter('trigger', value='state'), Parameter('use_qos_deadline', value=False),
+        Parameter('state_timeout_s', value=0.2), Parameter('stop_ramp_s', value=0.05)])
+    ros_graph.add_node(node)
+    probe = ros_graph.create_node('clock_probe', namespace='/gr')
+    pub_clock = probe.create_publisher(Clock, '/clock', 10)
+    pub_state = probe.create_publisher(Odometry, 'state/odom', state_qos(0.1))
+    cmds: list[tuple[float, float]] = []
+    probe.create_subscription(TwistStamped, 'cmd_vel', lambda m: cmds.append(
+        (time.time(), m.twist.linear.x)), RELIABLE1)
+    sim = {'t_ns': 100_000_000_000, 'state': True}
+
+    def tick():
+        sim['t_ns'] += 10_000_000
+        c = Clock()
+        c.clock.sec, c.clock.nanosec = divmod(sim['t_ns'], 1_000_000_000)
+        pub_clock.publish(c)
+        if sim['state']:
+            m = Odometry()
+            m.header.stamp = c.clock
+            m.header.frame_id = 'membrane'
+            m.pose.pose.position.x = 0.3
+            m.pose.pose.orientation.z = math.sin(math.pi / 4)
+            m.pose.pose.orientation.w = math.cos(math.pi / 4)
+            m.twist.twist.linear.x = 0.15
+            pub_state.publish(m)
+    probe.create_timer(0.01, tick)
+    ros_graph.wait_for(lambda: cmds and cmds[-1][1] > 0.05, 20.0, 'driving on sim time')
+    sim['t_ns'] = 10_000_000_000                       # back by 90 s
+    t_jump = time.time()
+    ros_graph.wait_for(lambda: sum(1 for s, v in cmds if s > t_jump + 0.3 and v > 0.05) > 10,
+                       10.0, 'commands go on after the jump')
+    sim['state'] = False
+    t_silent = time.time()
+    ros_graph.wait_for(lambda: any(s > t_silent and v == 0.0 for s, v in cmds), 10.0, 'zero')
+    zero_at = next(s for s, v in cmds if s > t_silent and v == 0.0)
+    assert zero_at - t_silent <= 0.2 + 0.05 + MARGIN_S + 0.2
