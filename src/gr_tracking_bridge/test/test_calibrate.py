@@ -101,7 +101,7 @@ def test_imu_mount_from_a_spin_in_place_csv(membrane, tmp_path, capsys):
     src = tmp_path / 'spin.csv'
     _write_csv(src, cols)
     overlay = tmp_path / 'mount.yaml'
-    assert main(['imu-mount', str(src), '-o', str(overlay)]) == 0
+    assert main(['imu-mount', str(src), '-o', str(overlay), '--mount-yaw-rad', '0.0']) == 0
     s = _summary(capsys)
     assert s['turns'] > 3
     # the accelerometer bias (≈ 1 mg) is absorbed into the angles: ≈ 0.1°
@@ -110,6 +110,22 @@ def test_imu_mount_from_a_spin_in_place_csv(membrane, tmp_path, capsys):
     import yaml
     doc = yaml.safe_load(overlay.read_text())
     assert doc['/**']['ros__parameters']['mount_rpy_rad'] == s['mount_rpy_rad']
+
+
+def test_imu_mount_with_a_known_yaw_finds_the_same_roll_and_pitch(membrane, tmp_path, capsys):
+    true_rpy = (0.02, -0.013, math.pi / 2)        # sensor turned 90° about z
+    spin = off.spin_in_place(0.9, 0.2, 0.5, 2 * 2 * math.pi + 0.4, RATE_HZ)
+    imu = off.simulate_imu(membrane, spin, ImuNoise(seed=8), true_rpy)
+    cols = {'t_s': spin.t_s}
+    for j, c in enumerate(IMU_COLUMNS[:3]):
+        cols[c] = imu.linear_acceleration_mps2[:, j]
+    for j, c in enumerate(IMU_COLUMNS[3:]):
+        cols[c] = imu.angular_velocity_radps[:, j]
+    src = tmp_path / 'spin90.csv'
+    _write_csv(src, cols)
+    assert main(['imu-mount', str(src), '--mount-yaw-rad', str(math.pi / 2)]) == 0
+    s = _summary(capsys)
+    np.testing.assert_allclose(s['mount_rpy_rad'], true_rpy, atol=0.003)
 
 
 def test_imu_mount_refuses_less_than_one_turn(membrane, tmp_path, capsys):

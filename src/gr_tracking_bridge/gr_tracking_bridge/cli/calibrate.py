@@ -194,7 +194,9 @@ def _cmd_imu_mount(args) -> dict:
         raise InputError('gr-calibrate imu-mount: fewer than 10 IMU samples')
     dt = float(np.median(np.diff(t)))
     cal = fit_imu_mount(acc, gyr, dt, min_turns=args.min_turns)
-    rpy = [round(a, 6) for a in cal.mount_rpy_rad]
+    # yaw is not observable from gravity and does not change roll/pitch (R ẑ = ẑ for Rz):
+    # it is the known mounting yaw, given by the user
+    rpy = [round(cal.roll_rad, 6), round(cal.pitch_rad, 6), float(args.mount_yaw_rad)]
     if args.output:
         out = Path(args.output)
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -269,6 +271,9 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument('inputs', nargs='+', metavar='INPUT')
     i.add_argument('-o', '--output', help='write a tilt filter parameter overlay here')
     i.add_argument('--min-turns', type=float, default=1.0, help='whole turns required')
+    i.add_argument('--mount-yaw-rad', type=float, default=0.0,
+                   help='known yaw of the IMU axes in base_link [rad] (not observable from '
+                   'gravity), copied into mount_rpy_rad')
     i.set_defaults(func=_cmd_imu_mount)
     k = sub.add_parser('k', help="C in k = C g |z'| from a constant-speed run")
     k.add_argument('inputs', nargs='+', metavar='INPUT')
