@@ -130,6 +130,18 @@ def test_non_finite_and_out_of_order_samples_are_dropped_and_counted(membrane):
     assert (c.samples, c.nonfinite, c.out_of_order) == (1, 2, 1)
 
 
+def test_a_clock_jump_back_resets_the_filter_instead_of_dropping_everything(membrane):
+    run = _circle_run(membrane, t_s=2.0)
+    tilt = run.filter
+    assert tilt.ekf.initialized
+    g = (0.0, -1.0, 9.75)
+    assert tilt.update(0.0, g, (0, 0, 0)) is not None        # sim restarted at t = 0
+    assert tilt.counters.time_jumps == 1 and not tilt.ekf.initialized
+    for k in range(1, 300):
+        est = tilt.update(k / RATE_HZ, g, (0, 0, 0))
+    assert est.initialized and tilt.counters.out_of_order == 0
+
+
 def test_an_outlier_is_gated_not_absorbed(membrane):
     run = _circle_run(membrane, t_s=3.0)
     tilt = run.filter

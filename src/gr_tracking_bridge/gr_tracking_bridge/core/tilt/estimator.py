@@ -23,6 +23,7 @@ import numpy as np
 from .params import TiltFilterParams
 
 _DEG_PER_RAD = 180.0 / math.pi
+TIME_JUMP_S = 1.0      # a stamp this far behind the last one resets the filter
 
 
 def wrap_pi(a: float) -> float:
@@ -128,6 +129,7 @@ class TiltCounters:
     theta_row_dropped: int = 0
     updates: int = 0
     resets: int = 0
+    time_jumps: int = 0
     nis_sum: float = 0.0
     extra: dict = field(default_factory=dict)
 
@@ -239,10 +241,14 @@ class TiltFilter:
         self.membrane = membrane
         self.g_mps2 = float(membrane.g_mps2)
         self.table = SlopeTable(membrane)
-        self.ekf = RThetaEkf(self.table, self.p)
         self._mount = mount_rotation(self.p.mount_rpy_rad)
         self._mount_is_identity = bool(np.allclose(self._mount, np.eye(3)))
         self.counters = TiltCounters()
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the start-up state (bias, attitude, EKF); the counters are kept."""
+        self.ekf = RThetaEkf(self.table, self.p)
         self.gyro_bias_radps = np.zeros(3)
         self._bias_sum = np.zeros(3)
         self._bias_n = 0
@@ -303,12 +309,16 @@ class TiltFilter:
                 and math.isfinite(v_mps) and math.isfinite(dv_dt_mps2)):
             c.nonfinite += 1
             return None
+        if self._t_prev is not None and t_s < self._t_prev - TIME_JUMP_S:
+            c.time_jumps += 1               # the clock went back (sim restart, bag loop)
+            self.reset()
         if self._t_prev is not None and t_s <= self._t_prev:
             c.out_of_order += 1
             return None
         c.samples += 1
         gap = False
-        if self._t_prev is None:
+        first = self._t_prev is None
+        if first:
             dt = self._dt_nominal
             self._t0 = t_s
         else:
@@ -327,7 +337,7 @@ class TiltFilter:
                           m[2, 0] * wx + m[2, 1] * wy + m[2, 2] * wz)
         if stationary is None:
             stationary = abs(v_mps) < 1e-6
-        if self.counters.samples == 1:
+        if first:
             self._set_attitude((ax, ay, az))
             self.ahrs.skip_startup()
         if stationary:
@@ -335,7 +345,8 @@ class TiltFilter:
             self._learn_bias(np.array([wx, wy, wz]), stationary, min(dt, self._dt_max))
         if not self._attitude_from_rest and not self.in_startup:
             self._attitude_from_rest = True
-            if self._bias_n > 0:          # the mean reading at rest: the best start attitude
+            if self._bias_n > 0 and stationary:   # still at rest: the mean reading is the best
+                # start attitude
                 self._set_attitude(self._accel_sum / self._bias_n)
         b = self.gyro_bias_radps
         omega = (wx - b[0], wy - b[1], wz - b[2])
