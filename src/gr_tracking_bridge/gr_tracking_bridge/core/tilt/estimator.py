@@ -447,7 +447,9 @@ class SpeedInput:
 
     def at(self, t_s: float) -> tuple[float, float, bool]:
         """(v, v̇, commanded-stationary) at time t_s."""
-        stale = self.t_in is None or (t_s - self.t_in) > self.timeout_s
+        # stale: too old, or from before a clock jump back (stamped well in the future)
+        stale = (self.t_in is None or (t_s - self.t_in) > self.timeout_s
+                 or (self.t_in - t_s) > TIME_JUMP_S)
         target = 0.0 if stale else self.v_in
         omega = 0.0 if stale else self.omega_in
         if self.tau_s <= 0.0:
