@@ -34,18 +34,17 @@ import argparse
 import glob
 import math
 import os
+from pathlib import Path
 import shutil
 import statistics
 import struct
 import sys
 import tempfile
 import time
-from pathlib import Path
-
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import benchlib  # noqa: E402
+import benchlib  # noqa: E402, I100
+import numpy as np  # noqa: E402
 
 MB = 1024.0 * 1024.0
 PAGE = os.sysconf('SC_PAGE_SIZE')

@@ -22,19 +22,18 @@ import time
 
 from closed_loop_support import write_flat, write_spacetime
 from geometry_msgs.msg import TwistStamped
+from gr_membrane_model.core.membrane_profile import flat_floor
+from gr_membrane_model.core.paths import resolve_config
+from gr_membrane_model.core.spacetime_file import load_spacetime
+from gr_robot_control.core.controller import ControlLaw, Controller, ControllerConfig, Mode
+from gr_robot_control.core.robot import load_robot
 from nav_msgs.msg import Odometry
 import pytest
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, qos_profile_sensor_data, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Bool, String
 from std_srvs.srv import Trigger
-
-from gr_membrane_model.core.membrane_profile import flat_floor
-from gr_membrane_model.core.spacetime_file import load_spacetime
-from gr_membrane_model.core.paths import resolve_config
-from gr_robot_control.core.controller import ControlLaw, Controller, ControllerConfig, Mode
-from gr_robot_control.core.robot import load_robot
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -158,8 +157,8 @@ def test_mocap_dropout_of_half_a_second_stops_then_resumes(driving, ros_graph):
     assert node.core.safety.latched_reason == ''        # a dropout never latches
 
 
-def test_parameter_change_storm_keeps_the_node_consistent_and_driving(driving, ros_graph,
-                                                                       tmp_path):
+def test_parameter_change_storm_keeps_the_node_consistent_and_driving(
+        driving, ros_graph, tmp_path):
     node, probe = driving
     rng = random.Random(7)
     bad_file = tmp_path / 'bad.yaml'
@@ -239,7 +238,7 @@ def test_imu_spikes_saturation_and_nan_never_crash_the_tilt_filter(ros_graph):
     probe.create_subscription(Odometry, 'tilt/odom', outs.append, qos_profile_sensor_data)
     rng = random.Random(3)
     kinds = ['ok', 'spike', 'saturated', 'nan', 'inf', 'zero_quat']
-    sent = {k: 0 for k in kinds}
+    sent = dict.fromkeys(kinds, 0)
     t_ns = probe.get_clock().now().nanoseconds
     for i in range(600):
         kind = 'ok' if i < 200 else rng.choice(kinds)
@@ -319,8 +318,8 @@ def test_kill_9_of_the_controller_stops_the_plant_and_a_restart_rejoins(node_pro
     assert ctrl2.alive() and plant.alive()
 
 
-def test_sim_clock_jump_backwards_keeps_the_state_triggered_controller_commanding(ros_graph,
-                                                                                 tmp_path):
+def test_sim_clock_jump_backwards_keeps_the_state_triggered_controller_commanding(
+        ros_graph, tmp_path):
     """use_sim_time with trigger=state (the accelerated sim's setting); a second /clock source
     (e.g. a bag played with --clock by mistake) jumps time back by 90 s: commands must go on
     (not stop until the clock catches up), and stop within the state timeout if the state goes

@@ -23,14 +23,13 @@ import socket
 import struct
 import time
 
-import pytest
-
 from gr_tracking_bridge.core.natnet import decoder as dec
 from gr_tracking_bridge.core.natnet import encoder as enc
 from gr_tracking_bridge.core.natnet import protocol as p
 from gr_tracking_bridge.core.natnet.bridge_config import sanitise_name
 from gr_tracking_bridge.core.natnet.client import ClientConfig, NatNetClient
 from gr_tracking_bridge.core.natnet.frames import MembraneCalibration, to_z_up
+import pytest
 
 VERSIONS = ((3, 0), (3, 1), (4, 0), (4, 1))
 N_PACKETS = 100_000

@@ -20,9 +20,6 @@ import subprocess
 import sys
 import time
 
-import pytest
-import yaml
-
 from gr_membrane_model.core.expression import compile_expression, ExpressionError
 from gr_membrane_model.core.membrane_profile import load_membrane, MembraneFileError
 from gr_membrane_model.core.paths import resolve_config
@@ -37,9 +34,9 @@ from gr_robot_control.core.robot import load_robot, RobotFileError, RobotParams
 from gr_tracking_bridge.core.natnet.bridge_config import BridgeConfig, EmulatorConfig
 from gr_tracking_bridge.core.state_estimator import StateConfig
 from gr_tracking_bridge.core.tilt.params import TiltFilterParams
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from ros_harness import ros_env  # noqa: E402
+import pytest
+from ros_harness import ros_env
+import yaml
 
 ENV = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'PYTHONUNBUFFERED': '1'}
 
@@ -321,8 +318,8 @@ def _bad_spacetime_file(tmp_path: Path, sentinel: Path) -> list[Path]:
     files = [_write(tmp_path, _set(_doc('spacetimes', 'flat'), 'spacetime', 'r_table_m', 'x'),
                     'bad_table.yaml'),
              _write(tmp_path, 'a: [1, 2\n', 'not_yaml.yaml'),
-             _write(tmp_path, f'/**:\n  ros__parameters:\n    spacetime: {_python_tag(sentinel)}\n',
-                    'tag.yaml')]
+             _write(tmp_path, '/**:\n  ros__parameters:\n    spacetime: '
+                    f'{_python_tag(sentinel)}\n', 'tag.yaml')]
     doc = _doc('spacetimes', 'flat')
     _set(doc, 'spacetime', 'metric', {'kind': 'expression',
                                       'alpha2': f"__import__('os').system('touch {sentinel}')",

@@ -12,12 +12,11 @@ from __future__ import annotations
 import socket
 
 from geometry_msgs.msg import PoseStamped
-from rclpy.parameter import Parameter
-from rclpy.qos import qos_profile_sensor_data
-
 from gr_tracking_bridge.core.natnet import encoder as enc
 from gr_tracking_bridge.core.natnet import protocol as p
 from gr_tracking_bridge.nodes.natnet_bridge import MAX_BODIES, NatNetBridge
+from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_sensor_data
 
 VERSION = (4, 1)
 
