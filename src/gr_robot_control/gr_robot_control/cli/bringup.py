@@ -81,11 +81,27 @@ class Bringup:
                        use_global_arguments=False,
                        start_parameter_services=self.parameter_services)
             self.nodes[spec.name] = node
+            if not self.parameter_services:
+                self._drop_event_handlers(node)
             self.executor.add_node(node)
         plant = self.nodes.get('plant')
         if plant is not None and self.opts.sim_time and hasattr(plant, 'drive_clocks'):
             plant.drive_clocks(list(self.nodes.values()))
         return self.nodes
+
+    @staticmethod
+    def _drop_event_handlers(node) -> None:
+        """Fast mode: no QoS-event waitables (rclpy's default incompatible-QoS handlers) the
+        executor would poll on every wait; keeps those with a callback of ours (deadline)."""
+        waitables = list(node.waitables)
+        for ent in list(node.publishers) + list(node.subscriptions):
+            keep = []
+            for h in list(getattr(ent, 'event_handlers', ())):
+                if 'DEADLINE' in str(getattr(h, 'event_type', '')) or h not in waitables:
+                    keep.append(h)
+                else:
+                    node.remove_waitable(h)
+            ent.event_handlers = keep     # destroy_* removes exactly these later
 
     def add_node(self, node) -> None:
         """An extra node (a test probe, the demo's collector) on the same executor and clock."""

@@ -69,7 +69,7 @@ def pre_periapsis_start(tables, r0_m: float, heading_deg: float, fraction: float
 
 def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float = 0.3,
              heading_deg: float = 90.0, orbits: int = 5, real_time_factor: float = 8.0,
-             start_before_periapsis: float = 0.25, settle_s: float = 0.25,
+             start_before_periapsis: float = 0.2, settle_s: float = 0.25,
              mocap_rate_hz: float = 50.0, control_rate_hz: float = 50.0,
              record: bool = False, namespace: str = 'gr', domain_id: int | None = None,
              quiet: bool = False, timeout_s: float = 600.0,
@@ -101,7 +101,7 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
         record_dir=str(out), real_time_factor=real_time_factor,
         plant={'initial_x_m': r0_m, 'initial_y_m': 0.0, 'initial_yaw_rad': heading,
                'initial_v_mps': float(tables.v_mps(r0_m)), 'mocap_rate_hz': mocap_rate_hz,
-               'imu_rate_hz': 0.0, 'ground_truth_rate_hz': 50.0},
+               'imu_rate_hz': 0.0, 'ground_truth_rate_hz': 50.0, 'substeps': 2},
         controller={'control_rate_hz': control_rate_hz})
     wall0 = time.monotonic()
     bringup = Bringup(opts, domain_id=domain_id, parameter_services=False)
@@ -117,7 +117,7 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
         track = {'r': [], 'minima': []}
 
         def done() -> bool:
-            # stop 0.12 T after the (orbits + 1)-th periapsis of the measured window (the sim is
+            # stop 0.1 T after the (orbits + 1)-th periapsis of the measured window (the sim is
             # noise-free: a periapsis is a local minimum of r), or at the planned end
             t = plant.sim.t_s
             engaged = nodes['controller'].first_command_s
@@ -135,7 +135,7 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
                 del r[:-3]
             m = track['minima']
             if len(m) >= orbits + 1:
-                return t >= m[orbits] + 0.12 * t_radial
+                return t >= m[orbits] + 0.1 * t_radial
             return t >= engaged + 2.0 * t_end
         finished = bringup.spin_until(done, timeout_s)
         ctrl = nodes['controller']
@@ -230,7 +230,7 @@ def main(argv=None) -> int:
     ap.add_argument('--r0', type=float, default=0.3, help='orbit through this radius [m]')
     ap.add_argument('--heading-deg', type=float, default=90.0,
                     help='... with this θ: angle from the outward radial direction [deg]')
-    ap.add_argument('--start-before-periapsis', type=float, default=0.25, metavar='FRACTION',
+    ap.add_argument('--start-before-periapsis', type=float, default=0.2, metavar='FRACTION',
                     help='start that orbit this fraction of a radial period before a periapsis '
                          '(0: start at --r0, --heading-deg)')
     ap.add_argument('--orbits', type=int, default=5)
