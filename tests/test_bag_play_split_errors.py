@@ -14,6 +14,7 @@ from gr_robot_control.core.bag.errors import BagError, BagNameError
 from gr_robot_control.core.bag.player import Pacer, Ticker
 from gr_robot_control.core.bag.reader import BagReader
 from gr_robot_control.core.bag.writer import bag_path, BagWriter, WriterOptions
+from mcap.reader import make_reader
 import numpy as np
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -226,3 +227,24 @@ def test_metadata_check_rejects_version_8_string_qos(good_bag):
     doc[md.TOP_KEY]['version'] = 8
     with pytest.raises(BagError, match='version must be 9'):
         md.check_metadata(doc)
+
+
+def test_a_corrupt_chunk_gives_one_line_then_recover_keeps_the_chunks_before_it(good_bag):
+    f = good_bag / 'good_0.mcap'
+    with open(f, 'rb') as stream:
+        chunks = make_reader(stream).get_summary().chunk_indexes
+    ci = chunks[len(chunks) // 2]                      # inside the middle chunk's records
+    at = ci.chunk_start_offset + ci.chunk_length // 2
+    data = bytearray(f.read_bytes())
+    data[at:at + 16] = bytes(b ^ 0xFF for b in data[at:at + 16])
+    f.write_bytes(bytes(data))
+    _one_line_error(_gr_bag('export', good_bag, '--topic', '/gr/mocap/pose', '--csv', '--out',
+                            good_bag.parent / 'x.csv'), 'corrupt or truncated')
+    _one_line_error(_gr_bag('recover', good_bag), 'has a metadata.yaml already')
+    out = _gr_bag('recover', good_bag, '--force')
+    assert out.returncode == 0, out.stderr
+    assert 'damaged bytes dropped' in out.stdout
+    with BagReader(good_bag) as r:
+        n = r.message_count
+        assert 300 < n < 2000
+        assert [m.log_time_ns for m in r.messages()] == list(T0_NS + np.arange(n) * 1_000_000)

@@ -65,7 +65,7 @@ class _McapFile:
         except OSError as exc:
             raise BagError(f'{path}: cannot open ({exc.strerror})') from None
         try:
-            self.reader = make_reader(self.stream)
+            self.reader = make_reader(self.stream, validate_crcs=True)
             header = self.reader.get_header()
             self.summary = self.reader.get_summary()
         except Exception as exc:  # any mcap/zstd/struct failure → one clear error

@@ -61,15 +61,18 @@ def find_unfinished(output_dir: Path) -> list[Path]:
 
 
 def _intact_stats(path: Path):
-    """(summary, header) if the file has a valid footer and summary, else None."""
+    """The summary if the file has a valid footer and summary and every chunk reads, else None."""
     try:
         with open(path, 'rb') as f:
-            reader = make_reader(f)
+            reader = make_reader(f, validate_crcs=True)
             header = reader.get_header()
             summary = reader.get_summary()
+            if summary is None or header.profile != 'ros2':
+                return None
+            n = sum(1 for _ in reader.iter_messages(log_time_order=False))
     except Exception:  # damaged: recovered by streaming below
         return None
-    if summary is None or header.profile != 'ros2':
+    if summary.statistics and n != summary.statistics.message_count:
         return None
     return summary
 
