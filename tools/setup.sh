@@ -70,8 +70,7 @@ if [ "$need_build" = 1 ]; then
     echo 'setup: colcon build --symlink-install (ros_ws)'
     # The stamp takes the time the build STARTED: a file added during the build is newer than
     # it, so the next set-up installs it.
-    mkdir -p ros_ws/install
-    touch "$build_stamp.new"
+    touch "$venv/.gr-build-start"
     (
         # shellcheck disable=SC1091
         source "$venv/bin/activate"
@@ -93,7 +92,7 @@ if [ "$need_build" = 1 ]; then
         tail -n 3 build.log
         rm -f build.log
     )
-    mv "$build_stamp.new" "$build_stamp"
+    mv "$venv/.gr-build-start" "$build_stamp"
 fi
 
 # Command-line tools by name: .bin/ links every gr-* console script of the overlay.
