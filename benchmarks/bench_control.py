@@ -12,7 +12,7 @@
    240 Hz mocap / 100 Hz control for a while; user+system CPU from /proc per process, as % of
    one core. Baseline: the echo pair's CPU at the same 240 Hz stream.
 3. The in-process sim (gr-bringup's Bringup, lockstep): sim seconds per wall second at the
-   default 240 Hz mocap / 100 Hz control and at the demo's 100 Hz / 50 Hz. Baseline: real time.
+   default 240 Hz mocap / 100 Hz control and at the demo's 50 Hz / 50 Hz. Baseline: real time.
 """
 from __future__ import annotations
 
@@ -213,12 +213,12 @@ def cpu_phase(seconds: float, st_path: str) -> dict:
 def rtf_phase(sim_seconds: float, st_path: str, mocap_hz: float, control_hz: float) -> float:
     from gr_robot_control.cli.bringup import Bringup
     from gr_robot_control.core.graph import GraphOptions
-    opts = GraphOptions(spacetime=st_path, real_time_factor=50.0, namespace='bench_rtf',
+    opts = GraphOptions(spacetime=st_path, real_time_factor=8.0, namespace='bench_rtf',
                         plant={'initial_x_m': 0.3, 'initial_yaw_rad': 1.2,
                                'initial_v_mps': 0.16, 'mocap_rate_hz': mocap_hz,
                                'imu_rate_hz': 0.0},
                         controller={'control_rate_hz': control_hz})
-    b = Bringup(opts, parameter_services=False)
+    b = Bringup(opts, parameter_services=False)   # the demo's fast in-process mode
     try:
         nodes = b.start()
         plant = nodes['plant']
@@ -243,7 +243,7 @@ def main(argv=None) -> int:
     lat = latency_phase(seconds, st_path)
     cpu = cpu_phase(seconds, st_path)
     rtf_default = rtf_phase(10.0 if a.quick else 30.0, st_path, 240.0, 100.0)
-    rtf_demo = rtf_phase(10.0 if a.quick else 30.0, st_path, 100.0, 50.0)
+    rtf_demo = rtf_phase(10.0 if a.quick else 30.0, st_path, 50.0, 50.0)
     p = benchlib.percentile
     g, e = [x * 1e3 for x in lat['graph']], [x * 1e3 for x in lat['echo']]
     echo_cpu = sum(lat['echo_cpu'].values()) / max(1, len(lat['echo_cpu']))
@@ -262,7 +262,7 @@ def main(argv=None) -> int:
         benchlib.figure('in-process sim real-time factor (240 Hz mocap, 100 Hz control)',
                         rtf_default, 'sim s / wall s', baseline='real time', baseline_value=1.0,
                         goal='> 1', met=rtf_default > 1.0),
-        benchlib.figure('in-process sim real-time factor (demo: 100 Hz mocap, 50 Hz control)',
+        benchlib.figure('in-process sim real-time factor (demo: 50 Hz mocap, 50 Hz control)',
                         rtf_demo, 'sim s / wall s', baseline='real time', baseline_value=1.0,
                         goal='≥ 2.7 (5 orbits of 59 s in ≤ 2 min)', met=rtf_demo >= 2.7),
     ]

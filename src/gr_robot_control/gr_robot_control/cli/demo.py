@@ -2,7 +2,7 @@
 
 Runs the sim graph in process (plant → state → controller, the same nodes and parameters as
 `gr-bringup sim`) on the plant's accelerated sim clock for --orbits radial periods, records the
-ground truth (ground_truth.csv; plus an MCAP bag with --record), then compares the orbit with
+ground truth (ground_truth.csv) and an MCAP bag of every topic (--no-record: none), compares the orbit with
 the offline prediction from gr_membrane_model for the same initial state:
 
     runs/demo/orbit.png      simulated orbit over the predicted geodesic
@@ -181,7 +181,9 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
            'content_hash': tables.content_hash(), 'samples': len(rows)}
     run['controller_engaged_at_s'] = t_engaged
     (out / 'run.json').write_text(json.dumps(run, indent=2) + '\n')
-    _plot(out / 'orbit.png', x, y, pred.x_m, pred.y_m, tables.name, summary)
+    c, s = math.cos(phi0), math.sin(phi0)     # the prediction back into the membrane frame
+    _plot(out / 'orbit.png', x, y, c * pred.x_m - s * pred.y_m, s * pred.x_m + c * pred.y_m,
+          tables.name, summary)
     if not quiet:
         _print_summary(summary, run)
     return summary
@@ -236,7 +238,8 @@ def main(argv=None) -> int:
     ap.add_argument('--orbits', type=int, default=5)
     ap.add_argument('--real-time-factor', type=float, default=8.0,
                     help='requested sim speed-up (the machine may deliver less)')
-    ap.add_argument('--record', action='store_true', help='also record an MCAP bag')
+    ap.add_argument('--record', action=argparse.BooleanOptionalAction, default=True,
+                    help='also record an MCAP bag of every topic (gr_robot_control recorder)')
     a = ap.parse_args(argv)
     try:
         run_demo(a.out, a.spacetime, a.r0, a.heading_deg, a.orbits, a.real_time_factor,
