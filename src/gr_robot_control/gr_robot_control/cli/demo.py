@@ -2,8 +2,8 @@
 
 Runs the sim graph in process (plant → state → controller, the same nodes and parameters as
 `gr-bringup sim`) on the plant's accelerated sim clock for --orbits radial periods, records the
-ground truth (ground_truth.csv) and an MCAP bag of every topic (--no-record: none), compares the orbit with
-the offline prediction from gr_membrane_model for the same initial state:
+ground truth (ground_truth.csv) and an MCAP bag of every topic (--no-record: none), then
+compares the orbit with the offline prediction from gr_membrane_model for the same initial state:
 
     runs/demo/orbit.png      simulated orbit over the predicted geodesic
     runs/demo/summary.json   {spacetime, initial: {r0_m, heading_deg},
