@@ -56,6 +56,7 @@ class GraphOptions:
     plant: dict = field(default_factory=dict)   # extra plant parameters (initial state, noise)
     controller: dict = field(default_factory=dict)
     state: dict = field(default_factory=dict)
+    natnet: dict = field(default_factory=dict)  # extra natnet_bridge parameters (hardware)
     tilt_filter: bool | None = None             # default: run it iff state_source == 'tilt'
 
     def __post_init__(self):
@@ -106,7 +107,8 @@ def describe(opts: GraphOptions) -> list[NodeSpec]:
         files = tuple(f for f in [package_config('gr_tracking_bridge', 'natnet_bridge.yaml')] if f)
         nodes.append(NodeSpec(
             'natnet_bridge', 'gr_tracking_bridge', 'natnet_bridge',
-            'gr_tracking_bridge.nodes.natnet_bridge', 'NatNetBridge', dict(common), files))
+            'gr_tracking_bridge.nodes.natnet_bridge', 'NatNetBridge', {**common, **opts.natnet},
+            files))
     nodes.append(NodeSpec('state', 'gr_tracking_bridge', 'state', 'gr_tracking_bridge.nodes.state',
                           'StateNode', {**common, **opts.state}))
     run_tilt = opts.state_source == 'tilt' if opts.tilt_filter is None else opts.tilt_filter
