@@ -3,12 +3,12 @@ emulator, the OptiTrack; the hardware graph (natnet_bridge → state → control
 over real UDP and DDS, with nothing but the pose source changed."""
 import math
 
-from closed_loop_support import write_spacetime
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
+from closed_loop_support import write_spacetime
 from gr_membrane_model.nodes.plant import Plant
 from gr_robot_control.cli.bringup import Bringup
 from gr_robot_control.core.graph import GraphOptions
