@@ -122,7 +122,7 @@ def controller(ros_graph, tmp_path):
     st = write_spacetime(tmp_path / 'st.yaml')
     node = ControllerNode(context=ros_graph.context, namespace='/gr', parameter_overrides=[
         Parameter('spacetime', value=str(st)), Parameter('state_timeout_s', value=0.2),
-        Parameter('stop_ramp_s', value=0.05), Parameter('r_soft_m', value=0.8),
+        Parameter('stop_ramp_s', value=0.0), Parameter('r_soft_m', value=0.8),
         Parameter('r_hard_m', value=0.9)])
     ros_graph.add_node(node)
     probe = _Probe(ros_graph)
@@ -158,7 +158,7 @@ def test_stale_state_gives_zero_within_deadline_plus_one_period(controller, ros_
     t_last = probe.last_pub_s
     ros_graph.wait_for(lambda: probe.first_zero_after(t_last) is not None, 10.0, 'zero cmd')
     took = probe.first_zero_after(t_last) - t_last
-    assert took <= 0.2 + 0.05 + PERIOD + MARGIN
+    assert took <= 0.2 + PERIOD + MARGIN        # deadline + one control period
     time.sleep(0.2)
     assert all(v == 0.0 for _s, v, _w in probe.cmds[-5:])   # keeps publishing zero
     probe.publishing = True
@@ -179,7 +179,7 @@ def test_nan_state_is_dropped_and_gives_zero_within_deadline(controller, ros_gra
     t0 = time.time()
     probe.r_m = float('nan')
     ros_graph.wait_for(lambda: probe.first_zero_after(t0) is not None, 10.0, 'zero cmd')
-    assert probe.first_zero_after(t0) - t0 <= 0.2 + 0.05 + PERIOD + MARGIN
+    assert probe.first_zero_after(t0) - t0 <= 0.2 + PERIOD + MARGIN
     assert node.core.safety.dropped_inputs > 0
 
 
