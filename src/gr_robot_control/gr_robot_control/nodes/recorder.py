@@ -95,6 +95,7 @@ class Recorder(Node):
     def __init__(self, **kwargs):
         super().__init__('recorder', **kwargs)
         self.config = RecorderConfig.from_mapping(self._declare_parameters())
+        self._sim_time = bool(self.get_parameter('use_sim_time').value)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         out_dir = Path(self.config.output_dir)
         self.recovered = []
@@ -123,7 +124,6 @@ class Recorder(Node):
         self.written = 0
         self.dropped = 0
         self.write_errors = 0
-        self._sim_time = self.get_parameter('use_sim_time').value
         self._stop = threading.Event()
         self._closed = False
         self._thread = threading.Thread(target=self._writer_loop, name='bag-writer', daemon=True)
@@ -160,6 +160,9 @@ class Recorder(Node):
             if p.name in DESCRIPTIONS:
                 return SetParametersResult(successful=False,
                                            reason=f'{p.name} cannot change while recording')
+        for p in params:
+            if p.name == 'use_sim_time':   # log times follow the clock the node now uses
+                self._sim_time = bool(p.value)
         return SetParametersResult(successful=True)
 
     @staticmethod
