@@ -248,3 +248,25 @@ def test_a_corrupt_chunk_gives_one_line_then_recover_keeps_the_chunks_before_it(
         n = r.message_count
         assert 300 < n < 2000
         assert [m.log_time_ns for m in r.messages()] == list(T0_NS + np.arange(n) * 1_000_000)
+
+
+def test_older_metadata_versions_are_read_with_the_keys_they_required(good_bag):
+    doc = yaml.safe_load((good_bag / 'metadata.yaml').read_text())
+    meta = doc[md.TOP_KEY]
+    meta['version'] = 6
+    tm = meta['topics_with_message_count'][0]['topic_metadata']
+    profiles = tm['offered_qos_profiles']
+    tm['offered_qos_profiles'] = qos.to_yaml(profiles)      # v4–8 stored a YAML string
+    for key in ('type_description_hash', 'ros_distro'):     # keys of versions 7 and 8
+        tm.pop(key, None)
+        meta.pop(key, None)
+    (good_bag / 'metadata.yaml').write_text(yaml.safe_dump(doc))
+    with pytest.raises(BagError, match='version must be 9'):
+        md.check_metadata(doc)
+    with BagReader(good_bag) as r:
+        assert r.metadata['version'] == 6
+        assert r.topics['/gr/mocap/pose'].offered_qos_profiles == profiles
+        assert r.message_count == 2000
+    del meta['files']                                       # required since version 5
+    (good_bag / 'metadata.yaml').write_text(yaml.safe_dump(doc))
+    _one_line_error(_gr_bag('info', good_bag), 'lacks required key(s) files')

@@ -10,6 +10,7 @@ import os
 from pathlib import Path
 from typing import Any, Mapping
 
+from gr_robot_control.core.bag import qos
 from gr_robot_control.core.bag.errors import BagError
 import yaml
 
@@ -21,6 +22,9 @@ REQUIRED_KEYS = ('version', 'storage_identifier', 'duration', 'starting_time', '
 TOPIC_KEYS = ('name', 'type', 'serialization_format', 'offered_qos_profiles',
               'type_description_hash')
 FILE_KEYS = ('path', 'starting_time', 'duration', 'message_count')
+# the metadata version that made a key mandatory (rosbag2_storage/yaml.hpp); absent: version 1
+SINCE = {'compression_format': 3, 'compression_mode': 3, 'files': 5, 'custom_data': 6,
+         'ros_distro': 8, 'offered_qos_profiles': 4, 'type_description_hash': 7}
 
 
 @dataclass
@@ -105,16 +109,30 @@ def _need(mapping: Any, keys, where: str) -> None:
         raise BagError(f'{where} lacks required key(s) {", ".join(missing)}')
 
 
-def check_metadata(doc: Any, source: str = 'metadata.yaml') -> dict:
+def check_metadata(doc: Any, source: str = 'metadata.yaml', accept_older: bool = False) -> dict:
     """Validate a parsed metadata.yaml with every key rosbag2 Jazzy requires; return BagMetadata.
 
-    Raises BagError naming the first missing or malformed key.
+    Version 9 only by default (what we write, checked key by key). `accept_older` also reads
+    versions 1–8 with the keys each one required, normalised to the version-9 form (QoS strings
+    parsed into lists, later keys filled with their empty values). Raises BagError naming the
+    first missing or malformed key.
     """
     _need(doc, (TOP_KEY,), source)
     meta = doc[TOP_KEY]
-    _need(meta, REQUIRED_KEYS, f'{source}: {TOP_KEY}')
-    if meta['version'] != VERSION:
-        raise BagError(f'{source}: version must be {VERSION}, got {meta["version"]!r}')
+    _need(meta, ('version',), f'{source}: {TOP_KEY}')
+    v = meta['version']
+    if not isinstance(v, int) or isinstance(v, bool) or not (
+            v == VERSION or (accept_older and 1 <= v < VERSION)):
+        want = f'1..{VERSION}' if accept_older else str(VERSION)
+        raise BagError(f'{source}: version must be {want}, got {v!r}')
+    _need(meta, [k for k in REQUIRED_KEYS if SINCE.get(k, 1) <= v], f'{source}: {TOP_KEY}')
+    if v < VERSION:
+        meta = dict(meta)
+        meta.setdefault('compression_format', '')
+        meta.setdefault('compression_mode', '')
+        meta.setdefault('files', [])
+        meta.setdefault('custom_data', {})
+        meta.setdefault('ros_distro', '')
     if meta['storage_identifier'] != 'mcap':
         raise BagError(f'{source}: storage_identifier must be mcap, got '
                        f'{meta["storage_identifier"]!r}')
@@ -125,8 +143,17 @@ def check_metadata(doc: Any, source: str = 'metadata.yaml') -> dict:
     for i, entry in enumerate(meta['topics_with_message_count']):
         where = f'{source}: topics_with_message_count[{i}]'
         _need(entry, ('topic_metadata', 'message_count'), where)
-        _need(entry['topic_metadata'], TOPIC_KEYS, where + '.topic_metadata')
-        if not isinstance(entry['topic_metadata']['offered_qos_profiles'], list):
+        tm = entry['topic_metadata']
+        _need(tm, [k for k in TOPIC_KEYS if SINCE.get(k, 1) <= v], where + '.topic_metadata')
+        if v < VERSION:
+            tm.setdefault('type_description_hash', '')
+            profiles = tm.get('offered_qos_profiles', '')
+            if isinstance(profiles, str):
+                try:
+                    tm['offered_qos_profiles'] = qos.from_yaml(profiles)
+                except ValueError as exc:
+                    raise BagError(f'{where}.topic_metadata.offered_qos_profiles: {exc}') from None
+        if not isinstance(tm['offered_qos_profiles'], list):
             raise BagError(f'{where}.topic_metadata.offered_qos_profiles must be a sequence '
                            f'in version 9')
     if not isinstance(meta['relative_file_paths'], list):
@@ -147,7 +174,8 @@ def check_metadata(doc: Any, source: str = 'metadata.yaml') -> dict:
 
 
 def read_metadata(bag_dir: Path) -> dict:
-    """Load and strictly check `<bag_dir>/metadata.yaml`; BagError names the problem."""
+    """Load and check `<bag_dir>/metadata.yaml` (every key its version requires; versions 1–9
+    read, normalised to 9); BagError names the problem."""
     path = Path(bag_dir) / 'metadata.yaml'
     try:
         text = path.read_text()
@@ -161,4 +189,4 @@ def read_metadata(bag_dir: Path) -> dict:
     except yaml.YAMLError as exc:
         reason = str(exc).splitlines()[0]
         raise BagError(f'{path}: not valid YAML ({reason})') from None
-    return check_metadata(doc, str(path))
+    return check_metadata(doc, str(path), accept_older=True)
