@@ -106,3 +106,28 @@ def test_bad_configuration_exits_1_with_one_fatal_line(ros_domain_id, tmp_path):
         assert 'Traceback' not in out.stderr, out.stderr
         fatal = [line for line in out.stderr.splitlines() if 'FATAL' in line]
         assert len(fatal) == 1 and needle in fatal[0], out.stderr
+
+
+def test_recorder_splits_by_duration_and_the_splits_read_as_one(ros_graph, tmp_path):
+    from rosbags.highlevel import AnyReader
+    node = ros_graph.create_node('talker')
+    pub = node.create_publisher(String, '/split/chatter', RELIABLE)
+    rec = Recorder(context=ros_graph.context, parameter_overrides=[
+        Parameter('output_dir', value=str(tmp_path)), Parameter('bag_name', value='split'),
+        Parameter('topics', value=['/split/chatter']), Parameter('max_bag_duration_s', value=0.4),
+        Parameter('discovery_period_s', value=0.1)])
+    ros_graph.add_node(rec)
+    ros_graph.wait_for(lambda: pub.get_subscription_count() > 0, 15.0, 'recorder subscribed')
+    time.sleep(0.3)
+    for i in range(60):
+        pub.publish(String(data=str(i)))
+        time.sleep(0.02)
+    ros_graph.wait_for(lambda: rec.written >= 60, 10.0, 'messages written')
+    _stop(ros_graph, rec)
+    files = sorted((tmp_path / 'split').glob('split_*.mcap'))
+    assert len(files) >= 3
+    with BagReader(tmp_path / 'split') as r:
+        assert [parse_string_message(m.data) for m in r.messages()] == [str(i) for i in range(60)]
+    with AnyReader([tmp_path / 'split']) as reader:
+        assert [reader.deserialize(raw, c.msgtype).data for c, _t, raw in reader.messages()] \
+            == [str(i) for i in range(60)]
