@@ -139,7 +139,8 @@ def tables_for(doc: Mapping[str, Any] | None, override: str | None = None):
             except FileNotFoundError as exc:
                 if key != 'name':
                     continue
-                raise AnalysisError(f'stored spacetime {doc[key]!r} not found: {exc}') from None
+                raise AnalysisError(f'stored spacetime {doc[key]!r} not found (give --spacetime '
+                                    f'NAME_OR_PATH): {exc}') from None
             tables = load_spacetime(path)
             want = doc.get('content_hash')
             if want and tables.content_hash() != want:
