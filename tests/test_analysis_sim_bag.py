@@ -87,6 +87,7 @@ def _record_sim_run(ros_graph, tmp_path, tables, name='sim_run', publish_spaceti
     return tmp_path / name, res
 
 
+@pytest.mark.slow
 def test_gr_analyze_reproduces_the_prediction_within_closed_loop_tolerances(
         ros_graph, tmp_path, spacetime):
     bag, res = _record_sim_run(ros_graph, tmp_path, spacetime)
