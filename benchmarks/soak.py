@@ -22,7 +22,11 @@ for --duration-s of wall time (--quick: 120 s), and checks three things:
   --window-orbits radial periods; each is analysed with
   `gr_membrane_model.core.orbits.analyze_orbit` (the function gr-demo and gr-analyze use). Every
   window's precession per orbit must lie within 1 % of the median over the windows. The offline
-  geodesic prediction (`orbits.predict_orbit`) from the initial state is the baseline.
+  geodesic prediction (`orbits.predict_orbit`) from the initial state is the baseline. Two more
+  figures separate the physics from a drift of the orbit itself: each window against the
+  geodesic from that window's own initial state (gr-analyze's 3 % closed-loop tolerance), and
+  the eccentricity drift per orbit; each window also counts the plant's lockstep timeouts (a
+  controller command later than --lockstep-timeout-s wall: the plant went on without it).
 
 The machine load (os.getloadavg) is sampled too and stored in the result: the soak competes for
 the CPU with whatever else runs, which sets the delivered real-time factor (not a pass/fail).
@@ -109,13 +113,16 @@ class TruthWindows:
     one preallocated buffer, so the soak's own memory does not grow."""
 
     def __init__(self, context, namespace: str, window_s: float, rate_hz: float,
-                 t_start_s: float):
+                 t_start_s: float, tables=None, lockstep_count=None):
         from nav_msgs.msg import Odometry
         from rclpy.node import Node
         self.node = Node('soak_truth', context=context, namespace=namespace,
                          start_parameter_services=False)
         self.window_s = window_s
-        self.buf = np.empty((int(window_s * rate_hz * 1.5) + 200, 3))
+        self.tables = tables
+        self.lockstep_count = lockstep_count or (lambda: 0)
+        self._lockstep_at_open = 0
+        self.buf = np.empty((int(window_s * rate_hz * 1.5) + 200, 4))
         self.buf.fill(0.0)                      # touch the pages now, not during the run
         self.n = 0
         self.t_start_s = t_start_s
@@ -133,14 +140,17 @@ class TruthWindows:
         self.last_t = t
         if self.t_window_s is None:
             self.t_window_s = t
+            self._lockstep_at_open = self.lockstep_count()
         if t >= self.t_window_s + self.window_s:
             self._close_window()
             self.t_window_s = t
+            self._lockstep_at_open = self.lockstep_count()
         if self.n >= self.buf.shape[0]:
             self.overflow += 1
             return
-        p = msg.pose.pose.position
-        self.buf[self.n] = (t, p.x, p.y)
+        p, q = msg.pose.pose.position, msg.pose.pose.orientation
+        yaw = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
+        self.buf[self.n] = (t, p.x, p.y, yaw)
         self.n += 1
 
     def _close_window(self) -> None:
@@ -152,11 +162,33 @@ class TruthWindows:
         except ValueError as exc:
             self.errors.append(f'window at {d[0, 0] if len(d) else float("nan"):.1f} s: {exc}')
             return
-        self.windows.append({'t0_s': float(d[0, 0]), 't1_s': float(d[-1, 0]),
-                             'precession_rad_per_orbit': float(st.precession_rad_per_orbit),
-                             'radial_period_s': float(st.radial_period_s),
-                             'semi_major_axis_m': float(st.semi_major_axis_m),
-                             'eccentricity': float(st.eccentricity), 'n_orbits': st.n_orbits})
+        w = {'t0_s': float(d[0, 0]), 't1_s': float(d[-1, 0]),
+             'precession_rad_per_orbit': float(st.precession_rad_per_orbit),
+             'radial_period_s': float(st.radial_period_s),
+             'semi_major_axis_m': float(st.semi_major_axis_m),
+             'eccentricity': float(st.eccentricity), 'n_orbits': st.n_orbits,
+             'lockstep_timeouts': self.lockstep_count() - self._lockstep_at_open}
+        # the window's initial state, for its own geodesic prediction after the run (computing
+        # it here would stall the executor long enough to trip the plant's lockstep timeout)
+        x0, y0 = float(d[0, 1]), float(d[0, 2])
+        w['r0_m'] = math.hypot(x0, y0)
+        w['heading_rad'] = (float(d[0, 3]) - math.atan2(y0, x0) + math.pi) % (2 * math.pi) \
+            - math.pi
+        w['samples'] = len(d)
+        self.windows.append(w)
+
+    def predict_windows(self) -> None:
+        """Per window: the geodesic from its own initial state (as gr-demo does for a run)."""
+        from gr_membrane_model.core.orbits import analyze_orbit, predict_orbit
+        for w in self.windows:
+            try:
+                pr = predict_orbit(self.tables, w['r0_m'], heading_rad=w['heading_rad'],
+                                   t_end_s=w['t1_s'] - w['t0_s'], n_samples=w['samples'])
+                sp = analyze_orbit(pr.t, pr.x_m, pr.y_m, smooth=False)
+                w['predicted_precession_rad_per_orbit'] = float(sp.precession_rad_per_orbit)
+                w['predicted_eccentricity'] = float(sp.eccentricity)
+            except ValueError as exc:
+                self.errors.append(f'prediction at {w["t0_s"]:.1f} s: {exc}')
 
 
 def count_bag(bag_dir: Path, windows: dict[str, tuple[int, int]]) -> dict:
@@ -186,7 +218,8 @@ def linear_slope(t: list[float], y: list[float]) -> float:
 
 
 def run(duration_s: float, real_time_factor: float, sample_s: float, window_orbits: int,
-        out_dir: Path, imu_rate_hz: float, spacetime: str = 'schwarzschild_isotropic',
+        out_dir: Path, imu_rate_hz: float, lockstep_timeout_s: float = 0.25,
+        spacetime: str = 'schwarzschild_isotropic',
         r0_m: float = 0.3, heading_deg: float = 90.0) -> tuple[list[dict], dict]:
     from gr_membrane_model.core.orbits import analyze_orbit, predict_orbit
     from gr_membrane_model.core.paths import resolve_config
@@ -208,7 +241,8 @@ def run(duration_s: float, real_time_factor: float, sample_s: float, window_orbi
         record_dir=str(out_dir), real_time_factor=real_time_factor,
         plant={'initial_x_m': r0_m, 'initial_y_m': 0.0, 'initial_yaw_rad': heading,
                'initial_v_mps': float(tables.v_mps(r0_m)), 'mocap_rate_hz': 100.0,
-               'imu_rate_hz': imu_rate_hz, 'ground_truth_rate_hz': truth_rate_hz},
+               'imu_rate_hz': imu_rate_hz, 'ground_truth_rate_hz': truth_rate_hz,
+               'lockstep_timeout_s': lockstep_timeout_s},
         controller={'control_rate_hz': 50.0})
     warmup_s = max(30.0, 0.25 * duration_s)
     counter = PublishCounter()
@@ -224,7 +258,8 @@ def run(duration_s: float, real_time_factor: float, sample_s: float, window_orbi
         # command, as gr-demo does); the truth node starts counting from there
         # (k + 1) radial periods hold at least k periapsis-to-periapsis precessions
         truth = TruthWindows(bringup.context, 'gr', (window_orbits + 1) * t_radial, truth_rate_hz,
-                             t_start_s=math.inf)
+                             t_start_s=math.inf, tables=tables,
+                             lockstep_count=lambda: nodes['plant'].lockstep_timeouts)
         bringup.add_node(truth.node)
         plant, ctrl, rec = nodes['plant'], nodes['controller'], nodes['recorder']
         state = {'next_sample': wall0, 'count_from': None, 'next_print': wall0 + 30.0}
@@ -300,11 +335,23 @@ def run(duration_s: float, real_time_factor: float, sample_s: float, window_orbi
         slope_growth = end_growth = rss_warm = float('nan')
 
     # -- precession stability --------------------------------------------------------------
+    truth.predict_windows()
     prec = [w['precession_rad_per_orbit'] for w in truth.windows
             if math.isfinite(w['precession_rad_per_orbit'])]
     med = statistics.median(prec) if prec else float('nan')
     dev = max(abs(p - med) / abs(med) for p in prec) if prec and med else float('nan')
 
+    rel_err = [abs(w['precession_rad_per_orbit'] - w['predicted_precession_rad_per_orbit'])
+               / abs(w['predicted_precession_rad_per_orbit']) for w in truth.windows
+               if w.get('predicted_precession_rad_per_orbit')]
+    max_rel_err = max(rel_err) if rel_err else float('nan')
+    pred_med = statistics.median([w['predicted_precession_rad_per_orbit'] for w in truth.windows
+                                  if w.get('predicted_precession_rad_per_orbit')]
+                                 or [float('nan')])
+    ecc = [w['eccentricity'] for w in truth.windows]
+    ecc_drift = ((ecc[-1] - ecc[0]) * t_radial
+                 / (truth.windows[-1]['t0_s'] - truth.windows[0]['t0_s'])
+                 if len(ecc) >= 2 else float('nan'))
     met_mem = bool(math.isfinite(slope_growth) and slope_growth < 10.0 and end_growth < 10.0)
     met_drop = bool(missing_total == 0 and rec_counts['dropped'] == 0
                     and rec_counts['write_errors'] == 0
@@ -332,6 +379,19 @@ def run(duration_s: float, real_time_factor: float, sample_s: float, window_orbi
                         ratio_meaning='median measured precession / predicted',
                         goal='< 0.01', met=met_prec, windows=len(prec),
                         median_precession_rad_per_orbit=med),
+        benchlib.figure('precession_max_rel_error_vs_window_geodesic', max_rel_err, 'fraction',
+                        baseline="geodesic from each window's own initial state",
+                        baseline_value=pred_med, ratio=med / pred_med if pred_med else None,
+                        ratio_meaning='median measured precession / median window prediction',
+                        goal='< 0.03 (closed-loop tolerance of gr-analyze)',
+                        met=bool(rel_err and max_rel_err < 0.03),
+                        windows_with_lockstep_timeouts=sum(
+                            1 for w in truth.windows if w['lockstep_timeouts'])),
+        benchlib.figure('eccentricity_drift_per_orbit', ecc_drift, '1/orbit',
+                        baseline='eccentricity of the first window',
+                        baseline_value=ecc[0] if ecc else None,
+                        ratio=ecc_drift / ecc[0] if ecc and ecc[0] else None,
+                        ratio_meaning='relative eccentricity change per orbit'),
         benchlib.figure('real_time_factor', sim_end_s / wall, 'sim s per wall s',
                         baseline='requested', baseline_value=real_time_factor,
                         load_avg_1min_median=statistics.median(load) if load else None),
@@ -363,6 +423,9 @@ def main(argv=None) -> int:
                          '(default 3; 1 with --quick)')
     ap.add_argument('--imu-rate-hz', type=float, default=0.0,
                     help='plant IMU rate (0: off, as gr-demo)')
+    ap.add_argument('--lockstep-timeout-s', type=float, default=0.25,
+                    help="plant's longest wall wait for the controller's command (the graph's "
+                         'default 0.25 s; larger keeps load spikes out of the physics)')
     ap.add_argument('--keep-bag', type=Path, default=None,
                     help='record here and keep the bag (default: a temporary directory)')
     a = ap.parse_args(argv)
@@ -376,7 +439,7 @@ def main(argv=None) -> int:
         out_dir = Path(tmp)
     try:
         figures, details = run(duration, a.real_time_factor, a.sample_s, window_orbits,
-                               out_dir, a.imu_rate_hz)
+                               out_dir, a.imu_rate_hz, a.lockstep_timeout_s)
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
