@@ -188,6 +188,10 @@ def test_spacetime_switch_is_validated_and_atomic(controller, ros_graph, tmp_pat
     ros_graph.wait_for(lambda: probe.spacetime, 10.0, 'latched spacetime')
     first = probe.spacetime[-1]
     assert first['name'] == 'test_schwarzschild' and len(first['content_hash']) == 64
+    # the fact carries the whole spacetime: the tables rebuilt from it are the same spacetime
+    from gr_membrane_model.core.spacetime_file import tables_from_parameters
+    carried = tables_from_parameters(first['parameters'], 'spacetime fact')
+    assert carried.content_hash() == first['content_hash']
     bad = tmp_path / 'bad.yaml'
     text = (tmp_path / 'st.yaml').read_text()
     bad.write_text(text.replace('v_table_mps: [', 'v_table_mps: [-1.0, '))

@@ -141,6 +141,7 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
         ctrl = nodes['controller']
         ctrl_mode = ctrl.core.safety.mode(plant.sim.t_s, ctrl.core.r_m)[0].value
         t_engaged = ctrl.first_command_s
+        bag_dir = nodes['recorder'].bag_dir if record and 'recorder' in nodes else None
     finally:
         bringup.shutdown()
     wall = time.monotonic() - wall0
@@ -180,6 +181,14 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
            'controller_mode_at_end': ctrl_mode, 'spacetime_file': str(path),
            'content_hash': tables.content_hash(), 'samples': len(rows)}
     run['controller_engaged_at_s'] = t_engaged
+    if bag_dir is not None:
+        # the recorded run, analysed from the bag alone as a lab run would be (gr-analyze)
+        from gr_robot_control.core.analysis import analyze_bags
+        report = analyze_bags([bag_dir], out / 'analysis')
+        run['bag'] = str(bag_dir)
+        run['analysis'] = {'report': str(out / 'analysis' / 'report.json'),
+                           'html': report.get('html'),
+                           'comparison': report.get('comparison')}
     (out / 'run.json').write_text(json.dumps(run, indent=2) + '\n')
     c, s = math.cos(phi0), math.sin(phi0)     # the prediction back into the membrane frame
     _plot(out / 'orbit.png', x, y, c * pred.x_m - s * pred.y_m, s * pred.x_m + c * pred.y_m,
@@ -223,6 +232,8 @@ def _print_summary(summary: dict, run: dict) -> None:
     for k in ORBIT_KEYS:
         d = (m[k] - p[k]) / p[k] * 100 if p[k] else float('nan')
         print(f'  {k:28s} {m[k]:12.5f} {p[k]:12.5f} {d:7.2f}%')
+    if 'bag' in run:
+        print(f'  bag: {run["bag"]}\n  gr-analyze report: {run["analysis"]["html"]}')
 
 
 def main(argv=None) -> int:

@@ -42,13 +42,21 @@ def load_law(cfg: ControllerConfig) -> tuple[ControlLaw, object]:
     return ControlLaw(tables, membrane), robot
 
 
+def _jsonable(value):
+    tolist = getattr(value, 'tolist', None)
+    return tolist() if callable(tolist) else str(value)
+
+
 def spacetime_fact(law: ControlLaw) -> str:
     t = law.tables
     prov = {k[len('spacetime.provenance.'):]: v for k, v in t.params.items()
             if k.startswith('spacetime.provenance.')}
+    # The full parameters travel with the fact, so a bag holds the spacetime it was meant to
+    # realise even where the file is not installed (gr-analyze rebuilds the tables from them).
     return json.dumps({'name': t.name, 'content_hash': t.content_hash(), 'provenance': prov,
                        'r_min_m': t.r_min_m, 'r_max_m': t.r_max_m,
-                       'membrane': law.membrane.name}, sort_keys=True, default=str)
+                       'membrane': law.membrane.name, 'parameters': dict(t.params)},
+                      sort_keys=True, default=_jsonable)
 
 
 class ControllerNode(Node):
