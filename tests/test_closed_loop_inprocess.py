@@ -30,7 +30,8 @@ def test_accelerated_sim_orbits_match_the_offline_prediction(tmp_path):
     """≥ 3 orbits on the plant's sim clock: precession within 3 %, radial period within 1 %."""
     st = write_spacetime(tmp_path / 'st.yaml')
     summary = run_demo(tmp_path / 'run', spacetime=str(st), r0_m=0.3, heading_deg=70.0,
-                       orbits=3, real_time_factor=8.0, quiet=True, timeout_s=120.0)
+                       orbits=3, real_time_factor=8.0, quiet=True, timeout_s=120.0,
+                       record=True)
     run = json.loads((tmp_path / 'run' / 'run.json').read_text())
     m, p = summary['measured'], summary['predicted']
     assert run['orbits'] >= 3
@@ -43,6 +44,13 @@ def test_accelerated_sim_orbits_match_the_offline_prediction(tmp_path):
     assert (tmp_path / 'run' / 'orbit.png').stat().st_size > 10_000
     rows = (tmp_path / 'run' / 'ground_truth.csv').read_text().splitlines()
     assert rows[0] == 't_s,x_m,y_m,z_m,yaw_rad,v_mps' and len(rows) > 1000
+    # the recorded bag is analysed on its own (gr-analyze) as part of the run. Its prediction
+    # starts from a state estimated from the bag, which this strong-field table (≈ 1 rad/orbit)
+    # is sensitive to, so only the radial period is held to the closed-loop tolerance here;
+    # tests/test_analysis_sim_bag.py holds the bag analysis to both.
+    comparison = run['analysis']['comparison']
+    assert comparison['radial_period_rel_error'] < 0.01, comparison
+    assert (tmp_path / 'run' / 'analysis' / 'report.html').is_file()
 
 
 def test_flat_spacetime_drives_a_straight_line(tmp_path, ros_domain_id):
