@@ -119,6 +119,11 @@ def _fmt(v: Any) -> str:
     return repr(v)
 
 
+def md_cell(text) -> str:
+    """Text safe inside a Markdown table cell: a bare '|' would start a new column."""
+    return str(text).replace('\\|', '|').replace('|', '\\|')
+
+
 def markdown_table(cls) -> str:
     """The schema as a Markdown table: name, default, unit, bounds, meaning."""
     lines = ['| parameter | default | unit | allowed | meaning |', '|---|---|---|---|---|']
@@ -126,11 +131,11 @@ def markdown_table(cls) -> str:
         m = f.metadata
         allowed = []
         if m['choices']:
-            allowed.append(' \\| '.join(m['choices']))
+            allowed.append(' | '.join(m['choices']))
         if m['min'] is not None:
             allowed.append(f'{">" if m["min_open"] else "≥"} {m["min"]}')
         if m['max'] is not None:
             allowed.append(f'≤ {m["max"]}')
-        lines.append(f'| `{f.name}` | `{_fmt(_default(f))}` | {m["unit"] or "–"} | '
-                     f'{", ".join(allowed) or "–"} | {m["description"]} |')
+        lines.append(f'| `{f.name}` | `{md_cell(_fmt(_default(f)))}` | {m["unit"] or "–"} | '
+                     f'{md_cell(", ".join(allowed) or "–")} | {md_cell(m["description"])} |')
     return '\n'.join(lines)

@@ -214,8 +214,10 @@ def launch_description(mode: str):
 
 
 def topic_table() -> str:
+    from gr_membrane_model.core.param_schema import md_cell
     lines = ['| topic | type | from | to |', '|---|---|---|---|']
-    lines += [f'| `{t}` | {ty} | {a} | {b} |' for t, ty, a, b in TOPICS]
+    lines += [f'| `{t}` | {md_cell(ty)} | {md_cell(a)} | {md_cell(b)} |'
+              for t, ty, a, b in TOPICS]
     return '\n'.join(lines)
 
 
