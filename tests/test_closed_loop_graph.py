@@ -107,10 +107,10 @@ def test_launch_file_builds_the_nodes_of_the_description(monkeypatch, mode):
     assert all(n['namespace'] == 'gr' for n in built['nodes'])
 
 
-def test_docs_tables_are_generated_from_the_schemas():
-    text = (ROOT / 'docs' / 'closed_loop.md').read_text()
-    assert graph.render_docs(text) == text, 'run: python -m gr_robot_control.core.graph ' \
-        'docs/closed_loop.md'
+@pytest.mark.parametrize('doc', ['docs/closed_loop.md', 'README.md'])
+def test_docs_tables_are_generated_from_the_schemas(doc):
+    text = (ROOT / doc).read_text()
+    assert graph.render_docs(text) == text, f'run: python -m gr_robot_control.core.graph {doc}'
     for name in ('control_rate_hz', 'state_timeout_s', 'mocap_rate_hz', 'velocity_cutoff_hz',
                  'wheel_separation_m', 'sim/ground_truth'):
         assert name in text
