@@ -28,9 +28,8 @@ from typing import Any, Mapping
 
 import numpy as np
 from scipy.interpolate import PchipInterpolator
-import yaml
 
-from .spacetime_file import _array, _ros_parameters, flatten
+from .spacetime_file import _array, flatten, read_ros_parameters
 
 G_MPS2 = 9.80665
 
@@ -136,18 +135,7 @@ def membrane_from_parameters(params: Mapping[str, Any],
 
 def load_membrane(path: str | Path) -> MembraneProfile:
     """Load and validate a membrane file; MembraneFileError names the first problem."""
-    path = Path(path)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise MembraneFileError(f'{path}: cannot read ({exc.strerror})') from None
-    except yaml.YAMLError as exc:
-        raise MembraneFileError(f'{path}: not valid YAML ({exc})') from None
-    try:
-        params = _ros_parameters(doc, str(path))
-    except ValueError as exc:
-        raise MembraneFileError(str(exc)) from None
-    return membrane_from_parameters(params, str(path))
+    return membrane_from_parameters(read_ros_parameters(path, MembraneFileError), str(path))
 
 
 def flat_floor(radius_m: float = 1.2) -> MembraneProfile:

@@ -228,16 +228,28 @@ def tables_from_parameters(params: Mapping[str, Any],
     return SpacetimeTables(name=name, r_table_m=r, v_table_mps=v, k_table_mps2=k, params=flat)
 
 
-def load_spacetime(path: str | Path) -> SpacetimeTables:
-    """Load and validate a spacetime parameter file; SpacetimeFileError names the first problem."""
+def read_ros_parameters(path: str | Path, error: type[ValueError] = SpacetimeFileError) -> Mapping:
+    """The `ros__parameters` mapping of a ROS 2 parameter file.
+
+    Every failure (unreadable file, invalid YAML, no `ros__parameters`) is raised as `error`
+    with the path in its message, so each file kind keeps its own named error.
+    """
     path = Path(path)
     try:
         doc = yaml.safe_load(path.read_text())
     except OSError as exc:
-        raise SpacetimeFileError(f'{path}: cannot read ({exc.strerror})') from None
+        raise error(f'{path}: cannot read ({exc.strerror})') from None
     except yaml.YAMLError as exc:
-        raise SpacetimeFileError(f'{path}: not valid YAML ({exc})') from None
-    return tables_from_parameters(_ros_parameters(doc, str(path)), str(path))
+        raise error(f'{path}: not valid YAML ({exc})') from None
+    try:
+        return _ros_parameters(doc, str(path))
+    except ValueError as exc:
+        raise error(str(exc)) from None
+
+
+def load_spacetime(path: str | Path) -> SpacetimeTables:
+    """Load and validate a spacetime parameter file; SpacetimeFileError names the first problem."""
+    return tables_from_parameters(read_ros_parameters(path), str(path))
 
 
 def dump_spacetime(flat_params: Mapping[str, Any]) -> str:

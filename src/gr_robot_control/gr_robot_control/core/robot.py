@@ -25,9 +25,8 @@ import math
 from pathlib import Path
 from typing import Any, Mapping
 
-import yaml
-
 from gr_membrane_model.core.param_schema import from_mapping, param, validate_fields
+from gr_membrane_model.core.spacetime_file import read_ros_parameters
 
 
 class RobotFileError(ValueError):
@@ -72,17 +71,9 @@ class RobotParams:
 
 def load_robot(path: str | Path) -> RobotParams:
     """Load a robot file; RobotFileError names the file and the field."""
-    path = Path(path)
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise RobotFileError(f'{path}: cannot read ({exc.strerror})') from None
-    except yaml.YAMLError as exc:
-        raise RobotFileError(f'{path}: not valid YAML ({exc})') from None
-    try:
-        params = next(iter(doc.values()))['ros__parameters']['robot']
-    except (AttributeError, KeyError, StopIteration, TypeError):
-        raise RobotFileError(f'{path}: expected /**: ros__parameters: robot: {{...}}') from None
+    params = read_ros_parameters(path, RobotFileError).get('robot')
+    if not isinstance(params, Mapping):
+        raise RobotFileError(f'{path}: expected /**: ros__parameters: robot: {{...}}')
     try:
         return RobotParams.from_mapping(params)
     except (TypeError, ValueError) as exc:
