@@ -3,10 +3,10 @@ from __future__ import annotations
 
 import json
 import os
+from pathlib import Path
 import platform
 import statistics
 import time
-from pathlib import Path
 from typing import Callable
 
 RESULTS = Path(__file__).resolve().parent / 'results'

@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / 'results'
@@ -37,8 +37,9 @@ def write_summary() -> Path:
             rows.append((data.get('name', path.stem), f))
     lines = ['# Benchmark summary', '',
              'Every figure beside its baseline measured in the same run '
-             '(machine: see each JSON\'s `machine`).', '',
-             '| benchmark | metric | value | unit | baseline | baseline value | ratio | goal | met |',
+             "(machine: see each JSON's `machine`).", '',
+             '| benchmark | metric | value | unit | baseline | baseline value | ratio | goal '
+             '| met |',
              '|---|---|---|---|---|---|---|---|---|']
     for name, f in rows:
         met = f.get('met')

@@ -3,11 +3,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from gr_membrane_model.core.metrics import FlatMetric, SchwarzschildIsotropic
 from gr_membrane_model.core.programming import program_metric
 from gr_membrane_model.core.spacetime_file import dump_spacetime, load_spacetime
+import numpy as np
 
 
 def write_spacetime(path: Path, name: str = 'test_schwarzschild', r_s_m: float = 0.02,

@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import fcntl
 import os
+from pathlib import Path
 import signal
 import subprocess
 import sys
 import tempfile
 import threading
 import time
-from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
 LOCK_DIR = Path(tempfile.gettempdir()) / 'gr_robot_ros_domains'

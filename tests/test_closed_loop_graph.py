@@ -4,10 +4,9 @@ from pathlib import Path
 import sys
 import types
 
-import pytest
-
 from gr_robot_control.core import graph
 from gr_robot_control.core.graph import describe, GraphOptions
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 LAUNCH = ROOT / 'src' / 'gr_robot_control' / 'launch'

@@ -3,16 +3,15 @@ emulator, the OptiTrack; the hardware graph (natnet_bridge → state → control
 over real UDP and DDS, with nothing but the pose source changed."""
 import math
 
-from geometry_msgs.msg import TwistStamped
-from nav_msgs.msg import Odometry
-from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy
-
 from closed_loop_support import write_spacetime
+from geometry_msgs.msg import TwistStamped
 from gr_membrane_model.nodes.plant import Plant
 from gr_robot_control.cli.bringup import Bringup
 from gr_robot_control.core.graph import GraphOptions
 from gr_tracking_bridge.nodes.natnet_emulator import NatNetEmulatorNode
+from nav_msgs.msg import Odometry
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 
 def test_hardware_graph_drives_the_robot_through_natnet_on_loopback(ros_graph, tmp_path):

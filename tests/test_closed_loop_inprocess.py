@@ -4,7 +4,13 @@ import json
 import math
 import time
 
+from closed_loop_support import write_flat, write_spacetime
 from geometry_msgs.msg import TwistStamped
+from gr_robot_control.cli.bringup import Bringup
+from gr_robot_control.cli.demo import run_demo
+from gr_robot_control.core.graph import GraphOptions
+from gr_robot_control.nodes.controller import ControllerNode
+from gr_tracking_bridge.nodes.state import state_qos
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
@@ -13,13 +19,6 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool, String
 from std_srvs.srv import Trigger
-
-from closed_loop_support import write_flat, write_spacetime
-from gr_robot_control.cli.bringup import Bringup
-from gr_robot_control.cli.demo import run_demo
-from gr_robot_control.core.graph import GraphOptions
-from gr_robot_control.nodes.controller import ControllerNode
-from gr_tracking_bridge.nodes.state import state_qos
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)

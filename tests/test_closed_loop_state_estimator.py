@@ -1,12 +1,11 @@
 """The state estimator core: finite-difference velocity, rejection, re-initialisation."""
 import math
 
-import numpy as np
-import pytest
-
 from gr_membrane_model.core.plant import quaternion_xyzw
 from gr_tracking_bridge.core.state_estimator import PoseDifferentiator, StateConfig, \
     yaw_from_quaternion
+import numpy as np
+import pytest
 
 
 def _line(f, n=50, v=(0.1, 0.05), yaw=0.3, dt=1 / 240, t0=0.0):

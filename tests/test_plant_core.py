@@ -1,9 +1,6 @@
 """The plant integrator and the closed loop without ROS: invariants and independent references."""
 import math
 
-import numpy as np
-import pytest
-
 from closed_loop_support import write_spacetime
 from gr_membrane_model.core.dynamics import simulate_vehicle
 from gr_membrane_model.core.membrane_profile import flat_floor, load_membrane
@@ -15,6 +12,8 @@ from gr_membrane_model.core.spacetime_file import load_spacetime
 from gr_robot_control.core.controller import ControlLaw, Controller, ControllerConfig
 from gr_robot_control.core.robot import RobotParams
 from gr_tracking_bridge.core.state_estimator import yaw_from_quaternion
+import numpy as np
+import pytest
 
 NO_LAG = WheelGeometry(motor_time_constant_s=0.0)
 

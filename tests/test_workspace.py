@@ -3,10 +3,10 @@ import ast
 import configparser
 import json
 import os
+from pathlib import Path
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 from ros_harness import wait_for

@@ -1,5 +1,5 @@
-import os
 from glob import glob
+import os
 
 from setuptools import find_packages, setup
 
@@ -30,7 +30,10 @@ setup(
     zip_safe=True,
     maintainer='gr-robot developers',
     maintainer_email='gr-robot@example.org',
-    description='Spacetime programming, membrane physics, orbit prediction and the simulated plant for the gr-robot analog-gravity vehicle.',
+    description=(
+        'Spacetime programming, membrane physics, orbit prediction and the simulated '
+        'plant for the gr-robot analog-gravity vehicle.'
+    ),
     license='BSD-3-Clause',
     tests_require=['pytest'],
     entry_points={

@@ -1,5 +1,5 @@
-import os
 from glob import glob
+import os
 
 from setuptools import find_packages, setup
 
@@ -25,15 +25,18 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
-    # The repository-wide config/ (spacetimes, membranes, robots, dds, foxglove) ships here too.
-    # repo_config is a link to ../../config: a source path with '..' would make colcon's
-    # --symlink-install write outside its build directory.
+        # The repository-wide config/ (spacetimes, membranes, robots, dds, foxglove) ships here
+        # too. repo_config is a link to ../../config: a source path with '..' would make
+        # colcon's --symlink-install write outside its build directory.
     ] + _tree('config', 'config') + _tree('repo_config', 'config'),
     install_requires=['setuptools'],
     zip_safe=True,
     maintainer='gr-robot developers',
     maintainer_email='gr-robot@example.org',
-    description='Differential-drive controller enforcing a.v = 0 with k(r) and v(r) tables, bringup of the control graph, and MCAP recording and analysis.',
+    description=(
+        'Differential-drive controller enforcing a.v = 0 with k(r) and v(r) tables, '
+        'bringup of the control graph, and MCAP recording and analysis.'
+    ),
     license='BSD-3-Clause',
     tests_require=['pytest'],
     entry_points={

@@ -1,5 +1,5 @@
-import os
 from glob import glob
+import os
 
 from setuptools import find_packages, setup
 
@@ -30,7 +30,10 @@ setup(
     zip_safe=True,
     maintainer='gr-robot developers',
     maintainer_email='gr-robot@example.org',
-    description='OptiTrack NatNet pose bridge, mocap state estimation and tilt-IMU filtering of membrane radius and heading.',
+    description=(
+        'OptiTrack NatNet pose bridge, mocap state estimation and tilt-IMU filtering of '
+        'membrane radius and heading.'
+    ),
     license='BSD-3-Clause',
     tests_require=['pytest'],
     entry_points={

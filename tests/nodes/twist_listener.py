@@ -2,8 +2,8 @@
 import json
 import time
 
-import rclpy
 from geometry_msgs.msg import TwistStamped
+import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy

@@ -1,6 +1,6 @@
 """Publishes a fixed TwistStamped on `cmd_vel` at 20 Hz, stamped with now()."""
-import rclpy
 from geometry_msgs.msg import TwistStamped
+import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy

@@ -2,11 +2,6 @@
 import math
 from pathlib import Path
 
-from hypothesis import given, settings
-from hypothesis import strategies as st
-import numpy as np
-import pytest
-
 from gr_membrane_model.core.membrane_profile import flat_floor, load_membrane
 from gr_membrane_model.core.paths import resolve_config
 from gr_membrane_model.core.spacetime_file import SpacetimeTables
@@ -14,6 +9,10 @@ from gr_robot_control.core.controller import Command, ControlLaw, Controller, Co
     Mode, RateLimiter, SafetyMonitor
 from gr_robot_control.core.robot import load_robot, RobotFileError, RobotParams, saturate, \
     wheel_speeds_radps
+from hypothesis import given, settings
+from hypothesis import strategies as st
+import numpy as np
+import pytest
 
 ROBOT = RobotParams()
 ROOT = Path(__file__).resolve().parents[3]

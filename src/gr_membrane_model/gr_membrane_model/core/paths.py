@@ -39,7 +39,7 @@ def config_dirs() -> list[Path]:
 
 
 def resolve_config(kind: str, name_or_path: str | os.PathLike) -> Path:
-    """Path of a config file given its path or its bare name; FileNotFoundError lists the search."""
+    """Path of a config file from its path or bare name; FileNotFoundError lists the search."""
     if kind not in KINDS:
         raise ValueError(f'kind must be one of {KINDS}, got {kind!r}')
     candidate = Path(name_or_path)

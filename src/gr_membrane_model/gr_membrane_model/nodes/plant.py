@@ -12,6 +12,11 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped
+from gr_membrane_model.core.membrane_profile import flat_floor, load_membrane
+from gr_membrane_model.core.paths import resolve_config
+from gr_membrane_model.core.plant import PlantConfig, PlantSim, read_wheel_geometry
+from gr_membrane_model.nodes.ros_params import ConfigError, quiet_pub, quiet_sub, run_node, \
+    SchemaParameters
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -20,12 +25,6 @@ from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64MultiArray
-
-from gr_membrane_model.core.membrane_profile import flat_floor, load_membrane
-from gr_membrane_model.core.paths import resolve_config
-from gr_membrane_model.core.plant import PlantConfig, PlantSim, read_wheel_geometry
-from gr_membrane_model.nodes.ros_params import ConfigError, quiet_pub, quiet_sub, run_node, \
-    SchemaParameters
 
 CMD_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 

@@ -13,14 +13,13 @@ import dataclasses
 import sys
 from typing import Any, Callable
 
+from gr_membrane_model.core.param_schema import _default, schema_fields
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException
-
-from gr_membrane_model.core.param_schema import _default, schema_fields
 
 
 def quiet_pub() -> PublisherEventCallbacks:

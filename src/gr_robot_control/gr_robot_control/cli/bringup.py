@@ -18,9 +18,8 @@ import sys
 import time
 from typing import Callable
 
-import yaml
-
 from gr_robot_control.core.graph import describe, GraphOptions, NodeSpec
+import yaml
 
 
 def _node_class(spec: NodeSpec):

@@ -13,13 +13,6 @@ import math
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
-from nav_msgs.msg import Odometry
-from rclpy.duration import Duration
-from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
-from std_msgs.msg import Bool, Float64MultiArray, String
-from std_srvs.srv import Trigger
-
 from gr_membrane_model.core.paths import resolve_config
 from gr_membrane_model.core.spacetime_file import load_spacetime
 from gr_membrane_model.nodes.plant import load_membrane_named
@@ -28,6 +21,12 @@ from gr_membrane_model.nodes.ros_params import ConfigError, quiet_pub, quiet_sub
 from gr_robot_control.core.controller import ControlLaw, Controller, ControllerConfig, Mode
 from gr_robot_control.core.robot import load_robot
 from gr_tracking_bridge.core.state_estimator import yaw_from_quaternion
+from nav_msgs.msg import Odometry
+from rclpy.duration import Duration
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Bool, Float64MultiArray, String
+from std_srvs.srv import Trigger
 
 CMD_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,

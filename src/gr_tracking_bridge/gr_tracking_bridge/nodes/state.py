@@ -9,14 +9,13 @@ from __future__ import annotations
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
+from gr_membrane_model.nodes.ros_params import quiet_pub, quiet_sub, run_node, SchemaParameters
+from gr_tracking_bridge.core.state_estimator import PoseDifferentiator, StateConfig, \
+    yaw_from_quaternion
 from nav_msgs.msg import Odometry
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data, QoSProfile
-
-from gr_membrane_model.nodes.ros_params import quiet_pub, quiet_sub, run_node, SchemaParameters
-from gr_tracking_bridge.core.state_estimator import PoseDifferentiator, StateConfig, \
-    yaw_from_quaternion
 
 
 def state_qos(offered_deadline_s: float) -> QoSProfile:
