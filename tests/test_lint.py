@@ -1,7 +1,7 @@
 """flake8 with ament_flake8's settings (.flake8) over every Python file, as ament_lint does."""
+from pathlib import Path
 import subprocess
 import sys
-from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
