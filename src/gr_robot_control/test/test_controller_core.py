@@ -205,3 +205,34 @@ def test_bad_robot_file_names_the_field(tmp_path):
     p.write_text('/**:\n  ros__parameters:\n    robot:\n      wheel_radius_m: -0.01\n')
     with pytest.raises(RobotFileError, match=r'robot.wheel_radius_m must be > 0.0, got -0.01'):
         load_robot(p)
+
+
+def _constant_law(k_mps2: float, v_mps: float = 0.1):
+    from gr_membrane_model.core.spacetime_file import tables_from_parameters
+    r = [0.1 * i for i in range(1, 11)]
+    tables = tables_from_parameters({
+        'spacetime.name': 'constant', 'spacetime.r_table_m': r,
+        'spacetime.v_table_mps': [v_mps] * len(r), 'spacetime.k_table_mps2': [k_mps2] * len(r)})
+    return ControlLaw(tables, flat_floor())
+
+
+def test_turning_reach_flags_where_the_robot_cannot_turn_as_the_law_asks():
+    from gr_robot_control.core.controller import turning_reach
+    robot = RobotParams(max_omega_radps=6.0, max_wheel_speed_radps=30.0, wheel_radius_m=0.016,
+                        wheel_separation_m=0.08, v_min_mps=0.02)
+    easy = turning_reach(_constant_law(0.5), robot)       # ω = 5 rad/s, wheel 18.75 rad/s
+    assert easy.ok and easy.max_omega_required_radps == pytest.approx(5.0)
+    assert easy.max_wheel_speed_required_radps == pytest.approx((0.1 + 5.0 * 0.04) / 0.016)
+    hard = turning_reach(_constant_law(1.0), robot)       # ω = 10 rad/s > 6
+    assert not hard.ok and hard.short_intervals_m == ((pytest.approx(0.1), pytest.approx(1.0)),)
+    assert 'beyond the robot at r in [0.100, 1.000] m' in hard.describe()
+
+
+def test_turning_reach_counts_the_membrane_turning_the_wheels_must_cancel():
+    from gr_robot_control.core.controller import turning_reach
+    law = _constant_law(0.0)
+    membrane = load_membrane(resolve_config('membranes', 'lab_spandex'))
+    robot = RobotParams()
+    assert turning_reach(law, robot).ok
+    on_membrane = turning_reach(ControlLaw(law.tables, membrane), robot)
+    assert not on_membrane.ok     # k_mem = C g |z'| is steep near the actuator

@@ -27,6 +27,7 @@ from gr_membrane_model.core.membrane_profile import MembraneProfile
 from gr_membrane_model.core.param_schema import from_mapping, param, validate_fields
 from gr_membrane_model.core.spacetime_file import SpacetimeTables
 from gr_robot_control.core.robot import RobotParams, saturate, wheel_speeds_radps
+import numpy as np
 
 
 @dataclass(frozen=True)
@@ -106,6 +107,50 @@ class ControlLaw:
         if not self._flat:
             k -= self.membrane.k_mps2(r_m)
         return k * math.sin(theta_rad)
+
+
+@dataclass(frozen=True)
+class TurningReach:
+    """Where a robot can realise a law at full speed: the worst case is a tangential heading.
+
+    `short_intervals_m` lists the radius intervals where |k − k_mem| / max(v, v_min) exceeds the
+    yaw-rate limit, or the outer wheel would exceed its speed limit. There the saturation keeps
+    the curvature but lowers the speed, so the vehicle no longer follows the programmed law.
+    """
+
+    max_omega_required_radps: float
+    max_wheel_speed_required_radps: float
+    short_intervals_m: tuple[tuple[float, float], ...]
+
+    @property
+    def ok(self) -> bool:
+        return not self.short_intervals_m
+
+    def describe(self) -> str:
+        spans = ', '.join(f'[{a:.3f}, {b:.3f}]' for a, b in self.short_intervals_m)
+        return (f'needs up to {self.max_omega_required_radps:.3g} rad/s yaw rate and '
+                f'{self.max_wheel_speed_required_radps:.3g} rad/s wheel speed'
+                + (f'; beyond the robot at r in {spans} m' if spans else ''))
+
+
+def turning_reach(law: ControlLaw, robot: RobotParams, n: int = 600) -> TurningReach:
+    """Check `law` against the robot's yaw-rate and wheel-speed limits over the whole table."""
+    r = np.linspace(law.tables.r_min_m, law.tables.r_max_m, n)
+    v = np.asarray(law.tables.v_mps(r))
+    k = np.asarray(law.tables.k_mps2(r))
+    if not law.membrane.is_flat:
+        k = k - np.asarray(law.membrane.k_mps2(r))
+    omega = np.abs(k) / np.maximum(v, robot.v_min_mps)           # sin θ = 1
+    wheel = (v + omega * robot.wheel_separation_m / 2.0) / robot.wheel_radius_m
+    short = (omega > robot.max_omega_radps) | (wheel > robot.max_wheel_speed_radps)
+    spans, start = [], None
+    for i, bad in enumerate(short):
+        if bad and start is None:
+            start = r[i]
+        if start is not None and (not bad or i == n - 1):
+            spans.append((float(start), float(r[i] if bad else r[i - 1])))
+            start = None
+    return TurningReach(float(omega.max()), float(wheel.max()), tuple(spans))
 
 
 class RateLimiter:

@@ -18,7 +18,8 @@ from gr_membrane_model.core.spacetime_file import load_spacetime
 from gr_membrane_model.nodes.plant import load_membrane_named
 from gr_membrane_model.nodes.ros_params import ConfigError, quiet_pub, quiet_sub, run_node, \
     SchemaParameters
-from gr_robot_control.core.controller import ControlLaw, Controller, ControllerConfig, Mode
+from gr_robot_control.core.controller import (ControlLaw, Controller, ControllerConfig, Mode,
+                                              turning_reach)
 from gr_robot_control.core.robot import load_robot
 from gr_tracking_bridge.core.state_estimator import yaw_from_quaternion
 from nav_msgs.msg import Odometry
@@ -101,6 +102,7 @@ class ControllerNode(Node):
         self._next_due_ns = 0
         self._last_mode = None
         self._publish_spacetime()
+        self._check_reach()
         self.get_logger().info(
             f'controller: spacetime {law.tables.name} [{law.tables.r_min_m:g}, '
             f'{law.tables.r_max_m:g}] m, membrane {law.membrane.name}, robot {robot.name}, '
@@ -119,12 +121,22 @@ class ControllerNode(Node):
             self.core.robot = robot
             self.core.set_law(law)
             self._publish_spacetime()
+            self._check_reach()
             self.get_logger().info(f'spacetime switched to {law.tables.name} '
                                    f'({law.tables.content_hash()[:12]})')
         if 'control_rate_hz' in changed:
             self.timer.cancel()
             self.destroy_timer(self.timer)
             self.timer = self.create_timer(1.0 / cfg.control_rate_hz, self._on_timer)
+
+    def _check_reach(self) -> None:
+        """Warn once per law where the robot cannot turn as the spacetime and membrane ask."""
+        self.reach = turning_reach(self.core.law, self.core.robot)
+        if not self.reach.ok:
+            self.get_logger().warning(
+                f'{self.core.law.tables.name} on {self.core.law.membrane.name} with robot '
+                f'{self.core.robot.name}: {self.reach.describe()}; there the wheels saturate and '
+                'orbits leave the programmed spacetime')
 
     def _publish_spacetime(self) -> None:
         self.pub_spacetime.publish(String(data=spacetime_fact(self.core.law)))
@@ -235,7 +247,8 @@ class ControllerNode(Node):
             ('spacetime', c.law.tables.name), ('content_hash', c.law.tables.content_hash()),
             ('r_m', 'none' if c.r_m is None else f'{c.r_m:.4f}'),
             ('dropped_inputs', c.safety.dropped_inputs),
-            ('deadline_misses', self.deadline_misses), ('commands', self.commands))]
+            ('deadline_misses', self.deadline_misses), ('commands', self.commands),
+            ('turning_reach', 'ok' if self.reach.ok else self.reach.describe()))]
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.status = [st]
