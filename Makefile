@@ -5,13 +5,14 @@ SHELL := /bin/bash
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 RUN := source ./env.sh &&
 
-.PHONY: help setup demo test bench lint clean
+.PHONY: help setup demo test bench soak lint clean
 
 help:
 	@echo 'make setup  venv with pinned deps + colcon build of ros_ws (idempotent)'
 	@echo 'make demo   closed-loop Schwarzschild simulation, results in runs/demo/'
 	@echo 'make test   every package test and system test (pytest)'
-	@echo 'make bench  benchmarks, JSON in benchmarks/results/'
+	@echo 'make bench  benchmarks, JSON and SUMMARY.md in benchmarks/results/'
+	@echo 'make soak   30 min accelerated sim with recording (SOAK_ARGS=--quick: 2 min)'
 	@echo 'make lint   flake8 with ament_flake8 settings'
 
 setup:
@@ -27,6 +28,10 @@ bench: setup
 	@$(RUN) python -m pip install --quiet --disable-pip-version-check \
 	    -r requirements/bench.txt -c constraints.txt && \
 	    ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-78} python benchmarks/run_all.py $(BENCH_ARGS)
+
+soak: setup
+	@$(RUN) ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-79} python benchmarks/soak.py $(SOAK_ARGS) && \
+	    python benchmarks/run_all.py --summary-only
 
 lint: setup
 	@$(RUN) python -m flake8 src tests benchmarks tools

@@ -56,8 +56,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('names', nargs='*', help='only these benchmarks (bench_<name>.py)')
     ap.add_argument('--quick', action='store_true', help='shorter runs, for a smoke check')
+    ap.add_argument('--summary-only', action='store_true',
+                    help='only rewrite SUMMARY.md from the JSON results present')
     args = ap.parse_args(argv)
     RESULTS.mkdir(parents=True, exist_ok=True)
+    if args.summary_only:
+        print(write_summary().read_text())
+        return 0
     scripts = sorted(HERE.glob('bench_*.py'))
     if args.names:
         scripts = [s for s in scripts if s.stem[len('bench_'):] in args.names]
