@@ -15,6 +15,11 @@ Safety (a pure class driven by time, `SafetyMonitor`):
 - beyond r_soft_m → steer toward the centre and cap the speed;
 - e-stop true (or, with estop_timeout_s > 0, a silent e-stop publisher) → stop now and latch;
 - a latch clears only by `reset()` (the node's ~/reset service), never by a later `false`.
+
+Source fallback (`SourceSelector`): with fallback_source tilt, a mocap state that has not been
+renewed for state_timeout_s / 2 (before the stale stop would start) hands the controller to the
+tilt estimate; the first new mocap pose hands it back. With no fresh fallback either, the state
+ages out and the stale stop above applies unchanged.
 """
 from __future__ import annotations
 
@@ -44,6 +49,10 @@ class ControllerConfig:
     state_source: str = param('mocap', '', 'state input: mocap (state/odom, r=|p|, θ=yaw−φ) or '
                               'tilt (tilt/odom, r=pose.position.x, θ=yaw)',
                               choices=('mocap', 'tilt'))
+    fallback_source: str = param('none', '', 'with state_source mocap: tilt drives on tilt/odom '
+                                 'while state/odom is older than state_timeout_s / 2 and back on '
+                                 'mocap at its first new pose; none stops on stale mocap',
+                                 choices=('none', 'tilt'))
     state_timeout_s: float = param(0.2, 's', 'state older than this (receipt time, node clock) '
                                    '→ ramp to zero', min=0.0, min_open=True, max=10.0)
     use_qos_deadline: bool = param(True, '', 'also request a QoS deadline of state_timeout_s on '
@@ -73,6 +82,9 @@ class ControllerConfig:
 
     def __post_init__(self):
         validate_fields(self)
+        if self.fallback_source != 'none' and self.fallback_source == self.state_source:
+            raise ValueError(f'fallback_source must differ from state_source '
+                             f'({self.state_source}), got {self.fallback_source}')
         if self.r_soft_m >= self.r_hard_m:
             raise ValueError(f'r_soft_m must be < r_hard_m ({self.r_hard_m}), '
                              f'got {self.r_soft_m}')
@@ -258,6 +270,64 @@ class SafetyMonitor:
         return Mode.RUN, ''
 
 
+class SourceSelector:
+    """Which state input feeds the controller: the primary, or the fallback while it is lost.
+
+    The primary (state_source) always feeds when it arrives, and takes the controller back at
+    once. The fallback feeds only after the primary was seen once and then went silent for more
+    than switch_after_s = state_timeout_s / 2, so the hand-over happens before the stale stop.
+    """
+
+    def __init__(self, config: ControllerConfig):
+        self.config = config
+        self.last_t: dict[str, float] = {}
+        self.active = config.state_source
+        self.switches = 0
+
+    @property
+    def primary(self) -> str:
+        return self.config.state_source
+
+    @property
+    def fallback(self) -> str | None:
+        fb = self.config.fallback_source
+        return None if fb == 'none' or fb == self.primary else fb
+
+    @property
+    def switch_after_s(self) -> float:
+        return 0.5 * self.config.state_timeout_s
+
+    @property
+    def on_fallback(self) -> bool:
+        return self.active != self.primary
+
+    def accept(self, source: str, t_s: float) -> bool:
+        """Note an estimate of `source` received at t_s; True if it should feed the controller."""
+        self.last_t[source] = t_s
+        if source == self.primary:
+            if self.active != source:
+                self.active = source
+                self.switches += 1
+            return True
+        if source != self.fallback:
+            if self.active not in (self.primary, self.fallback):   # fallback switched off
+                self.active = self.primary
+            return False
+        if self.active == source:
+            return True
+        t_primary = self.last_t.get(self.primary)
+        # (a clock that jumped back makes the age negative: the primary counts as fresh)
+        if t_primary is not None and t_s - t_primary > self.switch_after_s:
+            self.active = source
+            self.switches += 1
+            return True
+        return False
+
+    def primary_age_s(self, t_s: float) -> float | None:
+        t = self.last_t.get(self.primary)
+        return None if t is None else max(0.0, t_s - t)
+
+
 class Controller:
     """One control step from the latest (r̂, θ̂) and the clock; no ROS inside."""
 
@@ -266,6 +336,7 @@ class Controller:
         self.law = law
         self.robot = robot
         self.safety = SafetyMonitor(config)
+        self.selector = SourceSelector(config)
         self.limiter = RateLimiter(robot.max_accel_mps2, robot.max_jerk_mps3)
         self.r_m: float | None = None
         self.theta_rad: float | None = None
@@ -282,6 +353,9 @@ class Controller:
     def set_config(self, config: ControllerConfig) -> None:
         self.config = config
         self.safety.config = config
+        self.selector.config = config
+        if self.selector.fallback is None:
+            self.selector.active = config.state_source
 
     def update_state(self, t_s: float, r_m: float, theta_rad: float,
                      speed_mps: float | None = None, yaw_rate_radps: float = 0.0) -> bool:

@@ -2,9 +2,10 @@
 
 Safety (see gr_robot_control.core.controller): stale state ramps to zero, e-stop and the hard
 geofence latch until ~/reset (std_srvs/Trigger), and while stopped the node keeps publishing a
-zero TwistStamped at the control rate. The active spacetime (name, content hash, provenance) is
-published latched on `spacetime`; setting the `spacetime` parameter switches it atomically after
-the new file validated.
+zero TwistStamped at the control rate. With fallback_source tilt the node drives on tilt/odom
+while state/odom is lost and says so in /diagnostics (active_source, WARN) and a log line.
+The active spacetime (name, content hash, provenance) is published latched on `spacetime`;
+setting the `spacetime` parameter switches it atomically after the new file validated.
 """
 from __future__ import annotations
 
@@ -106,7 +107,8 @@ class ControllerNode(Node):
         self.get_logger().info(
             f'controller: spacetime {law.tables.name} [{law.tables.r_min_m:g}, '
             f'{law.tables.r_max_m:g}] m, membrane {law.membrane.name}, robot {robot.name}, '
-            f'{cfg.control_rate_hz:g} Hz, state from {cfg.state_source}')
+            f'{cfg.control_rate_hz:g} Hz, state from {cfg.state_source}'
+            + (f' (fallback {cfg.fallback_source})' if cfg.fallback_source != 'none' else ''))
 
     # --- parameters -----------------------------------------------------------------------
     def _prepare(self, cfg: ControllerConfig, changed: set):
@@ -146,8 +148,12 @@ class ControllerNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_state(self, msg: Odometry, source: str) -> None:
-        if source != self.params.config.state_source:
+        sel = self.core.selector
+        was = sel.active
+        if not sel.accept(source, self._now_s()):
             return
+        if sel.active != was:
+            self._log_source_switch(was)
         try:
             p, q = msg.pose.pose.position, msg.pose.pose.orientation
             yaw = yaw_from_quaternion(q.x, q.y, q.z, q.w)
@@ -176,9 +182,23 @@ class ControllerNode(Node):
                 self._next_due_ns = (now_ns // period_ns + 1) * period_ns
                 self._control()
 
+    def _log_source_switch(self, was: str) -> None:
+        sel = self.core.selector
+        topic = {'mocap': 'state/odom', 'tilt': 'tilt/odom'}
+        if sel.on_fallback:
+            self.get_logger().warning(
+                f'{sel.primary} state lost for > {sel.switch_after_s:g} s: driving on the '
+                f'{sel.active} fallback ({topic[sel.active]}) until {sel.primary} returns',
+                throttle_duration_sec=1.0)
+        else:
+            self.get_logger().warning(
+                f'{sel.active} state back: driving on {topic[sel.active]} again (was {was})',
+                throttle_duration_sec=1.0)
+
     def _on_deadline(self, _info) -> None:
         self.deadline_misses += 1
-        self.core.safety.note_deadline_missed()
+        if not self.core.selector.on_fallback:   # the fallback's freshness is checked by age
+            self.core.safety.note_deadline_missed()
 
     def _on_estop(self, msg: Bool) -> None:
         self.core.safety.note_estop(self._now_s(), bool(msg.data))
@@ -243,9 +263,17 @@ class ControllerNode(Node):
                     Mode.WAITING: DiagnosticStatus.WARN, Mode.STALE: DiagnosticStatus.WARN,
                     Mode.LATCHED: DiagnosticStatus.ERROR}[mode]
         st.message = f'{mode.value}{": " + reason if reason else ""}'
+        sel = c.selector
+        if sel.on_fallback:
+            st.level = max(st.level, DiagnosticStatus.WARN)
+            age = sel.primary_age_s(self._now_s())
+            st.message += (f'{"; " if reason else ": "}on {sel.active} fallback, {sel.primary} '
+                           f'state lost ({"never" if age is None else f"{age:.2f} s"})')
         st.values = [KeyValue(key=k, value=str(v)) for k, v in (
             ('spacetime', c.law.tables.name), ('content_hash', c.law.tables.content_hash()),
             ('r_m', 'none' if c.r_m is None else f'{c.r_m:.4f}'),
+            ('active_source', sel.active), ('fallback_source', c.config.fallback_source),
+            ('source_switches', sel.switches),
             ('dropped_inputs', c.safety.dropped_inputs),
             ('deadline_misses', self.deadline_misses), ('commands', self.commands),
             ('turning_reach', 'ok' if self.reach.ok else self.reach.describe()))]
