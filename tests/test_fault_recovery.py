@@ -1,0 +1,325 @@
+"""Fault recovery (issue 7, the pieces after tests/test_fault_injection.py):
+
+* tilt fallback: with state_source mocap and fallback_source tilt, a mocap dropout of 0.5 s hands
+  the controller to tilt/odom (commands go on, /diagnostics says active_source tilt at WARN) and
+  the first new pose hands it back; with no fresh fallback the stale stop applies unchanged;
+* kill -9 mid-run on the multi-process graph of the plant (standing in for the motor driver),
+  the NatNet bridge and the tilt filter: the controller commands zero within its state timeout
+  (+ ramp + margin) when its state source dies, and a restarted node rejoins and the robot is
+  driven again.
+"""
+from __future__ import annotations
+
+import math
+import socket
+import time
+
+from closed_loop_support import write_spacetime
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import TwistStamped
+from gr_membrane_model.core.membrane_profile import flat_floor
+from gr_membrane_model.core.paths import resolve_config
+from gr_membrane_model.core.spacetime_file import load_spacetime
+from gr_robot_control.core.controller import (ControlLaw, Controller, ControllerConfig, Mode,
+                                              SourceSelector)
+from gr_robot_control.core.robot import load_robot
+from nav_msgs.msg import Odometry
+import pytest
+from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+
+RELIABLE1 = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+MARGIN_S = 0.5          # loaded 2-core machine, several processes
+TIMEOUT_S, RAMP_S = 0.2, 0.05
+NS = ['-r', '__ns:=/gr']
+
+
+# ------------------------------------------------------------------ the selector (core)
+def _selector(**cfg) -> SourceSelector:
+    return SourceSelector(ControllerConfig.from_mapping({'state_timeout_s': TIMEOUT_S, **cfg}))
+
+
+def test_fallback_is_ignored_while_mocap_is_fresh_and_never_before_mocap_was_seen():
+    s = _selector(fallback_source='tilt')
+    assert not s.accept('tilt', 1.0)              # mocap never seen: no hand-over at start-up
+    assert s.accept('mocap', 1.0)
+    assert not s.accept('tilt', 1.0 + 0.5 * TIMEOUT_S - 0.01)
+    assert s.active == 'mocap' and s.switches == 0
+
+
+def test_stale_mocap_hands_over_to_tilt_before_the_stale_stop_and_back_on_the_next_pose():
+    s = _selector(fallback_source='tilt')
+    s.accept('mocap', 1.0)
+    t_switch = 1.0 + 0.5 * TIMEOUT_S + 0.001
+    assert s.accept('tilt', t_switch) and s.active == 'tilt' and s.on_fallback
+    assert t_switch - 1.0 < TIMEOUT_S             # before the controller would ramp down
+    assert s.accept('tilt', 1.4)
+    assert s.primary_age_s(1.4) == pytest.approx(0.4)
+    assert s.accept('mocap', 1.5) and s.active == 'mocap'
+    assert not s.accept('tilt', 1.51)
+    assert s.switches == 2
+
+
+def test_without_a_fallback_tilt_never_feeds_a_mocap_controller():
+    s = _selector()
+    s.accept('mocap', 1.0)
+    assert not s.accept('tilt', 5.0) and s.active == 'mocap'
+
+
+def test_a_backwards_clock_jump_counts_mocap_as_fresh():
+    s = _selector(fallback_source='tilt')
+    s.accept('mocap', 100.0)
+    assert not s.accept('tilt', 10.0)
+
+
+@pytest.mark.parametrize('cfg, match', [
+    ({'fallback_source': 'imu'}, 'fallback_source must be one of none|tilt'),
+    ({'fallback_source': 'tilt', 'state_source': 'tilt'},
+     r'fallback_source must differ from state_source \(tilt\), got tilt'),
+])
+def test_invalid_fallback_configuration_is_rejected_naming_the_field(cfg, match):
+    with pytest.raises(ValueError, match=match):
+        ControllerConfig.from_mapping(cfg)
+
+
+def _controller(tmp_path, **cfg) -> Controller:
+    config = ControllerConfig.from_mapping({'state_timeout_s': TIMEOUT_S, 'stop_ramp_s': RAMP_S,
+                                            'control_rate_hz': 100.0, **cfg})
+    law = ControlLaw(load_spacetime(write_spacetime(tmp_path / 'st.yaml')), flat_floor())
+    return Controller(config, law, load_robot(resolve_config('robots', 'lab_vehicle')))
+
+
+def _dropout(c: Controller, tilt: bool) -> list[tuple[float, object]]:
+    """1 s of mocap, 0.5 s without (tilt at 100 Hz if `tilt`), then mocap again; 100 Hz steps."""
+    out = []
+    for i in range(250):
+        t = 10.0 + 0.01 * i
+        mocap = not (1.0 <= t - 10.0 < 1.5)
+        for src, on in (('mocap', mocap), ('tilt', tilt)):
+            if on and c.selector.accept(src, t):
+                c.update_state(t, 0.3 if src == 'mocap' else 0.31, math.pi / 2, 0.15, 0.0)
+        out.append((t, c.step(t)))
+    return out
+
+
+def test_controller_drives_on_tilt_through_a_mocap_dropout(tmp_path):
+    c = _controller(tmp_path, fallback_source='tilt')
+    run = _dropout(c, tilt=True)
+    moving = [cmd for t, cmd in run if t >= 10.5]
+    assert all(cmd.mode is Mode.RUN and cmd.v_mps > 0.05 and math.isfinite(cmd.omega_radps)
+               for cmd in moving)
+    assert c.selector.active == 'mocap' and c.selector.switches == 2
+    assert c.r_m == 0.3                           # the last estimate came from mocap again
+
+
+def test_controller_without_a_fresh_fallback_stops_then_resumes(tmp_path):
+    c = _controller(tmp_path, fallback_source='tilt')
+    run = _dropout(c, tilt=False)
+    zero = [t for t, cmd in run if t >= 11.0 and cmd.v_mps == 0.0]
+    assert zero and zero[0] - 10.99 <= TIMEOUT_S + RAMP_S + 0.02
+    assert run[-1][1].mode is Mode.RUN and run[-1][1].v_mps > 0.0
+    assert c.selector.switches == 0
+
+
+# ------------------------------------------------------------------ in-process controller
+class _TwoSourceProbe:
+    """state/odom (r = 0.3 m) and tilt/odom (r = 0.31 m, so the source shows) at 100 Hz;
+    records cmd_vel and the controller's /diagnostics."""
+
+    def __init__(self, ros_graph):
+        from gr_tracking_bridge.nodes.state import state_qos
+        self.node = ros_graph.create_node('recovery_probe', namespace='/gr')
+        self.pub_state = self.node.create_publisher(Odometry, 'state/odom', state_qos(0.1))
+        self.pub_tilt = self.node.create_publisher(Odometry, 'tilt/odom',
+                                                   qos_profile_sensor_data)
+        self.cmds: list[tuple[float, float, float]] = []
+        self.diag: list[tuple[float, DiagnosticStatus]] = []
+        self.node.create_subscription(TwistStamped, 'cmd_vel', lambda m: self.cmds.append(
+            (time.time(), m.twist.linear.x, m.twist.angular.z)), RELIABLE1)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
+        self.mocap = True
+        self.last_mocap_s = 0.0
+        self.node.create_timer(0.01, self._tick)
+
+    def _on_diag(self, msg):
+        self.diag += [(time.time(), s) for s in msg.status if s.name == 'controller']
+
+    def _odom(self, r_m: float) -> Odometry:
+        m = Odometry()
+        m.header.stamp = self.node.get_clock().now().to_msg()
+        m.header.frame_id = 'membrane'
+        m.pose.pose.position.x = r_m
+        m.pose.pose.orientation.z = math.sin(math.pi / 4)
+        m.pose.pose.orientation.w = math.cos(math.pi / 4)
+        m.twist.twist.linear.x = 0.15
+        return m
+
+    def _tick(self):
+        if self.mocap:
+            self.pub_state.publish(self._odom(0.3))
+            self.last_mocap_s = time.time()
+        self.pub_tilt.publish(self._odom(0.31))
+
+    def source_after(self, t: float) -> list[tuple[str, int, str]]:
+        return [({kv.key: kv.value for kv in s.values}['active_source'], s.level, s.message)
+                for ts, s in self.diag if ts > t]
+
+
+def test_mocap_dropout_with_tilt_fallback_keeps_commanding_and_says_so(ros_graph, tmp_path):
+    from gr_robot_control.nodes.controller import ControllerNode
+    node = ros_graph.add_node(ControllerNode(
+        context=ros_graph.context, namespace='/gr', parameter_overrides=[
+            Parameter('spacetime', value=str(write_spacetime(tmp_path / 'st.yaml'))),
+            Parameter('state_timeout_s', value=TIMEOUT_S), Parameter('stop_ramp_s', value=RAMP_S),
+            Parameter('fallback_source', value='tilt'),
+            Parameter('diagnostics_period_s', value=0.1)]))
+    probe = _TwoSourceProbe(ros_graph)
+    ros_graph.wait_for(lambda: probe.cmds and probe.cmds[-1][1] > 0.05, 20.0, 'driving')
+    assert node.core.selector.active == 'mocap' and node.core.r_m == pytest.approx(0.3)
+    probe.mocap = False
+    time.sleep(0.02)
+    t_last = probe.last_mocap_s
+    time.sleep(0.5)
+    during = [c for c in probe.cmds if c[0] > t_last]
+    on_tilt = node.core.selector.active
+    r_during = node.core.r_m
+    probe.mocap = True
+    t_back = time.time()
+    # commands went on through the dropout, from tilt (non-zero, finite)
+    assert on_tilt == 'tilt' and r_during == pytest.approx(0.31)
+    assert len(during) > 10
+    assert all(v > 0.05 and math.isfinite(v) and math.isfinite(w) for _t, v, w in during)
+    diag_tilt = [d for d in probe.source_after(t_last + 0.15) if d[0] == 'tilt']
+    assert diag_tilt and all(level == DiagnosticStatus.WARN and 'tilt fallback' in msg
+                             for _s, level, msg in diag_tilt)
+    # poses return → back to mocap, and diagnostics say so
+    ros_graph.wait_for(lambda: any(s == 'mocap' for s, _l, _m in probe.source_after(t_back)),
+                       10.0, 'diagnostics back on mocap')
+    assert node.core.selector.active == 'mocap' and node.core.selector.switches == 2
+    assert node.core.safety.latched_reason == ''
+    assert probe.cmds[-1][1] > 0.05
+
+
+# ------------------------------------------------------------------ kill -9 (processes)
+def _cmd_probe(ros_graph, name):
+    probe = ros_graph.create_node(name, namespace='/gr')
+    cmds: list[tuple[float, float]] = []
+    truth: list[tuple[float, float]] = []
+    probe.create_subscription(TwistStamped, 'cmd_vel', lambda m: cmds.append(
+        (time.time(), m.twist.linear.x)), RELIABLE1)
+    probe.create_subscription(Odometry, 'sim/ground_truth', lambda m: truth.append(
+        (time.time(), m.twist.twist.linear.x)), 10)
+    return cmds, truth
+
+
+def _moving_since(rows, t, v_min=0.05):
+    return any(s > t and v > v_min for s, v in rows[-20:])
+
+
+def _assert_zero_within_state_timeout(ros_graph, cmds, t_kill):
+    ros_graph.wait_for(lambda: any(s > t_kill and v == 0.0 for s, v in cmds), 10.0, 'zero')
+    zero_at = next(s for s, v in cmds if s > t_kill and v == 0.0)
+    print(f'zero {zero_at - t_kill:.3f} s after the kill')
+    assert zero_at - t_kill <= TIMEOUT_S + RAMP_S + MARGIN_S
+
+
+def test_kill_9_of_the_plant_stops_the_commands_and_a_restarted_plant_is_driven_again(
+        node_process, ros_graph, tmp_path):
+    st = write_spacetime(tmp_path / 'st.yaml')
+    plant_args = NS + ['-p', 'initial_x_m:=0.3', '-p', 'initial_yaw_rad:=1.2',
+                       '-p', 'initial_v_mps:=0.0', '-p', 'cmd_timeout_s:=0.5',
+                       '-p', 'imu_rate_hz:=0.0']
+    plant = node_process('gr_membrane_model.nodes.plant', ros_args=plant_args)
+    node_process('gr_tracking_bridge.nodes.state', ros_args=NS)
+    ctrl = node_process('gr_robot_control.nodes.controller', ros_args=NS + [
+        '-p', f'spacetime:={st}', '-p', f'state_timeout_s:={TIMEOUT_S}',
+        '-p', f'stop_ramp_s:={RAMP_S}'])
+    cmds, truth = _cmd_probe(ros_graph, 'plant_kill_probe')
+    ros_graph.wait_for(lambda: _moving_since(truth, 0.0) or not plant.alive(), 60.0, 'orbiting')
+    plant.kill()
+    t_kill = time.time()
+    # the motor driver died: no more poses, so the controller ramps to zero on stale state
+    _assert_zero_within_state_timeout(ros_graph, cmds, t_kill)
+    assert ctrl.alive()
+    plant2 = node_process('gr_membrane_model.nodes.plant', ros_args=plant_args,
+                          name='plant_restarted')
+    t_restart = time.time()
+    ros_graph.wait_for(lambda: _moving_since(truth, t_restart) or not plant2.alive(), 60.0,
+                       'the restarted plant driven again')
+    assert _moving_since(cmds, t_restart) and ctrl.alive()
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(('127.0.0.1', 0))
+        return s.getsockname()[1]
+
+
+def test_kill_9_of_the_natnet_bridge_stops_the_robot_and_a_restarted_bridge_rejoins(
+        node_process, ros_graph, tmp_path):
+    """Hardware mode on loopback: plant (its own mocap diverted) → sim/ground_truth → NatNet
+    emulator → UDP 127.0.0.1 → natnet_bridge → mocap/pose → state → controller."""
+    st = write_spacetime(tmp_path / 'st.yaml')
+    port = _free_udp_port()
+    node_process('gr_membrane_model.nodes.plant', ros_args=NS + [
+        '-r', 'mocap/pose:=sim/mocap_direct', '-p', 'initial_x_m:=0.3',
+        '-p', 'initial_yaw_rad:=1.2', '-p', 'imu_rate_hz:=0.0'])
+    node_process('gr_tracking_bridge.nodes.natnet_emulator', ros_args=NS + [
+        '-p', 'bind_address:=127.0.0.1', '-p', f'command_port:={port}', '-p', 'rate_hz:=120.0'])
+    bridge_args = NS + ['-p', 'server_address:=127.0.0.1', '-p', 'local_interface:=127.0.0.1',
+                        '-p', 'transport:=unicast', '-p', f'command_port:={port}',
+                        '-p', 'keepalive_s:=0.2']
+    bridge = node_process('gr_tracking_bridge.nodes.natnet_bridge', ros_args=bridge_args)
+    node_process('gr_tracking_bridge.nodes.state', ros_args=NS)
+    ctrl = node_process('gr_robot_control.nodes.controller', ros_args=NS + [
+        '-p', f'spacetime:={st}', '-p', f'state_timeout_s:={TIMEOUT_S}',
+        '-p', f'stop_ramp_s:={RAMP_S}'])
+    cmds, _truth = _cmd_probe(ros_graph, 'bridge_kill_probe')
+    ros_graph.wait_for(lambda: _moving_since(cmds, 0.0) or not bridge.alive(), 60.0,
+                       'driving through NatNet')
+    bridge.kill()
+    t_kill = time.time()
+    _assert_zero_within_state_timeout(ros_graph, cmds, t_kill)
+    assert ctrl.alive()
+    bridge2 = node_process('gr_tracking_bridge.nodes.natnet_bridge', ros_args=bridge_args,
+                           name='natnet_bridge_restarted')
+    t_restart = time.time()
+    ros_graph.wait_for(lambda: _moving_since(cmds, t_restart) or not bridge2.alive(), 60.0,
+                       'commands resume through the restarted bridge')
+    assert bridge2.alive() and ctrl.alive()
+
+
+def test_kill_9_of_the_tilt_filter_stops_a_tilt_controller_and_a_restart_rejoins(
+        node_process, ros_graph, tmp_path):
+    """state_source tilt: plant imu/data → tilt_filter → tilt/odom → controller."""
+    from gr_membrane_model.core.membrane import membrane_file_text
+    from gr_membrane_model.core.membrane_profile import load_membrane, MembraneProfile
+    st = write_spacetime(tmp_path / 'st.yaml')
+    # the lab_spandex slope (the filter needs one) on a vehicle it does not steer (C = 0), as in
+    # tests/test_tilt_closed_loop.py
+    lab = load_membrane(resolve_config('membranes', 'lab_spandex'))
+    membrane = tmp_path / 'lab_spandex_unsteered.yaml'
+    membrane.write_text(membrane_file_text(MembraneProfile(
+        name='lab_spandex_unsteered', r_table_m=lab.r_table_m, z_table_m=lab.z_table_m,
+        radius_m=lab.radius_m, k_coefficient=0.0), 'lab_spandex shape, C = 0 (test)'))
+    node_process('gr_membrane_model.nodes.plant', ros_args=NS + [
+        '-p', 'initial_x_m:=0.3', '-p', 'initial_yaw_rad:=1.2', '-p', 'imu_rate_hz:=200.0',
+        '-p', f'membrane:={membrane}'])
+    tilt_args = NS + ['-p', f'membrane_file:={membrane}']
+    tilt = node_process('gr_tracking_bridge.nodes.tilt_filter', ros_args=tilt_args)
+    ctrl = node_process('gr_robot_control.nodes.controller', ros_args=NS + [
+        '-p', f'spacetime:={st}', '-p', f'membrane:={membrane}', '-p', 'state_source:=tilt',
+        '-p', f'state_timeout_s:={TIMEOUT_S}', '-p', f'stop_ramp_s:={RAMP_S}'])
+    cmds, _truth = _cmd_probe(ros_graph, 'tilt_kill_probe')
+    ros_graph.wait_for(lambda: _moving_since(cmds, 0.0, 0.02) or not tilt.alive(), 60.0,
+                       'driving on the tilt estimate')
+    tilt.kill()
+    t_kill = time.time()
+    _assert_zero_within_state_timeout(ros_graph, cmds, t_kill)
+    assert ctrl.alive()
+    tilt2 = node_process('gr_tracking_bridge.nodes.tilt_filter', ros_args=tilt_args,
+                         name='tilt_filter_restarted')
+    t_restart = time.time()
+    ros_graph.wait_for(lambda: _moving_since(cmds, t_restart, 0.02) or not tilt2.alive(), 60.0,
+                       'commands resume on the restarted tilt filter')
+    assert tilt2.alive() and ctrl.alive()
