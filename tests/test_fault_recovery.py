@@ -203,10 +203,12 @@ def test_mocap_dropout_with_tilt_fallback_keeps_commanding_and_says_so(ros_graph
 # ------------------------------------------------------------------ kill -9 (processes)
 def _cmd_probe(ros_graph, name):
     probe = ros_graph.create_node(name, namespace='/gr')
+    # cmd_vel by its stamp (the controller's now(), wall clock here): when the controller
+    # decided, not when this loaded test process got round to receiving it
     cmds: list[tuple[float, float]] = []
     truth: list[tuple[float, float]] = []
     probe.create_subscription(TwistStamped, 'cmd_vel', lambda m: cmds.append(
-        (time.time(), m.twist.linear.x)), RELIABLE1)
+        (m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, m.twist.linear.x)), RELIABLE1)
     probe.create_subscription(Odometry, 'sim/ground_truth', lambda m: truth.append(
         (time.time(), m.twist.twist.linear.x)), 10)
     return cmds, truth
@@ -246,6 +248,8 @@ def test_kill_9_of_the_plant_stops_the_commands_and_a_restarted_plant_is_driven_
     t_restart = time.time()
     ros_graph.wait_for(lambda: _moving_since(truth, t_restart) or not plant2.alive(), 60.0,
                        'the restarted plant driven again')
+    again = next(s for s, v in truth if s > t_restart and v > 0.05)
+    print(f'plant driven again {again - t_restart:.2f} s after the restart')
     assert _moving_since(cmds, t_restart) and ctrl.alive()
 
 
