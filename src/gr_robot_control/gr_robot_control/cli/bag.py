@@ -175,8 +175,10 @@ def cmd_play(args) -> int:
                     depth=1, reliability=ReliabilityPolicy.RELIABLE,
                     durability=DurabilityPolicy.VOLATILE))
                 clock_msg = Clock()
+                clock_last = [0]
 
                 def publish_clock(ns: int) -> None:
+                    ns = clock_last[0] = max(ns, clock_last[0])   # never backwards
                     clock_msg.clock.sec, clock_msg.clock.nanosec = divmod(ns, 10 ** 9)
                     clock_pub.publish(clock_msg)
                 pacer.ticker = Ticker(args.clock, publish_clock)
@@ -196,6 +198,10 @@ def cmd_play(args) -> int:
                 ahead.fill_until(pacer.due_s(m.log_time_ns) - READ_AHEAD_MARGIN_S,
                                  pacer.clock)
                 late = max(late, pacer.wait(m.log_time_ns))
+                if pacer.ticker is not None:
+                    # /clock at the message's own log time just before it: a node on sim time
+                    # sees each message at its recorded time, not up to one tick earlier
+                    pacer.ticker.callback(m.log_time_ns)
                 pubs[m.topic].publish(m.data)
                 n += 1
             # /clock stopped with the last message (it is ticked from this loop)
