@@ -14,6 +14,12 @@ initial velocity direction is ψ₀ = θ₀ measured from the x axis.
   affine parameter λ, state (t, x, y, ṫ, ẋ, ẏ) with ds² = −α² dt² + Φ² (dx² + dy²):
   ẗ = −(α²)' ṙ ṫ/α²,  ẍᵢ = −(α²)' x̂ᵢ ṫ²/(2Φ²) − 2 (ln Φ)' ṙ uᵢ + (ln Φ)' |u|² x̂ᵢ.
   E = α² ṫ and L = Φ² (x ẏ − y ẋ) are conserved.
+* With Ψ (opt-in, `psi=True` / `membrane=`): the geodesic of the full Eq. metrics
+  ds² = −α² dt² + Φ² (Ψ² dr² + r² dφ²) in the same Cartesian state (`geodesic_rhs_psi`: the
+  spatial metric is Φ² (δ + ∇z ∇z), smooth through r = 0), and the vehicle on the surface z(r)
+  (`membrane_vehicle_rhs`: Eqs. reformulate1/2 with surface speed v and surface heading θ).
+  The default stays the Ψ = 1 projection: tables programmed with Eqs. prog1/2 (Ψ = 1) drive a
+  vehicle on flat ground, which follows exactly that projection.
 * Marble (Eqs. passive1/2): rolling sphere (factor 5/7) with Coulomb rolling friction μ g.
 
 Events (callables with `.terminal`/`.direction`): `periapsis_event`, `capture_event`,
@@ -179,12 +185,16 @@ def scalar_speed_and_turning(source) -> Callable[[float], tuple[float, float, fl
     return lambda r: (float(v_of(r)), float(k_of(r)), 0.0)
 
 
-def vehicle_rhs(source) -> Callable:
+def vehicle_rhs(source, membrane=None) -> Callable:
     """fun(t, y) of the vehicle law, y = (x, y, ψ) or stacked (x₁..x_N, y₁..y_N, ψ₁..ψ_N).
 
     r is clamped into the table/realizable interval when evaluating v and k (the `edge` and
     `capture` events stop a run before it leaves). One orbit takes a pure-float path.
+    With `membrane` (anything with `dz_dr(r)`, `d2z_dr2(r)`: a MembraneProfile, the analytic
+    adapters of core/metrics) the vehicle drives on the surface z(r) (`membrane_vehicle_rhs`).
     """
+    if membrane is not None:
+        return membrane_vehicle_rhs(source, membrane)
     v_of, k_of, r_lo, r_hi = speed_and_turning(source)
     vkd = scalar_speed_and_turning(source)
     # off-diagonal tables (Eqs. offDiag1/2): a_n = k (sin θ + δ)
@@ -215,6 +225,100 @@ def vehicle_rhs(source) -> Callable:
     return fun
 
 
+def membrane_vehicle_rhs(source, membrane) -> Callable:
+    """fun(t, y) of the vehicle on the membrane z(r) (Eqs. reformulate1/2, a = k (sin θ + δ)).
+
+    State (x, y, ψ) as on flat ground: the horizontal projection of the position and ψ the
+    direction of the horizontal velocity (regular at r = 0, where z' = 0). The speed v(r) is the
+    speed along the surface, Ψ² ṙ² + r² φ̇² = v², and θ the heading on the surface:
+    Ψ ṙ = v cos θ, r φ̇ = v sin θ. With β = ψ − φ (c = cos β, s = sin β), D² = 1 + z'² c²:
+    horizontal speed h = v/D, sin θ = s/D, and eliminating r̈, φ̈ of Eqs. reformulate1/2 (the
+    tangential v' ṙ terms cancel)
+        ψ̇ = a D²/(Ψ v) + s h (z' z'' c² + z'² s²/r)/Ψ².
+    z' ≡ 0 gives back `vehicle_rhs(source)` operation for operation (identical trajectories).
+    """
+    v_of, k_of, r_lo, r_hi = speed_and_turning(source)
+    vkd = scalar_speed_and_turning(source)
+    delta_of = source._delta if getattr(source, 'has_delta', False) else None
+    dz, d2z = membrane.dz_dr, membrane.d2z_dr2
+    cos, sin, hypot, sqrt = math.cos, math.sin, math.hypot, math.sqrt
+
+    def fun(t, s):
+        n = s.shape[0] // 3
+        if n == 1:
+            x, y, psi = float(s[0]), float(s[1]), float(s[2])
+            r = hypot(x, y)
+            v, k, d = vkd(min(max(r, r_lo), r_hi))
+            zp, zpp = float(dz(r)), float(d2z(r))
+            cp, sp = cos(psi), sin(psi)
+            if r > 0.0:
+                c, sn = (x * cp + y * sp) / r, (x * sp - y * cp) / r
+            else:
+                c = sn = 0.0
+            zp2 = zp * zp
+            q2 = 1.0 + zp2                                  # Ψ²
+            dd = sqrt(1.0 + zp2 * c * c)                    # D
+            h = v / dd
+            a = k * (sn / dd + d)                           # a = k (sin θ + δ)
+            geo = sn * h * (zp * zpp * c * c + (sn * sn * zp2 / r if r > 0.0 else 0.0)) / q2
+            return np.array((h * cp, h * sp, a * dd * dd / (sqrt(q2) * v) + geo))
+        x, y, psi = s[:n], s[n:2 * n], s[2 * n:]
+        r = np.hypot(x, y)
+        rc = np.clip(r, r_lo, r_hi)
+        v, k = v_of(rc), k_of(rc)
+        zp, zpp = np.asarray(dz(r), dtype=float), np.asarray(d2z(r), dtype=float)
+        cp, sp = np.cos(psi), np.sin(psi)
+        with np.errstate(invalid='ignore', divide='ignore'):
+            c = np.where(r > 0, (x * cp + y * sp) / r, 0.0)
+            sn = np.where(r > 0, (x * sp - y * cp) / r, 0.0)
+            ang = np.where(r > 0, sn * sn * zp * zp / r, 0.0)
+        zp2 = zp * zp
+        q2 = 1.0 + zp2
+        dd = np.sqrt(1.0 + zp2 * c * c)
+        h = v / dd
+        sin_theta = sn / dd
+        if delta_of is not None:
+            sin_theta = sin_theta + delta_of(rc)
+        a = k * sin_theta
+        geo = sn * h * (zp * zpp * c * c + ang) / q2
+        return np.concatenate((h * cp, h * sp, a * dd * dd / (np.sqrt(q2) * v) + geo))
+    return fun
+
+
+@dataclass(frozen=True)
+class MembraneDrive:
+    """The paper's vehicle on a membrane (Sec. 2): constant surface speed v, turning from the
+    slope k(r) = C g |z'| (`membrane.k_mps2`). A `source` for simulate_vehicle(..., membrane=)."""
+
+    membrane: Any
+    speed_mps: float
+
+    @property
+    def r_min_m(self) -> float:
+        return 0.0
+
+    @property
+    def r_max_m(self) -> float:
+        return float(self.membrane.radius_m)
+
+    def v_mps(self, r_m):
+        v = np.full(np.shape(r_m), float(self.speed_mps))
+        return float(v) if v.ndim == 0 else v
+
+    def k_mps2(self, r_m):
+        return self.membrane.k_mps2(r_m)
+
+
+def surface_heading_to_psi(membrane, r0_m: float, heading_rad: float) -> float:
+    """Initial horizontal velocity direction ψ₀ at (r₀, 0) for the surface heading θ₀:
+    tan ψ₀ = Ψ tan θ₀ (ψ₀ = θ₀ exactly where z'(r₀) = 0 or without a membrane)."""
+    if membrane is None:
+        return float(heading_rad)
+    zp = float(membrane.dz_dr(float(r0_m)))
+    c, s = math.cos(heading_rad), math.sin(heading_rad)
+    return float(heading_rad) + (math.atan2(s, c / math.sqrt(1.0 + zp * zp)) - math.atan2(s, c))
+
+
 def _rdot3(s):
     return s[0] * math.cos(s[2]) + s[1] * math.sin(s[2])
 
@@ -224,8 +328,12 @@ def simulate_vehicle(source, r0_m: float, heading_rad: float, t_end_s: float | N
                      r_capture_m: float | None = None, r_edge_m: float | None = None,
                      events: Sequence[Callable] = (), t_eval=None, n_samples: int | None = None,
                      dense_output: bool = False, method: str = 'DOP853',
-                     max_step: float = np.inf) -> OrbitResult:
+                     max_step: float = np.inf, membrane=None) -> OrbitResult:
     """Integrate the vehicle law with v(r), k(r) from a `Program` or `SpacetimeTables`.
+
+    With `membrane` (a MembraneProfile or analytic adapter) the vehicle drives on z(r)
+    (Eqs. reformulate1/2 with Ψ, `membrane_vehicle_rhs`): v is the speed along the surface and
+    heading_rad the heading on the surface; x_m, y_m stay the horizontal projection.
 
     Starts at (r0_m, 0) with heading θ = heading_rad. Stops at t_end_s, after n_orbits radial
     periods (at the (n_orbits + 1)-th periapsis; t_end_s then caps the run, default 1e4 s), on
@@ -249,13 +357,13 @@ def simulate_vehicle(source, r0_m: float, heading_rad: float, t_end_s: float | N
         evs.append(capture_event(max(float(r_capture_m or 0.0), r_lo * (1 + 1e-12))))
     evs.extend(events)
     names = [getattr(e, '__name__', f'event{i}') for i, e in enumerate(evs)]
-    y0 = np.array([float(r0_m), 0.0, float(heading_rad)])
+    y0 = np.array([float(r0_m), 0.0, surface_heading_to_psi(membrane, r0_m, heading_rad)])
     atol = atol if atol is not None else rtol * 1e-2
     if n_samples and t_eval is None and n_orbits is None:
         t_eval = np.linspace(0.0, t_end, int(n_samples))
-    sol = solve_ivp(vehicle_rhs(source), (0.0, t_end), y0, method=method, rtol=rtol, atol=atol,
-                    events=evs, t_eval=t_eval, dense_output=dense_output or bool(n_samples),
-                    max_step=max_step)
+    sol = solve_ivp(vehicle_rhs(source, membrane), (0.0, t_end), y0, method=method, rtol=rtol,
+                    atol=atol, events=evs, t_eval=t_eval,
+                    dense_output=dense_output or bool(n_samples), max_step=max_step)
     t, s = sol.t, sol.y
     if n_samples and n_orbits is not None:
         t = np.linspace(0.0, sol.t[-1], int(n_samples))
@@ -269,8 +377,10 @@ def simulate_vehicle(source, r0_m: float, heading_rad: float, t_end_s: float | N
 
 def simulate_vehicle_batch(source, r0_m, heading_rad, t_end_s: float, rtol: float = 1e-10,
                            atol: float | None = None, n_samples: int = 2000,
-                           method: str = 'DOP853') -> dict:
+                           method: str = 'DOP853', membrane=None) -> dict:
     """Many vehicle runs in one stacked solve (batch mode); no events (edge: r is clamped).
+
+    `membrane` as in `simulate_vehicle` (the vehicle on z(r), headings on the surface).
 
     Returns {'t': (n_samples,), 'x_m': (N, n_samples), 'y_m': ..., 'psi_rad': ..., 'status',
     'message', 'success'}.
@@ -279,10 +389,12 @@ def simulate_vehicle_batch(source, r0_m, heading_rad, t_end_s: float, rtol: floa
     th = np.atleast_1d(np.asarray(heading_rad, dtype=float))
     r0, th = np.broadcast_arrays(r0, th)
     n = r0.size
+    if membrane is not None:
+        th = np.array([surface_heading_to_psi(membrane, a, b) for a, b in zip(r0, th)])
     y0 = np.concatenate((r0, np.zeros(n), th))
     t_eval = np.linspace(0.0, float(t_end_s), int(n_samples))
-    sol = solve_ivp(vehicle_rhs(source), (0.0, float(t_end_s)), y0, method=method, rtol=rtol,
-                    atol=atol if atol is not None else rtol * 1e-2, t_eval=t_eval)
+    sol = solve_ivp(vehicle_rhs(source, membrane), (0.0, float(t_end_s)), y0, method=method,
+                    rtol=rtol, atol=atol if atol is not None else rtol * 1e-2, t_eval=t_eval)
     return {'t': sol.t, 'x_m': sol.y[:n], 'y_m': sol.y[n:2 * n], 'psi_rad': sol.y[2 * n:],
             'status': sol.status, 'message': sol.message, 'success': bool(sol.success),
             'nfev': sol.nfev}
@@ -291,8 +403,15 @@ def simulate_vehicle_batch(source, r0_m, heading_rad, t_end_s: float, rtol: floa
 # ------------------------------------------------------------------ the geodesic
 
 
-def geodesic_rhs(metric: Metric) -> Callable:
-    """fun(λ, y) of the geodesic equations, y = (t, x, y, ṫ, ẋ, ẏ) (derivatives in λ)."""
+def geodesic_rhs(metric: Metric, psi: bool = False) -> Callable:
+    """fun(λ, y) of the geodesic equations, y = (t, x, y, ṫ, ẋ, ẏ) (derivatives in λ).
+
+    psi=True honours the metric's Ψ² = 1 + z'² (`geodesic_rhs_psi`); the default is the Ψ = 1
+    projection, the metric a flat-ground vehicle programmed from it follows.
+    """
+    if psi and type(metric).psi_parts is not Metric.psi_parts:
+        return geodesic_rhs_psi(metric)                # (Ψ ≡ 1: the flat form below, exactly)
+
     def fun(lam, s):
         _t, x, y, ut, ux, uy = s
         r = math.hypot(x, y)
@@ -312,25 +431,76 @@ def geodesic_rhs(metric: Metric) -> Callable:
     return fun
 
 
+def geodesic_rhs_psi(metric: Metric) -> Callable:
+    """Geodesics of ds² = −α² dt² + Φ² (Ψ² dr² + r² dφ²) (Eqs. geo1–geo3 with Ψ), Cartesian.
+
+    In the horizontal coordinates the spatial metric is Φ² (δᵢⱼ + Zᵢ Zⱼ), Z = ∇z = z' x̂ (the
+    surface's induced metric, smooth through r = 0). With m = Ψ² − 1 = z'², ṙ = x̂·u and
+    q = ½ (Ψ²)' ṙ² + (m/r)(|u|² − ṙ²) = Z·(u·∇∇z·u), Euler–Lagrange gives
+        (I + Z Zᵀ) ü = B x̂ − 2 (ln Φ)' ṙ u,
+        B = −(α²)' ṫ²/(2Φ²) + (ln Φ)' (|u|² − m ṙ²) − q,
+    solved by Sherman–Morrison: ü = b − (m/Ψ²)(x̂·b) x̂. ẗ as in Eq. geo1. Needs the metric's
+    `psi_parts(r)` = (Ψ², (Ψ²)'); E = α² ṫ and L = Φ² (x ẏ − y ẋ) are conserved.
+    """
+    psi_parts = metric.psi_parts
+
+    def fun(lam, s):
+        _t, x, y, ut, ux, uy = s
+        r = math.hypot(x, y)
+        a2, da2, p2, dp2 = metric.parts(r)
+        q2, dq2 = psi_parts(r)
+        m = q2 - 1.0                                   # z'²
+        dlnphi = 0.5 * dp2 / p2                        # (ln Φ)'
+        if r > 0:
+            nx, ny = x / r, y / r
+        else:
+            nx = ny = 0.0
+        rdot = nx * ux + ny * uy
+        u2 = ux * ux + uy * uy
+        q = 0.5 * dq2 * rdot * rdot + (m / r * (u2 - rdot * rdot) if r > 0 else 0.0)
+        big_b = -da2 * ut * ut / (2.0 * p2) + dlnphi * (u2 - m * rdot * rdot) - q
+        bx = big_b * nx - 2.0 * dlnphi * rdot * ux
+        by = big_b * ny - 2.0 * dlnphi * rdot * uy
+        proj = m / q2 * (nx * bx + ny * by)
+        at = -da2 / a2 * rdot * ut                     # Eq. geo1
+        return np.array([ut, ux, uy, at, bx - proj * nx, by - proj * ny])
+    return fun
+
+
 def geodesic_initial_state(metric: Metric, r0_m: float, heading_rad: float,
-                           v0_mps: float) -> np.ndarray:
-    """(t, x, y, ṫ, ẋ, ẏ) at (r₀, 0) with coordinate speed v₀ along θ; ṫ from −1 = g(u, u)."""
+                           v0_mps: float, psi: bool = False) -> np.ndarray:
+    """(t, x, y, ṫ, ẋ, ẏ) at (r₀, 0) with coordinate speed v₀ along θ; ṫ from −1 = g(u, u).
+
+    psi=True: v₀ is the speed along the surface (Ψ² ṙ² + r² φ̇²)^½ and θ the heading on it
+    (Ψ ṙ = v₀ cos θ, r φ̇ = v₀ sin θ), as for `simulate_vehicle(..., membrane=)`.
+    """
     a2, p2 = float(metric.alpha2(r0_m)), float(metric.phi2(r0_m))
     den = a2 - p2 * v0_mps**2
     if not den > 0:
         raise ValueError(f'v0_mps={v0_mps} at r0_m={r0_m} is not timelike for {metric!r}')
     ut = 1.0 / math.sqrt(den)
+    cx = math.cos(heading_rad)
+    if psi:
+        cx = cx / math.sqrt(metric.psi_parts(float(r0_m))[0])
     return np.array([0.0, float(r0_m), 0.0, ut,
-                     ut * v0_mps * math.cos(heading_rad), ut * v0_mps * math.sin(heading_rad)])
+                     ut * v0_mps * cx, ut * v0_mps * math.sin(heading_rad)])
 
 
-def geodesic_invariants(metric: Metric, s: np.ndarray) -> dict:
-    """E = α² ṫ, L = Φ² (x ẏ − y ẋ), norm = −α² ṫ² + Φ² |u|² (−1) along a state array (6, n)."""
+def geodesic_invariants(metric: Metric, s: np.ndarray, psi: bool = False) -> dict:
+    """E = α² ṫ, L = Φ² (x ẏ − y ẋ), norm = −α² ṫ² + Φ² |u|² (−1) along a state array (6, n).
+
+    psi=True: norm = −α² ṫ² + Φ² (|u|² + (Ψ² − 1) ṙ²) (Ψ² ṙ² + r² φ̇² in the paper's form).
+    """
     s = np.asarray(s, dtype=float)
     r = np.hypot(s[1], s[2])
     a2, p2 = np.asarray(metric.alpha2(r)), np.asarray(metric.phi2(r))
+    u2 = s[4] ** 2 + s[5] ** 2
+    if psi:
+        with np.errstate(invalid='ignore', divide='ignore'):
+            rdot = np.where(r > 0, (s[1] * s[4] + s[2] * s[5]) / r, 0.0)
+        u2 = u2 + (np.asarray(metric.psi2(r)) - 1.0) * rdot ** 2
     return {'E': a2 * s[3], 'L': p2 * (s[1] * s[5] - s[2] * s[4]),
-            'norm': -a2 * s[3] ** 2 + p2 * (s[4] ** 2 + s[5] ** 2)}
+            'norm': -a2 * s[3] ** 2 + p2 * u2}
 
 
 def simulate_geodesic(metric: Metric, r0_m: float, heading_rad: float, v0_mps: float,
@@ -338,16 +508,18 @@ def simulate_geodesic(metric: Metric, r0_m: float, heading_rad: float, v0_mps: f
                       rtol: float = 1e-11, atol: float | None = None,
                       r_capture_m: float | None = None, r_edge_m: float | None = None,
                       t_eval_s=None, n_samples: int | None = None,
-                      method: str = 'DOP853') -> OrbitResult:
+                      method: str = 'DOP853', psi: bool = False) -> OrbitResult:
     """Timelike geodesic of `metric` from (r₀, 0), coordinate speed v₀ along θ (Eqs. geo1–geo3).
 
     Integrated in the affine parameter; the result's `t` is coordinate time. With `t_eval_s`
     (or n_samples) the trajectory is resampled at those coordinate times from the dense output
     (Newton on t(λ), dt/dλ = ṫ). `result.extra['state']` holds the 6-state at the samples.
+    psi=True honours the metric's Ψ² (`geodesic_rhs_psi`; v₀, θ along the surface, and
+    `result.v_mps` the surface speed); the default integrates the Ψ = 1 projection.
     """
     if t_end_s is None and n_orbits is None:
         raise ValueError('give t_end_s or n_orbits')
-    y0 = geodesic_initial_state(metric, float(r0_m), float(heading_rad), float(v0_mps))
+    y0 = geodesic_initial_state(metric, float(r0_m), float(heading_rad), float(v0_mps), psi)
     t_end = float(t_end_s) if t_end_s is not None else 1e4
     lam_end = 1e7 if t_end_s is None else t_end / y0[3] * 10.0 + 10.0
 
@@ -362,7 +534,7 @@ def simulate_geodesic(metric: Metric, r0_m: float, heading_rad: float, v0_mps: f
     if r_edge_m is not None:
         evs.append(edge_event(float(r_edge_m)))
     names = [e.__name__ for e in evs]
-    sol = solve_ivp(geodesic_rhs(metric), (0.0, lam_end), y0, method=method, rtol=rtol,
+    sol = solve_ivp(geodesic_rhs(metric, psi), (0.0, lam_end), y0, method=method, rtol=rtol,
                     atol=atol if atol is not None else rtol * 1e-2, events=evs,
                     dense_output=True)
     # event times in coordinate time, not λ
@@ -377,9 +549,14 @@ def simulate_geodesic(metric: Metric, r0_m: float, heading_rad: float, v0_mps: f
         s = sol.y
     ev_term = {n: _terminal_count(e) for n, e in zip(names, evs)}
     ev_term['t_end'] = 0
+    speed = np.hypot(s[4], s[5])
+    if psi:
+        r = np.hypot(s[1], s[2])
+        with np.errstate(invalid='ignore', divide='ignore'):
+            rdot = np.where(r > 0, (s[1] * s[4] + s[2] * s[5]) / r, 0.0)
+        speed = np.sqrt(speed**2 + (np.asarray(metric.psi2(r)) - 1.0) * rdot ** 2)
     res = _finish(sol, 'geodesic', names, s[1], s[2], s[0],
-                  np.hypot(s[4], s[5]) / s[3], {'_terminal': ev_term, 'state': s,
-                                                'lambda': sol.t})
+                  speed / s[3], {'_terminal': ev_term, 'state': s, 'lambda': sol.t})
     return res
 
 

@@ -70,6 +70,14 @@ class Metric:
         """Ψ² = 1 + z'(r)² (1 off a membrane)."""
         return _out(np.ones_like(_r(r_m)))
 
+    def dpsi2_dr(self, r_m):
+        """(Ψ²)' = 2 z' z'' [1/m] (0 off a membrane)."""
+        return _out(np.zeros_like(_r(r_m)))
+
+    def psi_parts(self, r: float) -> tuple[float, float]:
+        """(Ψ², (Ψ²)') at one float radius (the geodesic integrator's scalar path)."""
+        return float(self.psi2(r)), float(self.dpsi2_dr(r))
+
     def constants(self) -> dict:
         """The constants `make_metric(self.kind, **constants)` rebuilds this metric from."""
         return {}
@@ -361,6 +369,8 @@ class AnalyticMembraneAdapter:
 
     def d2z_dr2(self, r_m, h: float = 1e-6):
         r = np.abs(_r(r_m))
+        if hasattr(self.model, 'd2z_dr2'):                  # analytic where the model has it
+            return _out(np.where(r <= self.radius_m, self.model.d2z_dr2(r), 0.0))
         return _out((np.asarray(self.model.dz_dr(r + h)) - np.asarray(self.model.dz_dr(
             np.maximum(r - h, 0.0)))) / (r + h - np.maximum(r - h, 0.0)))
 
@@ -467,7 +477,19 @@ class MembraneEmergentMetric(Metric):
         return self.energy**2 * du * (1.0 - 2.0 * self.v_mps**2 * u)
 
     def psi2(self, r_m):
-        return _out(np.asarray(self.membrane.psi(_r(r_m))) ** 2)
+        """Ψ² = 1 + z'² of the membrane (used by the geodesic integrators with psi=True)."""
+        return _out(1.0 + np.square(np.asarray(self.membrane.dz_dr(_r(r_m)))))
+
+    def dpsi2_dr(self, r_m):
+        """(Ψ²)' = 2 z' z'' [1/m]."""
+        r = _r(r_m)
+        return _out(2.0 * np.asarray(self.membrane.dz_dr(r)) * np.asarray(
+            self.membrane.d2z_dr2(r)))
+
+    def psi_parts(self, r):
+        m = self.membrane
+        zp, zpp = float(m.dz_dr(r)), float(m.d2z_dr2(r))
+        return 1.0 + zp * zp, 2.0 * zp * zpp
 
     def constants(self):
         name = getattr(self.membrane, 'name', None)
