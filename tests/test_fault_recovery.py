@@ -32,6 +32,12 @@ RELIABLE1 = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 MARGIN_S = 0.5          # loaded 2-core machine, several processes
 TIMEOUT_S, RAMP_S = 0.2, 0.05
 NS = ['-r', '__ns:=/gr']
+# Fast DDS's default shared-memory transport stalls every write to a SIGKILLed reader's full
+# port for its 1 s health check (until the dead participant's lease expires), so the
+# controller publishing cmd_vel to a killed tilt filter ran at ~1 Hz and stopped 1-3 s late in
+# 3 of 5 runs. The kill tests run their processes on UDPv4 loopback, the transport a lab
+# should use where nodes may die (docs/closed_loop.md, "Fault recovery").
+KILL_ENV = {'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
 
 
 # ------------------------------------------------------------------ the selector (core)
@@ -231,9 +237,9 @@ def test_kill_9_of_the_plant_stops_the_commands_and_a_restarted_plant_is_driven_
     plant_args = NS + ['-p', 'initial_x_m:=0.3', '-p', 'initial_yaw_rad:=1.2',
                        '-p', 'initial_v_mps:=0.0', '-p', 'cmd_timeout_s:=0.5',
                        '-p', 'imu_rate_hz:=0.0']
-    plant = node_process('gr_membrane_model.nodes.plant', ros_args=plant_args)
-    node_process('gr_tracking_bridge.nodes.state', ros_args=NS)
-    ctrl = node_process('gr_robot_control.nodes.controller', ros_args=NS + [
+    plant = node_process('gr_membrane_model.nodes.plant', env=KILL_ENV, ros_args=plant_args)
+    node_process('gr_tracking_bridge.nodes.state', env=KILL_ENV, ros_args=NS)
+    ctrl = node_process('gr_robot_control.nodes.controller', env=KILL_ENV, ros_args=NS + [
         '-p', f'spacetime:={st}', '-p', f'state_timeout_s:={TIMEOUT_S}',
         '-p', f'stop_ramp_s:={RAMP_S}'])
     cmds, truth = _cmd_probe(ros_graph, 'plant_kill_probe')
@@ -243,7 +249,7 @@ def test_kill_9_of_the_plant_stops_the_commands_and_a_restarted_plant_is_driven_
     # the motor driver died: no more poses, so the controller ramps to zero on stale state
     _assert_zero_within_state_timeout(ros_graph, cmds, t_kill)
     assert ctrl.alive()
-    plant2 = node_process('gr_membrane_model.nodes.plant', ros_args=plant_args,
+    plant2 = node_process('gr_membrane_model.nodes.plant', env=KILL_ENV, ros_args=plant_args,
                           name='plant_restarted')
     t_restart = time.time()
     ros_graph.wait_for(lambda: _moving_since(truth, t_restart) or not plant2.alive(), 60.0,
@@ -265,17 +271,18 @@ def test_kill_9_of_the_natnet_bridge_stops_the_robot_and_a_restarted_bridge_rejo
     emulator → UDP 127.0.0.1 → natnet_bridge → mocap/pose → state → controller."""
     st = write_spacetime(tmp_path / 'st.yaml')
     port = _free_udp_port()
-    node_process('gr_membrane_model.nodes.plant', ros_args=NS + [
+    node_process('gr_membrane_model.nodes.plant', env=KILL_ENV, ros_args=NS + [
         '-r', 'mocap/pose:=sim/mocap_direct', '-p', 'initial_x_m:=0.3',
         '-p', 'initial_yaw_rad:=1.2', '-p', 'imu_rate_hz:=0.0'])
-    node_process('gr_tracking_bridge.nodes.natnet_emulator', ros_args=NS + [
+    node_process('gr_tracking_bridge.nodes.natnet_emulator', env=KILL_ENV, ros_args=NS + [
         '-p', 'bind_address:=127.0.0.1', '-p', f'command_port:={port}', '-p', 'rate_hz:=120.0'])
     bridge_args = NS + ['-p', 'server_address:=127.0.0.1', '-p', 'local_interface:=127.0.0.1',
                         '-p', 'transport:=unicast', '-p', f'command_port:={port}',
                         '-p', 'keepalive_s:=0.2']
-    bridge = node_process('gr_tracking_bridge.nodes.natnet_bridge', ros_args=bridge_args)
-    node_process('gr_tracking_bridge.nodes.state', ros_args=NS)
-    ctrl = node_process('gr_robot_control.nodes.controller', ros_args=NS + [
+    bridge = node_process('gr_tracking_bridge.nodes.natnet_bridge', env=KILL_ENV,
+                          ros_args=bridge_args)
+    node_process('gr_tracking_bridge.nodes.state', env=KILL_ENV, ros_args=NS)
+    ctrl = node_process('gr_robot_control.nodes.controller', env=KILL_ENV, ros_args=NS + [
         '-p', f'spacetime:={st}', '-p', f'state_timeout_s:={TIMEOUT_S}',
         '-p', f'stop_ramp_s:={RAMP_S}'])
     cmds, _truth = _cmd_probe(ros_graph, 'bridge_kill_probe')
@@ -285,7 +292,8 @@ def test_kill_9_of_the_natnet_bridge_stops_the_robot_and_a_restarted_bridge_rejo
     t_kill = time.time()
     _assert_zero_within_state_timeout(ros_graph, cmds, t_kill)
     assert ctrl.alive()
-    bridge2 = node_process('gr_tracking_bridge.nodes.natnet_bridge', ros_args=bridge_args,
+    bridge2 = node_process('gr_tracking_bridge.nodes.natnet_bridge', env=KILL_ENV,
+                           ros_args=bridge_args,
                            name='natnet_bridge_restarted')
     t_restart = time.time()
     ros_graph.wait_for(lambda: _moving_since(cmds, t_restart) or not bridge2.alive(), 60.0,
@@ -306,12 +314,12 @@ def test_kill_9_of_the_tilt_filter_stops_a_tilt_controller_and_a_restart_rejoins
     membrane.write_text(membrane_file_text(MembraneProfile(
         name='lab_spandex_unsteered', r_table_m=lab.r_table_m, z_table_m=lab.z_table_m,
         radius_m=lab.radius_m, k_coefficient=0.0), 'lab_spandex shape, C = 0 (test)'))
-    node_process('gr_membrane_model.nodes.plant', ros_args=NS + [
+    node_process('gr_membrane_model.nodes.plant', env=KILL_ENV, ros_args=NS + [
         '-p', 'initial_x_m:=0.3', '-p', 'initial_yaw_rad:=1.2', '-p', 'imu_rate_hz:=200.0',
         '-p', f'membrane:={membrane}'])
     tilt_args = NS + ['-p', f'membrane_file:={membrane}']
-    tilt = node_process('gr_tracking_bridge.nodes.tilt_filter', ros_args=tilt_args)
-    ctrl = node_process('gr_robot_control.nodes.controller', ros_args=NS + [
+    tilt = node_process('gr_tracking_bridge.nodes.tilt_filter', env=KILL_ENV, ros_args=tilt_args)
+    ctrl = node_process('gr_robot_control.nodes.controller', env=KILL_ENV, ros_args=NS + [
         '-p', f'spacetime:={st}', '-p', f'membrane:={membrane}', '-p', 'state_source:=tilt',
         '-p', f'state_timeout_s:={TIMEOUT_S}', '-p', f'stop_ramp_s:={RAMP_S}'])
     cmds, _truth = _cmd_probe(ros_graph, 'tilt_kill_probe')
@@ -321,7 +329,7 @@ def test_kill_9_of_the_tilt_filter_stops_a_tilt_controller_and_a_restart_rejoins
     t_kill = time.time()
     _assert_zero_within_state_timeout(ros_graph, cmds, t_kill)
     assert ctrl.alive()
-    tilt2 = node_process('gr_tracking_bridge.nodes.tilt_filter', ros_args=tilt_args,
+    tilt2 = node_process('gr_tracking_bridge.nodes.tilt_filter', env=KILL_ENV, ros_args=tilt_args,
                          name='tilt_filter_restarted')
     t_restart = time.time()
     ros_graph.wait_for(lambda: _moving_since(cmds, t_restart, 0.02) or not tilt2.alive(), 60.0,
