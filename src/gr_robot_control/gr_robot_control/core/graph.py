@@ -57,7 +57,7 @@ class GraphOptions:
     controller: dict = field(default_factory=dict)
     state: dict = field(default_factory=dict)
     natnet: dict = field(default_factory=dict)  # extra natnet_bridge parameters (hardware)
-    tilt_filter: bool | None = None             # default: run it iff state_source == 'tilt'
+    tilt_filter: bool | None = None             # default: iff tilt is state or fallback source
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -111,7 +111,9 @@ def describe(opts: GraphOptions) -> list[NodeSpec]:
             files))
     nodes.append(NodeSpec('state', 'gr_tracking_bridge', 'state', 'gr_tracking_bridge.nodes.state',
                           'StateNode', {**common, **opts.state}))
-    run_tilt = opts.state_source == 'tilt' if opts.tilt_filter is None else opts.tilt_filter
+    # the tilt filter feeds the controller as its source or as its fallback_source
+    wants_tilt = 'tilt' in (opts.state_source, opts.controller.get('fallback_source'))
+    run_tilt = wants_tilt if opts.tilt_filter is None else opts.tilt_filter
     if run_tilt:
         nodes.append(NodeSpec('tilt_filter', 'gr_tracking_bridge', 'tilt_filter',
                               'gr_tracking_bridge.nodes.tilt_filter', 'TiltFilter',
