@@ -301,19 +301,24 @@ def test_kill_9_of_the_natnet_bridge_stops_the_robot_and_a_restarted_bridge_rejo
     assert bridge2.alive() and ctrl.alive()
 
 
+def _unsteered_membrane(tmp_path):
+    """The lab_spandex slope (the tilt filter needs one) on a vehicle it does not steer
+    (C = 0), as in tests/test_tilt_closed_loop.py."""
+    from gr_membrane_model.core.membrane import membrane_file_text
+    from gr_membrane_model.core.membrane_profile import load_membrane, MembraneProfile
+    lab = load_membrane(resolve_config('membranes', 'lab_spandex'))
+    path = tmp_path / 'lab_spandex_unsteered.yaml'
+    path.write_text(membrane_file_text(MembraneProfile(
+        name='lab_spandex_unsteered', r_table_m=lab.r_table_m, z_table_m=lab.z_table_m,
+        radius_m=lab.radius_m, k_coefficient=0.0), 'lab_spandex shape, C = 0 (test)'))
+    return path
+
+
 def test_kill_9_of_the_tilt_filter_stops_a_tilt_controller_and_a_restart_rejoins(
         node_process, ros_graph, tmp_path):
     """state_source tilt: plant imu/data → tilt_filter → tilt/odom → controller."""
-    from gr_membrane_model.core.membrane import membrane_file_text
-    from gr_membrane_model.core.membrane_profile import load_membrane, MembraneProfile
     st = write_spacetime(tmp_path / 'st.yaml')
-    # the lab_spandex slope (the filter needs one) on a vehicle it does not steer (C = 0), as in
-    # tests/test_tilt_closed_loop.py
-    lab = load_membrane(resolve_config('membranes', 'lab_spandex'))
-    membrane = tmp_path / 'lab_spandex_unsteered.yaml'
-    membrane.write_text(membrane_file_text(MembraneProfile(
-        name='lab_spandex_unsteered', r_table_m=lab.r_table_m, z_table_m=lab.z_table_m,
-        radius_m=lab.radius_m, k_coefficient=0.0), 'lab_spandex shape, C = 0 (test)'))
+    membrane = _unsteered_membrane(tmp_path)
     node_process('gr_membrane_model.nodes.plant', env=KILL_ENV, ros_args=NS + [
         '-p', 'initial_x_m:=0.3', '-p', 'initial_yaw_rad:=1.2', '-p', 'imu_rate_hz:=200.0',
         '-p', f'membrane:={membrane}'])
@@ -335,3 +340,46 @@ def test_kill_9_of_the_tilt_filter_stops_a_tilt_controller_and_a_restart_rejoins
     ros_graph.wait_for(lambda: _moving_since(cmds, t_restart, 0.02) or not tilt2.alive(), 60.0,
                        'commands resume on the restarted tilt filter')
     assert tilt2.alive() and ctrl.alive()
+
+
+def test_kill_9_of_the_state_node_hands_a_mocap_controller_to_the_real_tilt_filter(
+        node_process, ros_graph, tmp_path):
+    """state_source mocap + fallback_source tilt on the process graph, with a running tilt
+    filter: the state node (mocap) dies → commands go on from tilt/odom and /diagnostics says
+    active_source tilt; a restarted state node hands the controller back to mocap."""
+    st = write_spacetime(tmp_path / 'st.yaml')
+    membrane = _unsteered_membrane(tmp_path)
+    node_process('gr_membrane_model.nodes.plant', env=KILL_ENV, ros_args=NS + [
+        '-p', 'initial_x_m:=0.3', '-p', 'initial_yaw_rad:=1.2', '-p', 'imu_rate_hz:=200.0',
+        '-p', f'membrane:={membrane}'])
+    state = node_process('gr_tracking_bridge.nodes.state', env=KILL_ENV, ros_args=NS)
+    node_process('gr_tracking_bridge.nodes.tilt_filter', env=KILL_ENV,
+                 ros_args=NS + ['-p', f'membrane_file:={membrane}'])
+    ctrl = node_process('gr_robot_control.nodes.controller', env=KILL_ENV, ros_args=NS + [
+        '-p', f'spacetime:={st}', '-p', f'membrane:={membrane}', '-p', 'fallback_source:=tilt',
+        '-p', f'state_timeout_s:={TIMEOUT_S}', '-p', f'stop_ramp_s:={RAMP_S}',
+        '-p', 'diagnostics_period_s:=0.2'])
+    cmds, _truth = _cmd_probe(ros_graph, 'fallback_probe')
+    diag: list[tuple[float, dict, int]] = []
+    ros_graph.create_node('fallback_diag').create_subscription(
+        DiagnosticArray, '/diagnostics', lambda m: diag.extend(
+            (time.time(), {kv.key: kv.value for kv in s.values}, s.level)
+            for s in m.status if s.name == 'controller'), 10)
+    ros_graph.wait_for(lambda: _moving_since(cmds, 0.0) or not ctrl.alive(), 60.0, 'orbiting')
+    time.sleep(2.0)                          # the tilt filter has seen the robot move
+    state.kill()
+    t_kill = time.time()
+    ros_graph.wait_for(lambda: any(t > t_kill + 0.5 and d['active_source'] == 'tilt'
+                                   for t, d, _l in diag) or not ctrl.alive(), 10.0,
+                       'diagnostics on the tilt fallback')
+    time.sleep(0.5)
+    after = [(s, v) for s, v in cmds if s > t_kill + 0.05]
+    assert len(after) > 20 and all(v > 0.02 and math.isfinite(v) for s, v in after)
+    assert all(level == DiagnosticStatus.WARN for t, d, level in diag
+               if t > t_kill + 0.5 and d['active_source'] == 'tilt')
+    node_process('gr_tracking_bridge.nodes.state', env=KILL_ENV, ros_args=NS,
+                 name='state_restarted')
+    t_restart = time.time()
+    ros_graph.wait_for(lambda: any(t > t_restart and d['active_source'] == 'mocap'
+                                   for t, d, _l in diag), 30.0, 'back on mocap')
+    assert ctrl.alive() and _moving_since(cmds, t_restart)
