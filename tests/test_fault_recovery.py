@@ -127,6 +127,14 @@ def test_controller_without_a_fresh_fallback_stops_then_resumes(tmp_path):
     assert c.selector.switches == 0
 
 
+def test_switching_the_fallback_off_while_on_it_returns_to_mocap_only(tmp_path):
+    c = _controller(tmp_path, fallback_source='tilt')
+    c.selector.accept('mocap', 1.0)
+    assert c.selector.accept('tilt', 1.2) and c.selector.on_fallback
+    c.set_config(ControllerConfig.from_mapping({**c.config.__dict__, 'fallback_source': 'none'}))
+    assert c.selector.active == 'mocap' and not c.selector.accept('tilt', 1.3)
+
+
 # ------------------------------------------------------------------ in-process controller
 class _TwoSourceProbe:
     """state/odom (r = 0.3 m) and tilt/odom (r = 0.31 m, so the source shows) at 100 Hz;
