@@ -25,5 +25,10 @@ case ":$PATH:" in
     *":$_gr_root/.bin:"*) ;;
     *) export PATH="$_gr_root/.bin:$PATH" ;;
 esac
+# Fast DDS over UDP, not shared memory: with SHM a SIGKILLed node stalls every reliable write
+# to it for about a second until Fast DDS drops the dead reader, so a crashed recorder or tilt
+# filter delayed the controller's stop by 1-3 s (tests/test_fault_recovery.py). Set your own
+# value before sourcing to override (e.g. DEFAULT for SHM + UDP).
+export FASTDDS_BUILTIN_TRANSPORTS="${FASTDDS_BUILTIN_TRANSPORTS:-UDPv4}"
 export GR_ROBOT_ROOT="$_gr_root"
 unset _gr_root
