@@ -19,6 +19,7 @@ from rcl_interfaces.msg import SetParametersResult
 import rclpy
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 
 
@@ -119,14 +120,19 @@ class SchemaParameters:
             self._apply(cfg, changed, prepared)
 
 
-def run_node(node_cls, args=None, name: str | None = None) -> int:
-    """Standard node main: init, construct (fatal line + exit 1 on bad config), spin, shut down."""
+def run_node(node_cls, args=None, name: str | None = None,
+             config_errors: tuple[type[BaseException], ...] = ()) -> int:
+    """Standard node main: init, construct (fatal line + exit 1 on bad config), spin, shut down.
+
+    Bad configuration is ValueError, OSError, rclpy's ParameterException (e.g. a value outside
+    its declared range) or any of `config_errors`; it ends in one FATAL line and exit code 1.
+    """
     rclpy.init(args=args)
     node = None
     try:
         try:
             node = node_cls()
-        except (ValueError, OSError) as exc:
+        except (ValueError, OSError, ParameterException, *config_errors) as exc:
             print(f'[FATAL] [{name or node_cls.__name__}]: invalid configuration: {exc}',
                   file=sys.stderr, flush=True)
             return 1

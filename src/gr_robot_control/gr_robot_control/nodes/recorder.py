@@ -20,6 +20,7 @@ import sys
 import threading
 import time
 
+from gr_membrane_model.nodes.ros_params import run_node
 from gr_robot_control.core.bag import msgdefs, qos
 from gr_robot_control.core.bag.cdr import parse_string_message
 from gr_robot_control.core.bag.config import DESCRIPTIONS, RecorderConfig
@@ -28,9 +29,6 @@ from gr_robot_control.core.bag.recovery import find_unfinished, recover_bag
 from gr_robot_control.core.bag.writer import bag_path, BagWriter, WriterOptions
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
-import rclpy
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -326,23 +324,9 @@ class Recorder(Node):
             super().destroy_node()
 
 
-def main(args=None):
-    rclpy.init(args=args)
-    try:
-        node = Recorder()
-    except (ValueError, BagError, OSError, ParameterException) as exc:
-        # bad configuration at start-up: one clear fatal line and exit code 1
-        rclpy.logging.get_logger('recorder').fatal(f'bad configuration: {exc}')
-        rclpy.try_shutdown()
-        sys.exit(1)
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+def main(args=None) -> int:
+    return run_node(Recorder, args, 'recorder', config_errors=(BagError,))
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

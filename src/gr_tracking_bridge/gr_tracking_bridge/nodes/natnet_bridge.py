@@ -14,14 +14,12 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
+from gr_membrane_model.nodes.ros_params import run_node
 from gr_tracking_bridge.core.natnet.bridge_config import BridgeConfig, sanitise_name
 from gr_tracking_bridge.core.natnet.client import NatNetClient
 from gr_tracking_bridge.core.natnet.frames import MembraneCalibration, to_z_up
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
-import rclpy
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 
@@ -255,26 +253,9 @@ class NatNetBridge(Node):
         return super().destroy_node()
 
 
-def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = NatNetBridge()
-        rclpy.spin(node)
-    except (ValueError, OSError, ParameterException) as exc:   # bad configuration: exit 1
-        rclpy.logging.get_logger('natnet_bridge').fatal(f'bad configuration: {exc}')
-        if node is not None:
-            node.destroy_node()
-            node = None
-        rclpy.try_shutdown()
-        sys.exit(1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+def main(args=None) -> int:
+    return run_node(NatNetBridge, args, 'natnet_bridge')
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

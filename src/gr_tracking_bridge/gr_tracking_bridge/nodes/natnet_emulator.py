@@ -12,6 +12,7 @@ import threading
 import time
 
 from geometry_msgs.msg import PoseStamped
+from gr_membrane_model.nodes.ros_params import run_node
 from gr_tracking_bridge.core.natnet import protocol as p
 from gr_tracking_bridge.core.natnet.bridge_config import EmulatorConfig
 from gr_tracking_bridge.core.natnet.emulator import NatNetEmulator
@@ -19,9 +20,6 @@ from gr_tracking_bridge.core.natnet.encoder import BodyDef, rigid_body
 from gr_tracking_bridge.core.natnet.frames import from_z_up
 from gr_tracking_bridge.nodes.natnet_bridge import declare_schema
 from nav_msgs.msg import Odometry
-import rclpy
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 
@@ -73,23 +71,9 @@ class NatNetEmulatorNode(Node):
         return super().destroy_node()
 
 
-def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = NatNetEmulatorNode()
-        rclpy.spin(node)
-    except (ValueError, OSError, ParameterException) as exc:
-        rclpy.logging.get_logger('natnet_emulator').fatal(f'bad configuration: {exc}')
-        rclpy.try_shutdown()
-        sys.exit(1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+def main(args=None) -> int:
+    return run_node(NatNetEmulatorNode, args, 'natnet_emulator')
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

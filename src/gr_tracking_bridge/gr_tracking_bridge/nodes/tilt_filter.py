@@ -19,14 +19,12 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
 from gr_membrane_model.core.membrane_profile import load_membrane
 from gr_membrane_model.core.paths import resolve_config
+from gr_membrane_model.nodes.ros_params import run_node
 from gr_tracking_bridge.core.tilt import SpeedInput, TiltFilterParams
 from gr_tracking_bridge.core.tilt import TiltFilter as TiltCore
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
-import rclpy
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
@@ -286,23 +284,7 @@ class TiltFilter(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    try:
-        try:
-            node = TiltFilter()
-        except (ValueError, OSError, ParameterException) as exc:   # rclpy: out of range
-            print(f'[FATAL] [tilt_filter]: invalid configuration: {exc}', file=sys.stderr,
-                  flush=True)
-            return 1
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(TiltFilter, args, 'tilt_filter')
 
 
 if __name__ == '__main__':
