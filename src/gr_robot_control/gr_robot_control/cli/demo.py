@@ -73,7 +73,7 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
              mocap_rate_hz: float = 50.0, control_rate_hz: float = 50.0,
              record: bool = False, namespace: str = 'gr', domain_id: int | None = None,
              quiet: bool = False, timeout_s: float = 600.0,
-             handle_signals: bool = False) -> dict:
+             handle_signals: bool = False, lead_s: float = 0.04) -> dict:
     """Run, record, analyse and plot; returns the summary dict."""
     import numpy as np
 
@@ -102,7 +102,10 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
         plant={'initial_x_m': r0_m, 'initial_y_m': 0.0, 'initial_yaw_rad': heading,
                'initial_v_mps': float(tables.v_mps(r0_m)), 'mocap_rate_hz': mocap_rate_hz,
                'imu_rate_hz': 0.0, 'ground_truth_rate_hz': 50.0, 'substeps': 2},
-        controller={'control_rate_hz': control_rate_hz})
+        # lead_s: the law is evaluated at the state predicted ahead by the loop's delay (motor
+        # lag 0.03 s + half of the 50 Hz control period). Without it the delayed turning slowly
+        # circularises the orbit: e drifted -7.6e-4 per orbit over 8 orbits, +6e-5 with it.
+        controller={'control_rate_hz': control_rate_hz, 'lead_s': lead_s})
     wall0 = time.monotonic()
     bringup = Bringup(opts, domain_id=domain_id, parameter_services=False)
     if handle_signals:
@@ -249,12 +252,16 @@ def main(argv=None) -> int:
     ap.add_argument('--orbits', type=int, default=5)
     ap.add_argument('--real-time-factor', type=float, default=8.0,
                     help='requested sim speed-up (the machine may deliver less)')
+    ap.add_argument('--lead-s', type=float, default=0.04,
+                    help='controller latency compensation [s] (motor lag + half a control '
+                         'period; 0 = none)')
     ap.add_argument('--record', action=argparse.BooleanOptionalAction, default=True,
                     help='also record an MCAP bag of every topic (gr_robot_control recorder)')
     a = ap.parse_args(argv)
     try:
         run_demo(a.out, a.spacetime, a.r0, a.heading_deg, a.orbits, a.real_time_factor,
                  start_before_periapsis=a.start_before_periapsis, record=a.record,
+                 lead_s=a.lead_s,
                  handle_signals=True)
     except (ValueError, OSError, RuntimeError) as exc:
         print(f'gr-demo: {exc}', file=sys.stderr)
