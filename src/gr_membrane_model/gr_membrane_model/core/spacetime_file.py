@@ -173,9 +173,17 @@ class SpacetimeTables:
         return float(out) if np.ndim(out) == 0 else out
 
     def content_hash(self) -> str:
-        """sha256 of the canonical JSON of every parameter: identifies the spacetime exactly."""
-        canon = json.dumps(_jsonable(self.params), sort_keys=True, separators=(',', ':'))
-        return hashlib.sha256(canon.encode()).hexdigest()
+        """sha256 of the canonical JSON of every parameter: identifies the spacetime exactly.
+
+        Computed once: the tables are immutable, and the controller reports the hash in every
+        diagnostics message and every latched spacetime fact.
+        """
+        cached = self.__dict__.get('_content_hash')
+        if cached is None:
+            canon = json.dumps(_jsonable(self.params), sort_keys=True, separators=(',', ':'))
+            cached = hashlib.sha256(canon.encode()).hexdigest()
+            object.__setattr__(self, '_content_hash', cached)
+        return cached
 
 
 def _jsonable(value):
