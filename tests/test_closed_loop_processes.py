@@ -86,16 +86,25 @@ def test_killing_the_state_node_stops_the_robot(node_process, ros_graph, tmp_pat
     state = node_process('gr_tracking_bridge.nodes.state', ros_args=NS)
     node_process('gr_robot_control.nodes.controller', ros_args=NS + ['-p', f'spacetime:={st}'])
     probe = ros_graph.create_node('probe', namespace='/gr')
-    cmds = []
+    cmds = []        # (receipt wall time, controller stamp, v)
+    odom_at = []     # receipt wall times of state/odom
     probe.create_subscription(TwistStamped, 'cmd_vel', lambda m: cmds.append(
-        (time.time(), m.twist.linear.x)), QoSProfile(depth=1,
-                                                     reliability=ReliabilityPolicy.RELIABLE))
-    ros_graph.wait_for(lambda: cmds and cmds[-1][1] > 0.05, 60.0, 'moving')
+        (time.time(), m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, m.twist.linear.x)),
+        QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+    probe.create_subscription(Odometry, 'state/odom', lambda m: odom_at.append(time.time()),
+                              qos_profile_sensor_data)
+    ros_graph.wait_for(lambda: cmds and cmds[-1][2] > 0.05, 60.0, 'moving')
     state.kill()
     t_kill = time.time()
-    ros_graph.wait_for(lambda: cmds[-1][0] > t_kill and cmds[-1][1] == 0.0, 10.0, 'zero')
-    zero_at = next(t for t, v in cmds if t > t_kill and v == 0.0)
-    assert zero_at - t_kill < 0.2 + 0.05 + 0.01 + 0.5      # generous: loaded machine
+    ros_graph.wait_for(lambda: cmds[-1][0] > t_kill and cmds[-1][2] == 0.0, 10.0, 'zero')
+    t_last_state = max(t for t in odom_at if t <= t_kill)
+    received, decided, _ = next(c for c in cmds if c[0] > t_kill and c[2] == 0.0)
+    trace = [(round(r - t_kill, 3), round(s - t_kill, 3), round(v, 3))
+             for r, s, v in cmds if r > t_kill - 0.05][:40]
+    # The controller decides (its own stamp) within state_timeout_s + stop_ramp_s + one tick
+    # of the last state it could have seen; delivery to the probe adds the machine's load.
+    assert decided - t_last_state < 0.2 + 0.05 + 0.01 + 0.5, trace
+    assert received - t_kill < 2.0, trace
 
 
 @pytest.mark.parametrize('module, args, field', [
