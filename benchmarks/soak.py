@@ -219,7 +219,7 @@ def linear_slope(t: list[float], y: list[float]) -> float:
 
 def run(duration_s: float, real_time_factor: float, sample_s: float, window_orbits: int,
         out_dir: Path, imu_rate_hz: float, lockstep_timeout_s: float = 0.25,
-        spacetime: str = 'schwarzschild_isotropic',
+        lead_s: float = 0.04, spacetime: str = 'schwarzschild_isotropic',
         r0_m: float = 0.3, heading_deg: float = 90.0) -> tuple[list[dict], dict]:
     from gr_membrane_model.core.orbits import analyze_orbit, predict_orbit
     from gr_membrane_model.core.paths import resolve_config
@@ -243,7 +243,7 @@ def run(duration_s: float, real_time_factor: float, sample_s: float, window_orbi
                'initial_v_mps': float(tables.v_mps(r0_m)), 'mocap_rate_hz': 100.0,
                'imu_rate_hz': imu_rate_hz, 'ground_truth_rate_hz': truth_rate_hz,
                'lockstep_timeout_s': lockstep_timeout_s},
-        controller={'control_rate_hz': 50.0})
+        controller={'control_rate_hz': 50.0, 'lead_s': lead_s})
     warmup_s = max(30.0, 0.25 * duration_s)
     counter = PublishCounter()
     rss: list[tuple[float, float]] = []
@@ -426,6 +426,9 @@ def main(argv=None) -> int:
     ap.add_argument('--lockstep-timeout-s', type=float, default=0.25,
                     help="plant's longest wall wait for the controller's command (the graph's "
                          'default 0.25 s; larger keeps load spikes out of the physics)')
+    ap.add_argument('--lead-s', type=float, default=0.04,
+                    help="controller lead_s: compensates the loop's delay (motor lag + half a "
+                         'control period) as gr-demo does; 0 lets the orbit circularise')
     ap.add_argument('--keep-bag', type=Path, default=None,
                     help='record here and keep the bag (default: a temporary directory)')
     a = ap.parse_args(argv)
@@ -439,11 +442,13 @@ def main(argv=None) -> int:
         out_dir = Path(tmp)
     try:
         figures, details = run(duration, a.real_time_factor, a.sample_s, window_orbits,
-                               out_dir, a.imu_rate_hz, a.lockstep_timeout_s)
+                               out_dir, a.imu_rate_hz, a.lockstep_timeout_s,
+                               lead_s=a.lead_s)
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
     details['quick'] = a.quick
+    details['lead_s'] = a.lead_s
     benchlib.write_result('soak', figures, **details)
     return 0 if all(f.get('met', True) for f in figures) else 1
 
