@@ -5,24 +5,19 @@ import math
 import time
 
 from closed_loop_support import write_flat, write_spacetime
+from controller_probe import RELIABLE1, StateProbe
 from geometry_msgs.msg import TwistStamped
 from gr_robot_control.cli.bringup import Bringup
 from gr_robot_control.cli.demo import run_demo
 from gr_robot_control.core.graph import GraphOptions
 from gr_robot_control.nodes.controller import ControllerNode
-from gr_tracking_bridge.nodes.state import state_qos
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from std_msgs.msg import Bool, String
+from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
-
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-RELIABLE1 = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 
 
 def test_accelerated_sim_orbits_match_the_offline_prediction(tmp_path):
@@ -78,52 +73,6 @@ def test_flat_spacetime_drives_a_straight_line(tmp_path, ros_domain_id):
     assert along == pytest.approx(0.15 * 3.0, rel=0.03)
 
 
-class _Probe:
-    """Publishes state/odom at 100 Hz (wall), records cmd_vel."""
-
-    def __init__(self, ros_graph, ns='/gr'):
-        self.node = ros_graph.create_node('probe', namespace=ns)
-        # like the state node: offers a deadline, which the controller's request needs
-        self.pub_state = self.node.create_publisher(Odometry, 'state/odom', state_qos(0.1))
-        self.pub_estop = self.node.create_publisher(Bool, 'estop', LATCHED)
-        self.cmds = []
-        self.spacetime = []
-        self.node.create_subscription(TwistStamped, 'cmd_vel', self._on_cmd, RELIABLE1)
-        self.node.create_subscription(String, 'spacetime', lambda m: self.spacetime.append(
-            json.loads(m.data)), LATCHED)
-        self.r_m, self.theta = 0.3, math.pi / 2
-        self.publishing = True
-        self.last_pub_s = None
-        self.node.create_timer(0.01, self._tick)
-
-    def _on_cmd(self, msg):
-        s = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-        self.cmds.append((s, msg.twist.linear.x, msg.twist.angular.z))
-
-    def _tick(self):
-        if not self.publishing:
-            return
-        m = Odometry()
-        m.header.stamp = self.node.get_clock().now().to_msg()
-        m.header.frame_id = 'membrane'
-        m.pose.pose.position.x = self.r_m
-        yaw = self.theta      # at φ = 0 the yaw is θ
-        m.pose.pose.orientation.z, m.pose.pose.orientation.w = math.sin(yaw / 2), math.cos(
-            yaw / 2)
-        m.twist.twist.linear.x = 0.2
-        self.pub_state.publish(m)
-        self.last_pub_s = time.time()
-
-    def first_zero_after(self, t_s):
-        for s, v, w in self.cmds:
-            if s >= t_s and v == 0.0 and w == 0.0:
-                return s
-        return None
-
-    def moving(self):
-        return bool(self.cmds) and self.cmds[-1][1] > 0.05
-
-
 @pytest.fixture
 def controller(ros_graph, tmp_path):
     st = write_spacetime(tmp_path / 'st.yaml')
@@ -132,7 +81,7 @@ def controller(ros_graph, tmp_path):
         Parameter('stop_ramp_s', value=0.0), Parameter('r_soft_m', value=0.8),
         Parameter('r_hard_m', value=0.9)])
     ros_graph.add_node(node)
-    probe = _Probe(ros_graph)
+    probe = StateProbe(ros_graph)
     ros_graph.wait_for(probe.moving, 20.0, 'the controller driving')
     return node, probe
 
@@ -192,8 +141,8 @@ def test_nan_state_is_dropped_and_gives_zero_within_deadline(controller, ros_gra
 
 def test_spacetime_switch_is_validated_and_atomic(controller, ros_graph, tmp_path):
     node, probe = controller
-    ros_graph.wait_for(lambda: probe.spacetime, 10.0, 'latched spacetime')
-    first = probe.spacetime[-1]
+    ros_graph.wait_for(lambda: probe.facts, 10.0, 'latched spacetime')
+    first = probe.facts[-1]
     assert first['name'] == 'test_schwarzschild' and len(first['content_hash']) == 64
     # the fact carries the whole spacetime: the tables rebuilt from it are the same spacetime
     from gr_membrane_model.core.spacetime_file import tables_from_parameters
@@ -207,8 +156,8 @@ def test_spacetime_switch_is_validated_and_atomic(controller, ros_graph, tmp_pat
     assert node.core.law.tables.name == 'test_schwarzschild'
     flat = write_flat(tmp_path / 'flat.yaml')
     assert node.set_parameters([Parameter('spacetime', value=str(flat))])[0].successful
-    ros_graph.wait_for(lambda: probe.spacetime[-1]['name'] == 'test_flat', 10.0, 'new fact')
-    assert probe.spacetime[-1]['content_hash'] != first['content_hash']
+    ros_graph.wait_for(lambda: probe.facts[-1]['name'] == 'test_flat', 10.0, 'new fact')
+    assert probe.facts[-1]['content_hash'] != first['content_hash']
     ros_graph.wait_for(lambda: probe.cmds[-1][2] == 0.0, 10.0, 'k = 0 ⇒ ω = 0')
 
 

@@ -2,7 +2,7 @@
 
 * the clock jumps backwards (sim restart, a bag replayed in a loop with --clock): the stale-state
   stop and the e-stop heartbeat still fire within their timeouts, counted from the jump;
-* mocap dropout of 0.5 s: the controller (no tilt fallback: one state source at a time) stops
+* mocap dropout of 0.5 s: the controller with no fallback configured stops
   within state_timeout_s + stop_ramp_s and resumes when poses return;
 * a parameter-change storm while driving: every invalid change rejected, every valid one applied
   whole, the node keeps commanding;
@@ -15,12 +15,12 @@
 """
 from __future__ import annotations
 
-import json
 import math
 import random
 import time
 
 from closed_loop_support import write_flat, write_spacetime
+from controller_probe import RELIABLE1, StateProbe
 from geometry_msgs.msg import TwistStamped
 from gr_membrane_model.core.membrane_profile import flat_floor
 from gr_membrane_model.core.paths import resolve_config
@@ -30,14 +30,11 @@ from gr_robot_control.core.robot import load_robot
 from nav_msgs.msg import Odometry
 import pytest
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Imu
-from std_msgs.msg import Bool, String
+from std_msgs.msg import Bool
 from std_srvs.srv import Trigger
 
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
-RELIABLE1 = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 MARGIN_S = 0.3          # loaded 2-core machine
 
 
@@ -90,46 +87,6 @@ def test_estop_heartbeat_after_a_backwards_clock_jump_still_latches(tmp_path):
 
 
 # ------------------------------------------------------------------ in-process controller
-class _Probe:
-    """state/odom at 100 Hz (wall) as the state node would publish it; records cmd_vel."""
-
-    def __init__(self, ros_graph, ns='/gr'):
-        from gr_tracking_bridge.nodes.state import state_qos
-        self.node = ros_graph.create_node('fault_probe', namespace=ns)
-        self.pub_state = self.node.create_publisher(Odometry, 'state/odom', state_qos(0.1))
-        self.pub_estop = self.node.create_publisher(Bool, 'estop', LATCHED)
-        self.cmds: list[tuple[float, float, float]] = []
-        self.facts: list[dict] = []
-        self.node.create_subscription(TwistStamped, 'cmd_vel', self._on_cmd, RELIABLE1)
-        self.node.create_subscription(String, 'spacetime', lambda m: self.facts.append(
-            json.loads(m.data)), LATCHED)
-        self.publishing = True
-        self.last_pub_s = 0.0
-        self.node.create_timer(0.01, self._tick)
-
-    def _on_cmd(self, msg):
-        self.cmds.append((time.time(), msg.twist.linear.x, msg.twist.angular.z))
-
-    def _tick(self):
-        if not self.publishing:
-            return
-        m = Odometry()
-        m.header.stamp = self.node.get_clock().now().to_msg()
-        m.header.frame_id = 'membrane'
-        m.pose.pose.position.x = 0.3
-        m.pose.pose.orientation.z, m.pose.pose.orientation.w = math.sin(math.pi / 4), \
-            math.cos(math.pi / 4)
-        m.twist.twist.linear.x = 0.15
-        self.pub_state.publish(m)
-        self.last_pub_s = time.time()
-
-    def first_zero_after(self, t):
-        return next((s for s, v, w in self.cmds if s >= t and v == 0.0 and w == 0.0), None)
-
-    def moving(self):
-        return bool(self.cmds) and self.cmds[-1][1] > 0.05
-
-
 @pytest.fixture
 def driving(ros_graph, tmp_path):
     from gr_robot_control.nodes.controller import ControllerNode
@@ -138,7 +95,7 @@ def driving(ros_graph, tmp_path):
         Parameter('spacetime', value=str(st)), Parameter('state_timeout_s', value=0.2),
         Parameter('stop_ramp_s', value=0.05)])
     ros_graph.add_node(node)
-    probe = _Probe(ros_graph)
+    probe = StateProbe(ros_graph, name='fault_probe', v_mps=0.15)
     ros_graph.wait_for(probe.moving, 20.0, 'the controller driving')
     return node, probe
 
