@@ -252,8 +252,10 @@ def test_kill_9_of_the_controller_stops_the_plant_and_a_restart_rejoins(node_pro
     ctrl = node_process('gr_robot_control.nodes.controller', ros_args=ctrl_args)
     probe = ros_graph.create_node('kill_probe', namespace='/gr')
     truth: list[tuple[float, float]] = []
+    # by the plant's stamp (its now(), the wall clock): when the motors stopped, not when
+    # this loaded test process received it
     probe.create_subscription(Odometry, 'sim/ground_truth', lambda m: truth.append(
-        (time.time(), m.twist.twist.linear.x)), 10)
+        (m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, m.twist.twist.linear.x)), 10)
 
     def moving_since(t):
         return any(s > t and v > 0.08 for s, v in truth[-20:])
@@ -264,6 +266,7 @@ def test_kill_9_of_the_controller_stops_the_plant_and_a_restart_rejoins(node_pro
     ros_graph.wait_for(lambda: any(s > t_kill and abs(v) < 0.005 for s, v in truth[-20:]),
                        10.0, 'the plant stopped')
     stopped_at = next(s for s, v in truth if s > t_kill and abs(v) < 0.005)
+    print(f'plant at rest {stopped_at - t_kill:.3f} s after the kill')
     # watchdog 0.5 s + motor lag (0.03 s, to 0.5 % of 0.16 m/s: ~5 τ) + a loaded machine
     assert stopped_at - t_kill <= 0.5 + 0.2 + 0.5
     assert plant.alive()
