@@ -131,3 +131,28 @@ def test_recorder_splits_by_duration_and_the_splits_read_as_one(ros_graph, tmp_p
     with AnyReader([tmp_path / 'split']) as reader:
         assert [reader.deserialize(raw, c.msgtype).data for c, _t, raw in reader.messages()] \
             == [str(i) for i in range(60)]
+
+
+def test_a_burst_is_recorded_whole_and_in_order_by_draining_each_subscription(ros_graph,
+                                                                              tmp_path):
+    """5000 reliable messages published as fast as possible: the callback takes the backlog
+    waiting in its subscription beyond its own message, and nothing is lost or reordered."""
+    rec = Recorder(context=ros_graph.context, parameter_overrides=[
+        Parameter('output_dir', value=str(tmp_path)), Parameter('bag_name', value='burst'),
+        Parameter('topics', value=['/burst']), Parameter('discovery_period_s', value=0.1)])
+    ros_graph.add_node(rec)
+    pub_node = ros_graph.create_node('burst_pub')
+    pub = pub_node.create_publisher(String, '/burst', QoSProfile(
+        depth=10_000, reliability=ReliabilityPolicy.RELIABLE))
+    ros_graph.wait_for(lambda: pub.get_subscription_count() > 0, 15.0, 'recorder subscribed')
+    time.sleep(0.3)
+    n = 5000
+    for i in range(n):
+        pub.publish(String(data=str(i)))
+    ros_graph.wait_for(lambda: rec.received >= n, 30.0, f'{n} messages received')
+    drained = rec.drained
+    _stop(ros_graph, rec)
+    with BagReader(tmp_path / 'burst') as r:
+        texts = [parse_string_message(m.data) for m in r.messages()]
+    assert texts == [str(i) for i in range(n)]
+    assert drained > 0

@@ -3,7 +3,10 @@
 `ros2 run gr_robot_control recorder --ros-args -p output_dir:=runs -p topics:=[...]`, or
 in-process: `Recorder(context=ctx, parameter_overrides=[Parameter('output_dir', value=...)])`.
 
-Callbacks only enqueue `(topic, bytes, log_ns, publish_ns)`; one writer thread owns the
+Callbacks only enqueue `(topic, bytes, log_ns, publish_ns)`, and each callback also takes what
+else is already waiting in its subscription (up to DRAIN_MAX): the executor's per-message cost
+(wait set, task, coroutine) is paid once per burst, not once per message, so under load the
+recorder keeps up with a subscriber that only counts. One writer thread owns the
 `BagWriter` (register topics, write, flush every flush_period_s, split, close). The graph is polled
 every discovery_period_s for new topics and late-joining publishers.
 """
@@ -29,6 +32,7 @@ from gr_robot_control.core.bag.recovery import find_unfinished, recover_bag
 from gr_robot_control.core.bag.writer import bag_path, BagWriter, WriterOptions
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
+from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -37,6 +41,7 @@ _PARAM_TYPES = {str: ParameterType.PARAMETER_STRING, bool: ParameterType.PARAMET
                 int: ParameterType.PARAMETER_INTEGER, float: ParameterType.PARAMETER_DOUBLE}
 SPACETIME_TYPE = 'std_msgs/msg/String'
 BATCH_PERIOD_S = 0.01   # writer thread wake-up period
+DRAIN_MAX = 256         # messages a callback takes beyond the one it was given
 
 
 @functools.lru_cache(maxsize=None)
@@ -119,6 +124,7 @@ class Recorder(Node):
         self._reliable: dict[str, bool] = {}
         self._skipped: set[str] = set()
         self.received = 0
+        self.drained = 0     # of received: taken by a callback beyond its own message
         self.written = 0
         self.dropped = 0
         self.write_errors = 0
@@ -240,6 +246,24 @@ class Recorder(Node):
 
     # -- messages -----------------------------------------------------------------------------
     def _on_message(self, topic: str, data: bytes, info) -> None:
+        self._enqueue(topic, data, info)
+        sub = self._subs.get(topic)
+        if sub is None:
+            return
+        # The executor runs this callback exclusively (the node's default, mutually exclusive
+        # callback group), so no other take on this subscription interleaves: order is kept.
+        try:
+            with sub.handle:
+                for _ in range(DRAIN_MAX):
+                    got = sub.handle.take_message(sub.msg_type, True)
+                    if got is None:
+                        break
+                    self.drained += 1
+                    self._enqueue(topic, got[0], got[1])
+        except InvalidHandle:      # resubscribed meanwhile: the new subscription takes over
+            pass
+
+    def _enqueue(self, topic: str, data: bytes, info) -> None:
         self.received += 1
         if self._sim_time:
             log_ns = self.get_clock().now().nanoseconds
