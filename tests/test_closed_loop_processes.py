@@ -87,17 +87,18 @@ def test_killing_the_state_node_stops_the_robot(node_process, ros_graph, tmp_pat
     node_process('gr_robot_control.nodes.controller', ros_args=NS + ['-p', f'spacetime:={st}'])
     probe = ros_graph.create_node('probe', namespace='/gr')
     cmds = []        # (receipt wall time, controller stamp, v)
-    odom_at = []     # receipt wall times of state/odom
+    odom_at = []     # stamps of state/odom (the pose's time, wall clock)
     probe.create_subscription(TwistStamped, 'cmd_vel', lambda m: cmds.append(
         (time.time(), m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, m.twist.linear.x)),
         QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
-    probe.create_subscription(Odometry, 'state/odom', lambda m: odom_at.append(time.time()),
-                              qos_profile_sensor_data)
+    probe.create_subscription(Odometry, 'state/odom', lambda m: odom_at.append(
+        m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec), qos_profile_sensor_data)
     ros_graph.wait_for(lambda: cmds and cmds[-1][2] > 0.05, 60.0, 'moving')
     state.kill()
     t_kill = time.time()
     ros_graph.wait_for(lambda: cmds[-1][0] > t_kill and cmds[-1][2] == 0.0, 10.0, 'zero')
-    t_last_state = max(t for t in odom_at if t <= t_kill)
+    time.sleep(0.1)                  # anything still in flight has arrived
+    t_last_state = max(odom_at)      # the state node is dead: nothing newer can come
     received, decided, _ = next(c for c in cmds if c[0] > t_kill and c[2] == 0.0)
     trace = [(round(r - t_kill, 3), round(s - t_kill, 3), round(v, 3))
              for r, s, v in cmds if r > t_kill - 0.05][:40]
