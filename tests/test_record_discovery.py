@@ -136,10 +136,13 @@ def test_recorder_splits_by_duration_and_the_splits_read_as_one(ros_graph, tmp_p
 def test_a_burst_is_recorded_whole_and_in_order_by_draining_each_subscription(ros_graph,
                                                                               tmp_path):
     """5000 reliable messages published as fast as possible: the callback takes the backlog
-    waiting in its subscription beyond its own message, and nothing is lost or reordered."""
+    waiting in its subscription beyond its own message, and nothing is lost or reordered.
+    (The subscription's history holds the whole burst: with keep-last DDS replaces unread
+    samples beyond its depth, whoever takes them.)"""
     rec = Recorder(context=ros_graph.context, parameter_overrides=[
         Parameter('output_dir', value=str(tmp_path)), Parameter('bag_name', value='burst'),
-        Parameter('topics', value=['/burst']), Parameter('discovery_period_s', value=0.1)])
+        Parameter('topics', value=['/burst']), Parameter('discovery_period_s', value=0.1),
+        Parameter('subscription_depth', value=10_000)])
     ros_graph.add_node(rec)
     pub_node = ros_graph.create_node('burst_pub')
     pub = pub_node.create_publisher(String, '/burst', QoSProfile(
@@ -150,6 +153,7 @@ def test_a_burst_is_recorded_whole_and_in_order_by_draining_each_subscription(ro
     for i in range(n):
         pub.publish(String(data=str(i)))
     ros_graph.wait_for(lambda: rec.received >= n, 30.0, f'{n} messages received')
+    assert rec.received == n
     drained = rec.drained
     _stop(ros_graph, rec)
     with BagReader(tmp_path / 'burst') as r:

@@ -32,7 +32,10 @@ DESCRIPTIONS: dict[str, tuple[str, tuple[float, float] | None]] = {
                            (0.05, 10.0)),
     'queue_limit': ('messages buffered between the callbacks and the writer thread before new '
                     'ones are dropped (and counted)', (100, 10_000_000)),
-    'subscription_depth': ('history depth of each raw subscription', (1, 100_000)),
+    'subscription_depth': ('history depth of each raw subscription; a burst that outruns the '
+                           'recorder by more than this is replaced in the DDS history (keep '
+                           'last) before it is taken, and not counted: raise it for bursts',
+                           (1, 100_000)),
 }
 
 
