@@ -358,15 +358,24 @@ class Controller:
             self.selector.active = config.state_source
 
     def update_state(self, t_s: float, r_m: float, theta_rad: float,
-                     speed_mps: float | None = None, yaw_rate_radps: float = 0.0) -> bool:
-        """Accept a state estimate received at t_s; non-finite input is dropped (False)."""
+                     speed_mps: float | None = None, yaw_rate_radps: float = 0.0,
+                     stamp_s: float | None = None) -> bool:
+        """Accept a state estimate received at t_s; non-finite input is dropped (False).
+
+        stamp_s, the time the estimate is of (its header stamp, same clock), lets lead_s
+        predict from the estimate's own time: its age at receipt (clamped to
+        [0, state_timeout_s] against clock offsets) is added to the horizon. Staleness is always
+        judged by the receipt time t_s."""
         vals = (t_s, r_m, theta_rad, yaw_rate_radps) + (() if speed_mps is None
                                                         else (speed_mps,))
         if not all(math.isfinite(x) for x in vals) or r_m < 0:
             self.safety.dropped_inputs += 1
             return False
         self.r_m, self.theta_rad = r_m, theta_rad
-        self._rates = (t_s, speed_mps or 0.0, yaw_rate_radps)
+        t_of = t_s
+        if stamp_s is not None and math.isfinite(stamp_s) and stamp_s > 0.0:
+            t_of = t_s - min(max(t_s - stamp_s, 0.0), self.config.state_timeout_s)
+        self._rates = (t_of, speed_mps or 0.0, yaw_rate_radps)
         self.safety.note_state(t_s)
         self.safety.check_position(r_m, self.law.contains(r_m))
         if not self._initialised and speed_mps is not None:
@@ -406,7 +415,8 @@ class Controller:
         return self._out(v, omega, mode, reason)
 
     def _predicted(self, t_s: float) -> tuple[float, float]:
-        """(r, θ) advanced by lead_s plus the estimate's age with the measured rates:
+        """(r, θ) advanced by lead_s plus the estimate's age (from its stamp when given) with
+        the measured rates:
         ṙ = v cos θ,  θ̇ = ω − v sin θ / r   (θ = ψ − φ, φ̇ = v sin θ / r)."""
         r, theta = self.r_m, self.theta_rad
         lead = self.config.lead_s

@@ -163,9 +163,11 @@ class ControllerNode(Node):
             else:
                 r, theta = p.x, yaw
             known = msg.twist.covariance[0] < 1e5   # the state node's "no velocity yet"
+            stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
             ok = self.core.update_state(self._now_s(), r, theta,
                                         msg.twist.twist.linear.x if known else None,
-                                        msg.twist.twist.angular.z if known else 0.0)
+                                        msg.twist.twist.angular.z if known else 0.0,
+                                        stamp_s=stamp if stamp > 0.0 else None)
         except Exception as exc:  # noqa: B902 - never raise from a callback
             ok = False
             self.core.safety.dropped_inputs += 1
