@@ -236,3 +236,29 @@ def test_turning_reach_counts_the_membrane_turning_the_wheels_must_cancel():
     assert turning_reach(law, robot).ok
     on_membrane = turning_reach(ControlLaw(law.tables, membrane), robot)
     assert not on_membrane.ok     # k_mem = C g |z'| is steep near the actuator
+
+
+def _first_command(receipt_s, stamp_s=None, step_s=1.0):
+    c = _controller(k=0.05, v=0.2, lead_s=0.04)
+    assert c.update_state(receipt_s, 0.5, 0.3, 0.2, 0.0, stamp_s=stamp_s)
+    return c.step(step_s)
+
+
+def test_lead_counts_the_estimate_age_from_its_stamp_clamped_to_the_state_timeout():
+    """The horizon is lead_s + (now − the time the estimate is of): an estimate stamped 10 ms
+    before it was received predicts like an unstamped one received 10 ms earlier, so the order
+    in which a clock and a state callback run cannot change the command."""
+    stamped = _first_command(1.0, stamp_s=0.99)
+    assert stamped.mode is Mode.RUN
+    assert stamped.omega_radps == pytest.approx(_first_command(0.99).omega_radps, rel=1e-12)
+    fresh = _first_command(1.0)
+    assert abs(stamped.omega_radps - fresh.omega_radps) > 1e-4       # the 10 ms matter
+    # a stamp from the future (clock offset) counts as age 0; a very old one as state_timeout_s
+    future = _first_command(1.0, stamp_s=1.5)
+    assert future.omega_radps == pytest.approx(fresh.omega_radps, rel=1e-12)
+    assert _first_command(1.0, stamp_s=0.5).omega_radps == pytest.approx(
+        _first_command(0.8).omega_radps, rel=1e-12)
+    # unstamped (0) or non-finite stamps fall back to the receipt time
+    for bad in (0.0, float('nan')):
+        assert _first_command(1.0, stamp_s=bad).omega_radps == pytest.approx(
+            fresh.omega_radps, rel=1e-12)
