@@ -77,8 +77,9 @@ class ControllerConfig:
                          'accelerated sim in lockstep: deterministic, no timer phase), the '
                          'timer still covers a silent input', choices=('timer', 'state'))
     lead_s: float = param(0.0, 's', 'latency compensation: evaluate the law at the state '
-                          'predicted this far ahead of the estimate (≈ motor lag + half a '
-                          'control period + transport); 0 = none', min=0.0, max=0.5)
+                          'predicted this far ahead of now, plus the estimate age since its '
+                          'stamp (≈ motor lag + half a control period; gr-demo: 0.04); '
+                          '0 = none', min=0.0, max=0.5)
 
     def __post_init__(self):
         validate_fields(self)
