@@ -239,6 +239,21 @@ def _assert_zero_within_state_timeout(ros_graph, cmds, t_kill):
     assert zero_at - t_kill <= TIMEOUT_S + RAMP_S + MARGIN_S
 
 
+def _kill_then_restart(ros_graph, victim, ctrl, cmds, restart, moving_since, what):
+    """SIGKILL `victim` mid-run: the controller commands zero within its state timeout and
+    lives on; `restart()` starts the node again and `moving_since(t)` must come true.
+    Returns (the restarted process, its start time)."""
+    victim.kill()
+    t_kill = time.time()
+    _assert_zero_within_state_timeout(ros_graph, cmds, t_kill)
+    assert ctrl.alive()
+    again = restart()
+    t_restart = time.time()
+    ros_graph.wait_for(lambda: moving_since(t_restart) or not again.alive(), 60.0, what)
+    assert again.alive() and ctrl.alive()
+    return again, t_restart
+
+
 def test_kill_9_of_the_plant_stops_the_commands_and_a_restarted_plant_is_driven_again(
         node_process, ros_graph, tmp_path):
     st = write_spacetime(tmp_path / 'st.yaml')
@@ -252,19 +267,15 @@ def test_kill_9_of_the_plant_stops_the_commands_and_a_restarted_plant_is_driven_
         '-p', f'stop_ramp_s:={RAMP_S}'])
     cmds, truth = _cmd_probe(ros_graph, 'plant_kill_probe')
     ros_graph.wait_for(lambda: _moving_since(truth, 0.0) or not plant.alive(), 60.0, 'orbiting')
-    plant.kill()
-    t_kill = time.time()
     # the motor driver died: no more poses, so the controller ramps to zero on stale state
-    _assert_zero_within_state_timeout(ros_graph, cmds, t_kill)
-    assert ctrl.alive()
-    plant2 = node_process('gr_membrane_model.nodes.plant', env=KILL_ENV, ros_args=plant_args,
-                          name='plant_restarted')
-    t_restart = time.time()
-    ros_graph.wait_for(lambda: _moving_since(truth, t_restart) or not plant2.alive(), 60.0,
-                       'the restarted plant driven again')
+    _plant2, t_restart = _kill_then_restart(
+        ros_graph, plant, ctrl, cmds,
+        lambda: node_process('gr_membrane_model.nodes.plant', env=KILL_ENV, ros_args=plant_args,
+                             name='plant_restarted'),
+        lambda t: _moving_since(truth, t), 'the restarted plant driven again')
     again = next(s for s, v in truth if s > t_restart and v > 0.05)
     print(f'plant driven again {again - t_restart:.2f} s after the restart')
-    assert _moving_since(cmds, t_restart) and ctrl.alive()
+    assert _moving_since(cmds, t_restart)
 
 
 def _free_udp_port() -> int:
@@ -296,17 +307,11 @@ def test_kill_9_of_the_natnet_bridge_stops_the_robot_and_a_restarted_bridge_rejo
     cmds, _truth = _cmd_probe(ros_graph, 'bridge_kill_probe')
     ros_graph.wait_for(lambda: _moving_since(cmds, 0.0) or not bridge.alive(), 60.0,
                        'driving through NatNet')
-    bridge.kill()
-    t_kill = time.time()
-    _assert_zero_within_state_timeout(ros_graph, cmds, t_kill)
-    assert ctrl.alive()
-    bridge2 = node_process('gr_tracking_bridge.nodes.natnet_bridge', env=KILL_ENV,
-                           ros_args=bridge_args,
-                           name='natnet_bridge_restarted')
-    t_restart = time.time()
-    ros_graph.wait_for(lambda: _moving_since(cmds, t_restart) or not bridge2.alive(), 60.0,
-                       'commands resume through the restarted bridge')
-    assert bridge2.alive() and ctrl.alive()
+    _kill_then_restart(
+        ros_graph, bridge, ctrl, cmds,
+        lambda: node_process('gr_tracking_bridge.nodes.natnet_bridge', env=KILL_ENV,
+                             ros_args=bridge_args, name='natnet_bridge_restarted'),
+        lambda t: _moving_since(cmds, t), 'commands resume through the restarted bridge')
 
 
 def _unsteered_membrane(tmp_path):
@@ -338,16 +343,11 @@ def test_kill_9_of_the_tilt_filter_stops_a_tilt_controller_and_a_restart_rejoins
     cmds, _truth = _cmd_probe(ros_graph, 'tilt_kill_probe')
     ros_graph.wait_for(lambda: _moving_since(cmds, 0.0, 0.02) or not tilt.alive(), 60.0,
                        'driving on the tilt estimate')
-    tilt.kill()
-    t_kill = time.time()
-    _assert_zero_within_state_timeout(ros_graph, cmds, t_kill)
-    assert ctrl.alive()
-    tilt2 = node_process('gr_tracking_bridge.nodes.tilt_filter', env=KILL_ENV, ros_args=tilt_args,
-                         name='tilt_filter_restarted')
-    t_restart = time.time()
-    ros_graph.wait_for(lambda: _moving_since(cmds, t_restart, 0.02) or not tilt2.alive(), 60.0,
-                       'commands resume on the restarted tilt filter')
-    assert tilt2.alive() and ctrl.alive()
+    _kill_then_restart(
+        ros_graph, tilt, ctrl, cmds,
+        lambda: node_process('gr_tracking_bridge.nodes.tilt_filter', env=KILL_ENV,
+                             ros_args=tilt_args, name='tilt_filter_restarted'),
+        lambda t: _moving_since(cmds, t, 0.02), 'commands resume on the restarted tilt filter')
 
 
 def test_kill_9_of_the_state_node_hands_a_mocap_controller_to_the_real_tilt_filter(
