@@ -150,7 +150,8 @@ class ControllerNode(Node):
     def _on_state(self, msg: Odometry, source: str) -> None:
         sel = self.core.selector
         was = sel.active
-        if not sel.accept(source, self._now_s()):
+        now_s = self._now_s()
+        if not sel.accept(source, now_s):
             return
         if sel.active != was:
             self._log_source_switch(was)
@@ -164,7 +165,7 @@ class ControllerNode(Node):
                 r, theta = p.x, yaw
             known = msg.twist.covariance[0] < 1e5   # the state node's "no velocity yet"
             stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
-            ok = self.core.update_state(self._now_s(), r, theta,
+            ok = self.core.update_state(now_s, r, theta,
                                         msg.twist.twist.linear.x if known else None,
                                         msg.twist.twist.angular.z if known else 0.0,
                                         stamp_s=stamp if stamp > 0.0 else None)
