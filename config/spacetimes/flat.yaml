@@ -13,8 +13,8 @@
       realizable_r_max_m: 1.2
       r_min_m: 0.0
       r_max_m: 1.2
-      interpolant: not-a-knot cubic spline of v and k against r
-      table_rtol: 1.0e-06
+      interpolant: not-a-knot quintic spline of v and k against r
+      table_rtol: 1.0e-09
       r_table_m: [0.0, 0.019047619047619046, 0.03809523809523809, 0.057142857142857134, 0.07619047619047618,
         0.09523809523809523, 0.11428571428571427, 0.13333333333333333, 0.15238095238095237, 0.1714285714285714,
         0.19047619047619047, 0.2095238095238095, 0.22857142857142854, 0.2476190476190476, 0.26666666666666666,
@@ -45,6 +45,6 @@
         0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
         0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
         0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-      provenance: {generator: gr_membrane_model.core.spacetime_gen, generator_version: 0.1.0, command: 'gr-spacetime
+      provenance: {generator: gr_membrane_model.core.spacetime_gen, generator_version: 0.2.0, command: 'gr-spacetime
           generate flat --r0 0.3 --v0 0.2 -o config/spacetimes/flat.yaml --name flat --description ''Flat
           floor: constant speed 0.2 m/s, no turning (straight lines)'''}

@@ -2,7 +2,7 @@
 
   gr-spacetime generate KIND [NAME=VALUE ...] --r0 R --v0 V -o FILE [--name N] [--description D]
                         [--r-min R] [--r-max R]
-  gr-spacetime check FILE [FILE ...]
+  gr-spacetime check FILE [FILE ...]     (reports the interpolation error it guarantees)
   gr-spacetime kinds
 
 Examples:
@@ -20,7 +20,7 @@ import sys
 
 from gr_membrane_model.core.metrics import KINDS
 from gr_membrane_model.core.spacetime_file import dump_spacetime, SpacetimeFileError
-from gr_membrane_model.core.spacetime_gen import (check_parameters, generate_parameters,
+from gr_membrane_model.core.spacetime_gen import (check_spacetime, generate_parameters,
                                                   OFFDIAGONAL_KIND)
 
 
@@ -84,20 +84,14 @@ def _generate(args, argv) -> int:
 
 
 def _check(args) -> int:
-    import yaml
-    from gr_membrane_model.core.spacetime_file import _ros_parameters
+    from gr_membrane_model.core.spacetime_file import read_ros_parameters
     status = 0
     for f in args.files:
         try:
-            try:
-                doc = yaml.safe_load(Path(f).read_text())
-            except OSError as exc:
-                raise SpacetimeFileError(f'{f}: cannot read ({exc.strerror})') from None
-            except yaml.YAMLError as exc:
-                raise SpacetimeFileError(f'{f}: not valid YAML ({exc})') from None
-            t = check_parameters(_ros_parameters(doc, f), f, check_density=not args.no_density)
+            rep = check_spacetime(read_ros_parameters(f), f, check_density=not args.no_density)
+            t = rep.tables
             print(f'{f}: OK ({t.name}, {t.r_table_m.size} points, r in [{t.r_min_m:.6g}, '
-                  f'{t.r_max_m:.6g}] m)')
+                  f'{t.r_max_m:.6g}] m; {rep.describe()})')
         except (SpacetimeFileError, ValueError) as exc:
             print('error: ' + ' '.join(str(exc).split()), file=sys.stderr)  # one line
             status = 1

@@ -175,6 +175,11 @@ def scalar_speed_and_turning(source) -> Callable[[float], tuple[float, float, fl
             V = a2 / p2 * deficit                        # closed form of Eqs. prog1/2
             return math.sqrt(V), (da2 - dp2 * V) / (2.0 * p2), 0.0
         return vkd
+    if hasattr(source, 'scalar_functions'):                  # SpacetimeTables: its interpolant
+        fv, fk, fd = source.scalar_functions()
+        if fd is None:
+            return lambda r: (fv(r), fk(r), 0.0)
+        return lambda r: (fv(r), fk(r), fd(r))
     if hasattr(source, '_v') and hasattr(source, '_k'):
         fv, fk = _scalar_spline(source._v), _scalar_spline(source._k)
         fd = _scalar_spline(source._delta) if getattr(source, 'has_delta', False) else None

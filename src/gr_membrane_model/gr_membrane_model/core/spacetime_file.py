@@ -15,29 +15,51 @@ Format (ROS 2 parameter YAML, usable with ``--ros-args --params-file``)::
           energy: 0.99763                     # E, conserved energy of the programmed geodesics
           r_min_m: 0.004                      # realizable interval of the tables
           r_max_m: 1.2
+          interpolant: not-a-knot quintic spline of v and k against r
+          table_rtol: 1.0e-09                 # interpolation error the generator guarantees
           r_table_m: [...]                    # strictly increasing
           v_table_mps: [...]                  # > 0
           k_table_mps2: [...]                 # finite
           delta_table: [...]                  # optional, off-diagonal only: a_n = k (sin θ + δ)
           provenance:
-            generator_version: 0.1.0
+            generator_version: 0.2.0
             command: gr-spacetime generate ...
 
-The documented interpolant between table points is a not-a-knot cubic spline
-(scipy.interpolate.CubicSpline) of v and of k against r; `SpacetimeTables` evaluates it.
+The interpolant between table points is named by `spacetime.interpolant` (`INTERPOLANTS`):
+a not-a-knot quintic spline (scipy.interpolate.make_interp_spline, k=5) of v, of k (and of δ)
+against r, the current format; or the not-a-knot cubic spline (scipy CubicSpline) of files
+written before it (generator 0.1.0, and files without the field), which still load unchanged.
+`SpacetimeTables` evaluates it through one piecewise polynomial per table (numpy API), and
+`scalar_functions()` gives the same polynomials as pure-float callables (the controller's and
+the integrator's per-call path, no numpy on scalars).
 """
 from __future__ import annotations
 
+from bisect import bisect_right
 from dataclasses import dataclass, field
 import hashlib
 import json
 import math
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
-from scipy.interpolate import CubicSpline
+from scipy.interpolate import CubicSpline, make_interp_spline, PPoly
 import yaml
+
+try:                                    # libyaml: ~10x faster on the long number lists
+    _YAML_LOADER = yaml.CSafeLoader
+except AttributeError:                  # PyYAML built without libyaml
+    _YAML_LOADER = yaml.SafeLoader
+
+# `spacetime.interpolant` → polynomial degree of the not-a-knot spline through the table points
+INTERPOLANTS = {
+    'not-a-knot quintic spline of v and k against r': 5,
+    'not-a-knot quintic spline of v, k and delta against r': 5,
+    'not-a-knot cubic spline of v and k against r': 3,              # format of generator 0.1.0
+    'not-a-knot cubic spline of v, k and delta against r': 3,
+}
+LEGACY_INTERPOLANT = 'not-a-knot cubic spline of v and k against r'   # files without the field
 
 
 class SpacetimeFileError(ValueError):
@@ -108,9 +130,61 @@ def _array(params: Mapping, name: str, source: str) -> np.ndarray:
     return arr
 
 
+def interpolant_degree(interpolant: Any, source: str = '<parameters>') -> int:
+    """Degree of the spline a `spacetime.interpolant` names; SpacetimeFileError if unknown."""
+    if interpolant not in INTERPOLANTS:
+        raise SpacetimeFileError(f'{source}: spacetime.interpolant is {interpolant!r}; known: '
+                                 + '; '.join(repr(k) for k in INTERPOLANTS))
+    return INTERPOLANTS[interpolant]
+
+
+def make_interpolant(r_m: np.ndarray, y: np.ndarray, degree: int) -> PPoly:
+    """The not-a-knot spline of `degree` (3 or 5) through (r, y), as a scipy PPoly.
+
+    Degree 3 is scipy's CubicSpline (the 0.1.0 format); degree 5 is make_interp_spline(k=5)
+    converted to its polynomial pieces (breakpoints r[0], r[3], …, r[-4], r[-1]: not-a-knot).
+    Both are exact at the table points and C^(degree−1).
+    """
+    if degree == 3:
+        return CubicSpline(r_m, y)
+    pp = PPoly.from_spline(make_interp_spline(r_m, y, k=degree))
+    keep = np.diff(pp.x) > 0                 # drop the zero-length pieces of repeated end knots
+    return PPoly(pp.c[:, keep], np.append(pp.x[:-1][keep], pp.x[-1]), extrapolate=True)
+
+
+def scalar_polynomial(pp: PPoly) -> Callable[[float], float]:
+    """Pure-float evaluation of a PPoly on one radius: bisect + Horner, no numpy per call."""
+    x = pp.x.tolist()
+    c = pp.c.T.tolist()                      # per piece: highest power first
+    last = len(x) - 2
+    if pp.c.shape[0] == 6:                   # quintic, unrolled
+
+        def f5(r: float) -> float:
+            i = bisect_right(x, r) - 1
+            i = 0 if i < 0 else (last if i > last else i)
+            h = r - x[i]
+            c5, c4, c3, c2, c1, c0 = c[i]
+            return ((((c5 * h + c4) * h + c3) * h + c2) * h + c1) * h + c0
+        return f5
+
+    def f(r: float) -> float:
+        i = min(max(bisect_right(x, r) - 1, 0), last)
+        h = r - x[i]
+        acc = 0.0
+        for ci in c[i]:
+            acc = acc * h + ci
+        return acc
+    return f
+
+
 @dataclass(frozen=True)
 class SpacetimeTables:
-    """v(r) and k(r) of one programmed spacetime, with the documented interpolant."""
+    """v(r) and k(r) of one programmed spacetime, with the interpolant the file names.
+
+    `params['spacetime.interpolant']` selects it (`INTERPOLANTS`; without the key: the 0.1.0
+    cubic spline). `_v`, `_k`, `_delta` are scipy PPoly objects (vectorised, `pp(r, 1)` is the
+    derivative); `scalar_functions()` evaluates the same polynomials on floats.
+    """
 
     name: str
     r_table_m: np.ndarray
@@ -119,11 +193,33 @@ class SpacetimeTables:
     params: Mapping[str, Any] = field(default_factory=dict, repr=False)
 
     def __post_init__(self):
-        object.__setattr__(self, '_v', CubicSpline(self.r_table_m, self.v_table_mps))
-        object.__setattr__(self, '_k', CubicSpline(self.r_table_m, self.k_table_mps2))
+        interp = (self.params or {}).get('spacetime.interpolant', LEGACY_INTERPOLANT)
+        degree = interpolant_degree(interp, repr(self.name))
+        if self.r_table_m.size < degree + 1:
+            raise SpacetimeFileError(f'{self.name!r}: spacetime.r_table_m has '
+                                     f'{self.r_table_m.size} points; the {interp} needs at '
+                                     f'least {degree + 1}')
+        object.__setattr__(self, 'interpolant', interp)
+        object.__setattr__(self, 'degree', degree)
+        object.__setattr__(self, '_v', make_interpolant(self.r_table_m, self.v_table_mps, degree))
+        object.__setattr__(self, '_k', make_interpolant(self.r_table_m, self.k_table_mps2,
+                                                        degree))
         d = self.params.get('spacetime.delta_table') if self.params else None
         object.__setattr__(self, '_delta', None if d is None else
-                           CubicSpline(self.r_table_m, np.asarray(d, dtype=float)))
+                           make_interpolant(self.r_table_m, np.asarray(d, dtype=float), degree))
+
+    def scalar_functions(self) -> tuple[Callable, Callable, Callable | None]:
+        """(v, k, δ or None) of the interpolant as pure-float callables of one radius.
+
+        The same polynomial pieces as `v_mps`/`k_mps2`/`delta` (equal to rounding), ~20x
+        cheaper per call; no range check (callers clamp or check `contains` first). Cached.
+        """
+        cached = self.__dict__.get('_scalar')
+        if cached is None:
+            cached = (scalar_polynomial(self._v), scalar_polynomial(self._k),
+                      None if self._delta is None else scalar_polynomial(self._delta))
+            object.__setattr__(self, '_scalar', cached)
+        return cached
 
     @property
     def has_delta(self) -> bool:
@@ -228,6 +324,11 @@ def tables_from_parameters(params: Mapping[str, Any],
     for key in ('spacetime.r0_m', 'spacetime.v0_mps'):
         if key in flat and not (isinstance(flat[key], (int, float)) and math.isfinite(flat[key])):
             raise SpacetimeFileError(f'{source}: {key} must be a finite number, got {flat[key]!r}')
+    interp = flat.get('spacetime.interpolant', LEGACY_INTERPOLANT)
+    degree = interpolant_degree(interp, source)
+    if r.size < degree + 1:
+        raise SpacetimeFileError(f'{source}: spacetime.r_table_m has {r.size} points; the '
+                                 f'{interp} needs at least {degree + 1}')
     if 'spacetime.delta_table' in flat:
         d = _array(flat, 'spacetime.delta_table', source)
         if d.size != r.size:
@@ -244,7 +345,7 @@ def read_ros_parameters(path: str | Path, error: type[ValueError] = SpacetimeFil
     """
     path = Path(path)
     try:
-        doc = yaml.safe_load(path.read_text())
+        doc = yaml.load(path.read_text(), Loader=_YAML_LOADER)     # safe: a SafeLoader
     except OSError as exc:
         raise error(f'{path}: cannot read ({exc.strerror})') from None
     except yaml.YAMLError as exc:

@@ -1,30 +1,47 @@
 """Generate and check spacetime parameter files (format: core/spacetime_file.py).
 
 `generate_parameters(kind, constants, r0_m, v0_mps)` programs the metric (core/programming.py),
-picks the table radii adaptively so that the documented interpolant (not-a-knot cubic spline
-of v and of k against r) reproduces the exact v(r), k(r) to a relative error below
-`TABLE_RTOL` = 1e-6 at every interval midpoint and quarter point, and returns dotted ROS
-parameters. Relative error of k is taken against max(|k(r)|, 1e-3 max|k|) so that a k crossing
-zero is judged by its scale, not by 0.
+picks the table radii adaptively so that the interpolant (not-a-knot quintic spline of v, of k,
+and of δ for off-diagonal files) reproduces the exact v(r), k(r) to a relative error below
+`TABLE_RTOL` = 1e-9, measured at 7 points inside every table interval (1/8, …, 7/8), and
+returns dotted ROS parameters. The relative error of k (and δ) is taken against
+max(|k(r)|, 1e-4 max|k|), and that of v against max(v(r), 1e-4 max v), so that a function
+through zero (k crossing zero, v at a horizon's double zero) is judged by its scale, not by 0.
+
+Why 1e-9 and quintic: the precession per orbit is a small difference (Δφ ≈ 0.1 rad out of 2π),
+so a relative error ε in k or v moves it by ~50 ε relative, and the orbit phase drifts by
+~2π ε per radial period; 1e-9 keeps both two orders below the 1e-6 goal (measured in
+benchmarks/bench_tables.py). The quintic spline reaches 1e-9 with about as many points as the
+0.1.0 cubic spline needed for 1e-6, so the files stay small and load fast.
 
 Table range: the realizable interval around r₀ (V > 0, k finite), clipped to [r_min_m, r_max_m]
 (default [0, 1.2 m], the membrane), and pulled in by `EDGE_MARGIN` (0.2 %) at any end where V
-vanishes (a horizon or α² = E²), where v ~ √(r − r_edge) could not be tabulated to 1e-6.
+vanishes (a horizon or α² = E²), where v ~ √(r − r_edge) could not be tabulated there.
+
+`check_spacetime` re-measures the same error against the metric a file names (v, k, and δ for
+the off-diagonal kind) and reports it beside the bound the file claims (`spacetime.table_rtol`).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 import math
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from .metrics import make_metric, Metric, metric_from_mapping
 from .programming import NotRealizableError, Program, program_metric
-from .spacetime_file import SpacetimeFileError, SpacetimeTables, tables_from_parameters
+from .spacetime_file import (LEGACY_INTERPOLANT, make_interpolant, SpacetimeFileError,
+                             SpacetimeTables, tables_from_parameters)
 
-GENERATOR_VERSION = '0.1.0'
-TABLE_RTOL = 1e-6
+GENERATOR_VERSION = '0.2.0'
+TABLE_RTOL = 1e-9
+TABLE_DEGREE = 5
+INTERPOLANT = 'not-a-knot quintic spline of v and k against r'
+INTERPOLANT_DELTA = 'not-a-knot quintic spline of v, k and delta against r'
+LEGACY_RTOL = 1e-6                 # what generator 0.1.0 guaranteed (files without table_rtol)
+SCALE_FLOOR = 1e-4                 # relative errors are taken against max(|f|, floor max|f|)
+CHECK_FRACTIONS = (0.125, 0.25, 0.375, 0.5, 0.625, 0.75, 0.875)
 EDGE_MARGIN = 2e-3
 MEMBRANE_RADIUS_M = 1.2
 MAX_POINTS = 6000
@@ -34,37 +51,51 @@ def _rel_err(exact: np.ndarray, approx: np.ndarray, scale: float) -> np.ndarray:
     return np.abs(approx - exact) / np.maximum(np.abs(exact), scale)
 
 
-def table_errors(r: np.ndarray, v_exact, k_exact) -> tuple[np.ndarray, np.ndarray]:
-    """Per-interval worst relative error of the splines of v and k at 1/4, 1/2, 3/4 points."""
-    v, k = v_exact(r), k_exact(r)
-    sv, sk = CubicSpline(r, v), CubicSpline(r, k)
-    vscale = 1e-3 * float(np.max(np.abs(v)))
-    kscale = max(1e-3 * float(np.max(np.abs(k))), 1e-300)
-    ev = np.zeros(r.size - 1)
-    ek = np.zeros(r.size - 1)
-    for f in (0.25, 0.5, 0.75):
-        q = r[:-1] + f * np.diff(r)
-        ev = np.maximum(ev, _rel_err(v_exact(q), sv(q), vscale))
-        ek = np.maximum(ek, _rel_err(k_exact(q), sk(q), kscale))
+def interpolation_errors(r: np.ndarray, exact: Sequence[Callable], degree: int = TABLE_DEGREE,
+                         values: Sequence[np.ndarray] | None = None,
+                         fractions: Sequence[float] = CHECK_FRACTIONS) -> list[np.ndarray]:
+    """Per interval, the worst relative error of each function's interpolant on the grid r.
+
+    `exact` are the exact functions (vectorised); the interpolant is built from `values` (the
+    table, default exact(r)) exactly as `SpacetimeTables` builds it, and compared with exact at
+    the given fractions of every interval, against max(|f|, SCALE_FLOOR max|f|).
+    """
+    out = []
+    steps = np.diff(r)
+    for j, f in enumerate(exact):
+        y = np.asarray(f(r), dtype=float) if values is None else np.asarray(values[j], float)
+        spline = make_interpolant(r, y, degree)
+        scale = max(SCALE_FLOOR * float(np.max(np.abs(y))), 1e-300)
+        err = np.zeros(r.size - 1)
+        for q in fractions:
+            x = r[:-1] + q * steps
+            err = np.maximum(err, _rel_err(np.asarray(f(x), dtype=float), spline(x), scale))
+        out.append(err)
+    return out
+
+
+def table_errors(r: np.ndarray, v_exact, k_exact,
+                 degree: int = TABLE_DEGREE) -> tuple[np.ndarray, np.ndarray]:
+    """Per-interval worst relative error of the interpolants of v and k (see above)."""
+    ev, ek = interpolation_errors(r, (v_exact, k_exact), degree)
     return ev, ek
 
 
-def adaptive_grid(r_lo: float, r_hi: float, v_exact, k_exact, rtol: float = TABLE_RTOL,
-                  n_start: int = 64) -> np.ndarray:
-    """Radii from r_lo to r_hi, bisecting intervals until both splines meet rtol (safety 0.5)."""
+def adaptive_grid(r_lo: float, r_hi: float, *exact: Callable, rtol: float = TABLE_RTOL,
+                  n_start: int = 64, degree: int = TABLE_DEGREE) -> np.ndarray:
+    """Radii from r_lo to r_hi, bisecting intervals until every interpolant meets rtol/2."""
     if r_lo > 0 and r_hi / r_lo > 20:
         r = np.geomspace(r_lo, r_hi, n_start)
     else:
         r = np.linspace(r_lo, r_hi, n_start)
-    for _ in range(40):
-        ev, ek = table_errors(r, v_exact, k_exact)
-        bad = np.flatnonzero(np.maximum(ev, ek) > 0.5 * rtol)
+    reach = (degree + 1) // 2                # the spline is not local: refine the neighbours
+    for _ in range(60):
+        worst = np.max(interpolation_errors(r, exact, degree), axis=0)
+        bad = np.flatnonzero(worst > 0.5 * rtol)
         if bad.size == 0:
             return r
-        # refine the bad intervals and their neighbours (the spline is not local)
-        sel = np.unique(np.clip(np.concatenate((bad - 1, bad, bad + 1)), 0, r.size - 2))
-        mids = r[sel] + 0.5 * (r[sel + 1] - r[sel])
-        r = np.union1d(r, mids)
+        sel = np.unique(np.clip(bad[:, None] + np.arange(-reach, reach + 1), 0, r.size - 2))
+        r = np.union1d(r, r[sel] + 0.5 * (r[sel + 1] - r[sel]))
         if r.size > MAX_POINTS:
             raise NotRealizableError(
                 f'cannot tabulate v, k to relative error {rtol} with {MAX_POINTS} points in '
@@ -129,7 +160,7 @@ def generate_parameters(kind: str, constants: Mapping[str, Any], r0_m: float, v0
         'spacetime.realizable_r_max_m': float(prog.r_max_m),
         'spacetime.r_min_m': float(r[0]),
         'spacetime.r_max_m': float(r[-1]),
-        'spacetime.interpolant': 'not-a-knot cubic spline of v and k against r',
+        'spacetime.interpolant': INTERPOLANT,
         'spacetime.table_rtol': TABLE_RTOL,
         'spacetime.r_table_m': [float(x) for x in r],
         'spacetime.v_table_mps': [float(x) for x in v],
@@ -158,9 +189,7 @@ def _generate_offdiagonal(constants, r0_m, v0_mps, name, description, r_min_m, r
     base = dict(generate_parameters(om.base, {'r_s_m': om.r_s_m}, r0_m, v0_mps, name=name,
                                     r_min_m=r_min_m, r_max_m=r_max_m, command=command))
     r = np.asarray(base['spacetime.r_table_m'])
-    r = adaptive_grid(float(r[0]), float(r[-1]), odp.v_mps, odp.delta, n_start=r.size)
-    r = np.union1d(r, adaptive_grid(float(r[0]), float(r[-1]), odp.v_mps, odp.k_mps2,
-                                    n_start=64))
+    r = adaptive_grid(float(r[0]), float(r[-1]), odp.v_mps, odp.k_mps2, odp.delta)
     for key in list(base):
         if key.startswith('spacetime.metric.'):
             del base[key]
@@ -178,15 +207,71 @@ def _generate_offdiagonal(constants, r0_m, v0_mps, name, description, r_min_m, r
     base['spacetime.v_table_mps'] = [float(x) for x in odp.v_mps(r)]
     base['spacetime.k_table_mps2'] = [float(x) for x in odp.k_mps2(r)]
     base['spacetime.delta_table'] = [float(x) for x in odp.delta(r)]
-    base['spacetime.interpolant'] = 'not-a-knot cubic spline of v, k and delta against r'
+    base['spacetime.interpolant'] = INTERPOLANT_DELTA
     return base
 
 
-def check_parameters(params: Mapping[str, Any], source: str = '<parameters>',
-                     check_density: bool = True) -> SpacetimeTables:
-    """Full validation: the loader's checks, then consistency and interpolant density.
+@dataclass(frozen=True)
+class CheckReport:
+    """What `check_spacetime` verified: the tables and the interpolation error it guarantees."""
 
-    Raises SpacetimeFileError naming the first problem.
+    tables: SpacetimeTables
+    bound: float                         # spacetime.table_rtol (1e-6 for 0.1.0 files)
+    errors: dict | None = None           # measured max relative error per table, or None
+    n_intervals: int = 0
+
+    @property
+    def verified(self) -> bool:
+        return self.errors is not None
+
+    def describe(self) -> str:
+        t = self.tables
+        kind = {3: 'cubic', 5: 'quintic'}.get(t.degree, f'degree-{t.degree}')
+        if not self.verified:
+            return (f'{kind} spline, interpolation error not verified (no metric to compare '
+                    f'with), claimed < {self.bound:g}')
+        errs = ', '.join(f'{k} {v:.2g}' for k, v in self.errors.items())
+        text = (f'{kind} spline, max relative interpolation error {errs} at '
+                f'{len(CHECK_FRACTIONS)} points in each of {self.n_intervals} intervals; '
+                f'guaranteed < {self.bound:g}')
+        if t.interpolant == LEGACY_INTERPOLANT or t.degree != TABLE_DEGREE:
+            text += (f' (format of generator 0.1.0: regenerate with its recorded command for '
+                     f'{TABLE_RTOL:g})')
+        return text
+
+
+def _exact_source(p: Mapping[str, Any], tables: SpacetimeTables, source: str):
+    """(name → exact function) of the program the file's metric and energy define, or None."""
+    if 'spacetime.energy' not in p or 'spacetime.r0_m' not in p:
+        return None
+    energy = float(p['spacetime.energy'])
+    if p.get('spacetime.metric.kind') == OFFDIAGONAL_KIND:
+        from .offdiagonal import make_offdiagonal, OffDiagonalProgram
+        constants = {k[len('spacetime.metric.'):]: v for k, v in p.items()
+                     if k.startswith('spacetime.metric.') and k != 'spacetime.metric.kind'}
+        try:
+            odp = OffDiagonalProgram(make_offdiagonal(OFFDIAGONAL_KIND, **constants), energy)
+        except (ValueError, TypeError) as exc:
+            raise SpacetimeFileError(f'{source}: spacetime.metric: {exc}') from None
+        return {'v': odp.v_mps, 'k': odp.k_mps2, 'delta': odp.delta}
+    metric = metric_of_params(p, source)
+    if metric is None:
+        return None
+    prog = Program(metric=metric, r0_m=float(p['spacetime.r0_m']),
+                   v0_mps=float(p['spacetime.v0_mps']), energy=energy,
+                   r_min_m=tables.r_min_m, r_max_m=tables.r_max_m)
+    return {'v': prog.v_mps, 'k': prog.k_mps2}
+
+
+def check_spacetime(params: Mapping[str, Any], source: str = '<parameters>',
+                    check_density: bool = True) -> CheckReport:
+    """Full validation: the loader's checks, consistency, and the interpolation error.
+
+    The interpolant the file names is rebuilt from its tables and compared with the exact
+    program of the metric it names (v, k; and δ for the off-diagonal kind) at 7 points inside
+    every table interval; it must stay below the file's `spacetime.table_rtol` (1e-6 for files
+    without it), which the report then guarantees. Raises SpacetimeFileError naming the first
+    problem.
     """
     tables = tables_from_parameters(params, source)
     p = tables.params
@@ -199,28 +284,42 @@ def check_parameters(params: Mapping[str, Any], source: str = '<parameters>',
         if not math.isclose(v0, float(p['spacetime.v0_mps']), rel_tol=1e-5):
             raise SpacetimeFileError(f'{source}: v(r0_m) from the table is {v0:.9g} m/s, but '
                                      f'spacetime.v0_mps is {p["spacetime.v0_mps"]}')
-    if check_density:
-        metric = metric_of_params(p, source)
-        if metric is not None and 'spacetime.energy' in p:
-            prog = Program(metric=metric, r0_m=float(p['spacetime.r0_m']),
-                           v0_mps=float(p['spacetime.v0_mps']),
-                           energy=float(p['spacetime.energy']),
-                           r_min_m=tables.r_min_m, r_max_m=tables.r_max_m)
-            r = tables.r_table_m
-            with np.errstate(all='ignore'):
-                v_file_err = np.max(np.abs(prog.v_mps(r) - tables.v_table_mps)
-                                    / np.abs(tables.v_table_mps))
-            if not v_file_err < 1e-9:
-                raise SpacetimeFileError(f'{source}: v_table_mps differs from the metric it names '
-                                         f'by {v_file_err:.3g} (relative)')
-            ev, ek = table_errors(r, prog.v_mps, prog.k_mps2)
-            worst = float(max(ev.max(), ek.max()))
-            if worst >= TABLE_RTOL:
-                i = int(np.argmax(np.maximum(ev, ek)))
-                raise SpacetimeFileError(
-                    f'{source}: tables too sparse: interpolant relative error {worst:.3g} >= '
-                    f'{TABLE_RTOL} between r={r[i]:.6g} and {r[i + 1]:.6g} m')
-    return tables
+    bound = p.get('spacetime.table_rtol', LEGACY_RTOL)
+    if not (isinstance(bound, (int, float)) and 0 < bound < 1):
+        raise SpacetimeFileError(f'{source}: spacetime.table_rtol must be a number in (0, 1), '
+                                 f'got {bound!r}')
+    exact = _exact_source(p, tables, source) if check_density else None
+    if exact is None:
+        return CheckReport(tables, float(bound))
+    r = tables.r_table_m
+    with np.errstate(all='ignore'):
+        v_file_err = np.max(np.abs(exact['v'](r) - tables.v_table_mps)
+                            / np.abs(tables.v_table_mps))
+    if not v_file_err < 1e-9:
+        raise SpacetimeFileError(f'{source}: v_table_mps differs from the metric it names '
+                                 f'by {v_file_err:.3g} (relative)')
+    values = [tables.v_table_mps, tables.k_table_mps2]
+    if 'delta' in exact:
+        values.append(np.asarray(p['spacetime.delta_table'], dtype=float))
+    errs = interpolation_errors(r, list(exact.values()), tables.degree, values=values)
+    worst_each = np.max(errs, axis=0)
+    worst = float(worst_each.max())
+    if not worst < bound:
+        i = int(np.argmax(worst_each))
+        hint = ('' if tables.degree == TABLE_DEGREE else
+                '; a file of generator 0.1.0: regenerate it with its recorded command')
+        raise SpacetimeFileError(
+            f'{source}: tables too sparse: interpolant relative error {worst:.3g} >= '
+            f'{bound:g} (spacetime.table_rtol) between r={r[i]:.6g} and {r[i + 1]:.6g} m'
+            + hint)
+    return CheckReport(tables, float(bound), {k: float(e.max()) for k, e in zip(exact, errs)},
+                       r.size - 1)
+
+
+def check_parameters(params: Mapping[str, Any], source: str = '<parameters>',
+                     check_density: bool = True) -> SpacetimeTables:
+    """`check_spacetime(...).tables`: raises SpacetimeFileError naming the first problem."""
+    return check_spacetime(params, source, check_density).tables
 
 
 def metric_of_params(p: Mapping[str, Any], source: str = '<parameters>') -> Metric | None:

@@ -30,7 +30,7 @@ from typing import Any, Mapping
 
 from gr_membrane_model.core.membrane_profile import MembraneProfile
 from gr_membrane_model.core.param_schema import from_mapping, param, validate_fields
-from gr_membrane_model.core.spacetime_file import SpacetimeTables
+from gr_membrane_model.core.spacetime_file import OutOfTableError, SpacetimeTables
 from gr_robot_control.core.robot import RobotParams, saturate, wheel_speeds_radps
 import numpy as np
 
@@ -107,16 +107,26 @@ class ControlLaw:
         self.tables = tables
         self.membrane = membrane
         self._flat = membrane.is_flat
+        # the tables' own interpolant (the file's spline), as pure-float callables: the same
+        # polynomials as tables.v_mps/k_mps2 without numpy on scalars (runs at 100+ Hz)
+        self._v, self._k, _d = tables.scalar_functions()
+        self._r_lo, self._r_hi = tables.r_min_m, tables.r_max_m
 
     def contains(self, r_m: float) -> bool:
-        return self.tables.contains(r_m)
+        return self._r_lo <= r_m <= self._r_hi
+
+    def _checked(self, r_m: float) -> float:
+        if not self._r_lo <= r_m <= self._r_hi:
+            raise OutOfTableError(f'r_m={r_m!r} outside the table [{self._r_lo}, '
+                                  f'{self._r_hi}] m of spacetime {self.tables.name!r}')
+        return r_m
 
     def target_speed_mps(self, r_m: float) -> float:
-        return self.tables.v_mps(r_m)
+        return self._v(self._checked(r_m))
 
     def turn_accel_mps2(self, r_m: float, theta_rad: float) -> float:
         """Normal acceleration the wheels must add: (k(r) − k_mem(r)) sin θ."""
-        k = self.tables.k_mps2(r_m)
+        k = self._k(self._checked(r_m))
         if not self._flat:
             k -= self.membrane.k_mps2(r_m)
         return k * math.sin(theta_rad)
