@@ -40,21 +40,23 @@ def test_shipped_spacetime_regenerates_identically_from_its_recorded_command(nam
 
 
 @pytest.mark.parametrize('name', SHIPPED)
-def test_table_interpolant_is_within_one_ppm_of_the_exact_program(name):
+def test_table_interpolant_is_within_its_table_rtol_of_the_exact_program(name):
     tables = load_spacetime(resolve_config('spacetimes', name))
     p = tables.params
+    assert p['spacetime.table_rtol'] <= 1e-9
     prog = Program(metric=metric_of_tables(tables), r0_m=p['spacetime.r0_m'],
                    v0_mps=p['spacetime.v0_mps'], energy=p['spacetime.energy'],
                    r_min_m=tables.r_min_m, r_max_m=tables.r_max_m)
     rng = np.random.default_rng(0)
     r = rng.uniform(tables.r_min_m, tables.r_max_m, 3000)
     v, k = prog.v_mps(r), prog.k_mps2(r)
-    assert np.max(np.abs(tables.v_mps(r) - v) / np.abs(v)) < 1e-6
+    vscale = np.maximum(v, 1e-4 * np.max(tables.v_table_mps))
+    assert np.max(np.abs(tables.v_mps(r) - v) / vscale) < p['spacetime.table_rtol']
     if np.all(k == 0):
         assert np.all(tables.k_mps2(r) == 0)
     else:
-        kscale = np.maximum(np.abs(k), 1e-3 * np.max(np.abs(prog.k_mps2(tables.r_table_m))))
-        assert np.max(np.abs(tables.k_mps2(r) - k) / kscale) < 1e-6
+        kscale = np.maximum(np.abs(k), 1e-4 * np.max(np.abs(prog.k_mps2(tables.r_table_m))))
+        assert np.max(np.abs(tables.k_mps2(r) - k) / kscale) < p['spacetime.table_rtol']
     assert tables.v_mps(p['spacetime.r0_m']) == pytest.approx(p['spacetime.v0_mps'], rel=1e-9)
 
 
