@@ -174,7 +174,7 @@ def test_orbit_simulate_geodesic_model_agrees_with_vehicle(tmp_path):
                                '0.3', '--heading-deg', '75', '--orbits', '2', '--model', model,
                                '--out', str(out), '--no-plot', '--samples', '3000']) == 0
         figs[model] = json.loads((out / 'orbit.json').read_text())
-    # the vehicle runs on the tables (1e-6 interpolant), the geodesic on the exact metric
+    # the vehicle runs on the tables (1e-9 interpolant), the geodesic on the exact metric
     assert figs['vehicle']['precession_rad_per_orbit'] == pytest.approx(
         figs['geodesic']['precession_rad_per_orbit'], rel=1e-3)
     assert figs['geodesic']['speed_residual_max'] < 1e-5
