@@ -195,6 +195,9 @@ def test_unknown_interpolant_is_an_error_naming_the_field(tmp_path, capsys):
     f.write_text(dump_spacetime(p))
     assert spacetime_cli.main(['check', str(f)]) == 1
     assert 'spacetime.interpolant' in capsys.readouterr().err
+    p['spacetime.interpolant'] = ['quintic']
+    with pytest.raises(SpacetimeFileError, match=r"spacetime.interpolant is \['quintic'\]"):
+        tables_from_parameters(p, 'x.yaml')
 
 
 def test_quintic_table_needs_six_points():

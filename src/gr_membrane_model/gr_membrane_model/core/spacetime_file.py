@@ -132,7 +132,7 @@ def _array(params: Mapping, name: str, source: str) -> np.ndarray:
 
 def interpolant_degree(interpolant: Any, source: str = '<parameters>') -> int:
     """Degree of the spline a `spacetime.interpolant` names; SpacetimeFileError if unknown."""
-    if interpolant not in INTERPOLANTS:
+    if not isinstance(interpolant, str) or interpolant not in INTERPOLANTS:
         raise SpacetimeFileError(f'{source}: spacetime.interpolant is {interpolant!r}; known: '
                                  + '; '.join(repr(k) for k in INTERPOLANTS))
     return INTERPOLANTS[interpolant]
