@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import time
 
+from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from gr_membrane_model.core.membrane_profile import flat_floor, load_membrane
@@ -40,7 +41,11 @@ def load_membrane_named(name: str):
 
 
 def _stamp(t_s: float):
-    return Time(nanoseconds=int(round(t_s * 1e9))).to_msg()
+    ns = int(round(t_s * 1e9))
+    if ns < 0:
+        return Time(nanoseconds=ns).to_msg()   # raises as rclpy does
+    # the same message as rclpy's Time(...).to_msg(), without its objects (a hot path)
+    return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 class Plant(Node):
@@ -96,6 +101,10 @@ class Plant(Node):
                                  event_callbacks=quiet_sub())
         self.rejected_commands = 0
         self._ticks = 0
+        self._pose_msg = PoseStamped()    # reused: publish() serialises it at once
+        self._truth_msg = Odometry()
+        self._imu_msg = Imu()
+        self._imu_cov = None
         self._imu_next_s = 0.0
         self._truth_next_s = 0.0
         self._prev_v = self.sim.y[3]
@@ -148,7 +157,10 @@ class Plant(Node):
         subscriptions are dropped). Same time values as /clock, without a DDS round trip per
         node; this is what lets the in-process sim run several times faster than real time."""
         for node in nodes:
-            if node is self or not node.get_clock().ros_time_is_active:
+            # (the plant's own clock too: otherwise it takes its own /clock through the executor
+            # on every tick; /clock is still published whenever something outside listens)
+            if node.get_clock() in self._driven_clocks or \
+                    not node.get_clock().ros_time_is_active:
                 continue
             node._time_source.detach_node()
             clock = node.get_clock()
@@ -222,14 +234,14 @@ class Plant(Node):
         t = self.sim.t_s
         if self.sim_time:
             self._publish_clock()
+        msg = self._pose_msg
         for t_cap, x, y, z, q in self.sim.mocap():
-            msg = PoseStamped()
             msg.header.stamp = _stamp(t_cap)
             msg.header.frame_id = cfg.frame_id
             p = msg.pose.position
             p.x, p.y, p.z = x, y, z
             o = msg.pose.orientation
-            o.x, o.y, o.z, o.w = (float(v) for v in q)
+            o.x, o.y, o.z, o.w = float(q[0]), float(q[1]), float(q[2]), float(q[3])
             self.pub_pose.publish(msg)
         if t + 1e-9 >= self._truth_next_s:
             self._truth_next_s = max(self._truth_next_s + 1.0 / cfg.ground_truth_rate_hz, t)
@@ -246,14 +258,15 @@ class Plant(Node):
     def _publish_truth(self) -> None:
         cfg = self.params.config
         tr = self.sim.truth()
-        msg = Odometry()
+        msg = self._truth_msg
         msg.header.stamp = _stamp(tr.t_s)
         msg.header.frame_id = cfg.frame_id
         msg.child_frame_id = cfg.child_frame_id
         p = msg.pose.pose.position
         p.x, p.y, p.z = tr.x_m, tr.y_m, tr.z_m
         o = msg.pose.pose.orientation
-        o.x, o.y, o.z, o.w = (float(v) for v in tr.quat_xyzw)
+        q = tr.quat_xyzw
+        o.x, o.y, o.z, o.w = float(q[0]), float(q[1]), float(q[2]), float(q[3])
         msg.twist.twist.linear.x = tr.v_mps
         msg.twist.twist.angular.z = tr.omega_radps
         self.pub_truth.publish(msg)
@@ -268,7 +281,7 @@ class Plant(Node):
             f, g, q = s.linear_acceleration_mps2, s.angular_velocity_radps, s.orientation_xyzw
         else:
             f, g, q = self.sim.imu(dt)
-        msg = Imu()
+        msg = self._imu_msg
         msg.header.stamp = _stamp(self.sim.t_s)
         msg.header.frame_id = cfg.child_frame_id
         msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z = (
@@ -279,8 +292,10 @@ class Plant(Node):
         o.x, o.y, o.z, o.w = (float(a) for a in q)
         av = max(cfg.imu_accel_noise_mps2 ** 2, 1e-6)
         gv = max(cfg.imu_gyro_noise_radps ** 2, 1e-8)
-        msg.linear_acceleration_covariance = [av, 0.0, 0.0, 0.0, av, 0.0, 0.0, 0.0, av]
-        msg.angular_velocity_covariance = [gv, 0.0, 0.0, 0.0, gv, 0.0, 0.0, 0.0, gv]
+        if self._imu_cov != (av, gv):     # set once per noise setting, not per message
+            self._imu_cov = (av, gv)
+            msg.linear_acceleration_covariance = [av, 0.0, 0.0, 0.0, av, 0.0, 0.0, 0.0, av]
+            msg.angular_velocity_covariance = [gv, 0.0, 0.0, 0.0, gv, 0.0, 0.0, 0.0, gv]
         self.pub_imu.publish(msg)
 
     def _diagnostics(self) -> None:

@@ -15,6 +15,7 @@ import argparse
 import importlib
 import signal
 import sys
+import threading
 import time
 from typing import Callable
 
@@ -35,14 +36,31 @@ def _node_class(spec: NodeSpec):
     return cls
 
 
+EXECUTORS = ('single', 'multi', 'events')
+
+
+def make_executor(name: str, context):
+    """An rclpy executor by name: single (SingleThreadedExecutor), multi
+    (MultiThreadedExecutor) or events (rclpy.experimental.EventsExecutor, C++ event queue)."""
+    from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+    if name == 'single':
+        return SingleThreadedExecutor(context=context)
+    if name == 'multi':
+        return MultiThreadedExecutor(context=context)
+    if name == 'events':
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    raise ValueError(f'executor must be one of {"|".join(EXECUTORS)}, got {name!r}')
+
+
 class Bringup:
     """The graph's nodes on one rclpy context and executor."""
 
     def __init__(self, opts: GraphOptions, context=None, multithreaded: bool = False,
-                 domain_id: int | None = None, parameter_services: bool = True):
+                 domain_id: int | None = None, parameter_services: bool = True,
+                 executor: str | None = None, recorder_thread: bool | None = None):
         import rclpy
         from rclpy.context import Context
-        from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
         self.opts = opts
         self.parameter_services = parameter_services
         self._own_context = context is None
@@ -51,8 +69,15 @@ class Bringup:
             kwargs = {} if domain_id is None else {'domain_id': domain_id}
             rclpy.init(context=context, **kwargs)
         self.context = context
-        self.executor = (MultiThreadedExecutor(context=context) if multithreaded
-                         else SingleThreadedExecutor(context=context))
+        self.executor_name = executor or ('multi' if multithreaded else 'single')
+        self.executor = make_executor(self.executor_name, context)
+        # the recorder on its own executor thread: needed with the EventsExecutor (whose
+        # callbacks cannot take a MessageInfo, rclpy 7.1), and it keeps the recorder's wake-ups
+        # out of the control loop's executor
+        self.recorder_thread = (self.executor_name == 'events' if recorder_thread is None
+                                else bool(recorder_thread))
+        self._side = None             # (executor, thread) of the recorder
+        self._side_stop = threading.Event()
         self.nodes = {}
         self.specs = describe(opts)
         self.stop_requested = False
@@ -82,11 +107,32 @@ class Bringup:
             self.nodes[spec.name] = node
             if not self.parameter_services:
                 self._drop_event_handlers(node)
+            if spec.name == 'recorder' and self.recorder_thread:
+                self._spin_aside(node)
+                continue
             self.executor.add_node(node)
         plant = self.nodes.get('plant')
         if plant is not None and self.opts.sim_time and hasattr(plant, 'drive_clocks'):
             plant.drive_clocks(list(self.nodes.values()))
         return self.nodes
+
+    def _spin_aside(self, node) -> None:
+        """Spin `node` on a SingleThreadedExecutor of its own, in a daemon thread."""
+        from rclpy.executors import SingleThreadedExecutor
+        ex = SingleThreadedExecutor(context=self.context)
+        ex.add_node(node)
+
+        def spin():
+            while self.context.ok() and not self._side_stop.is_set():
+                try:
+                    ex.spin_once(timeout_sec=0.05)
+                except Exception:  # noqa: B902 - shutting down under it
+                    if self._side_stop.is_set() or not self.context.ok():
+                        return
+                    raise
+        thread = threading.Thread(target=spin, name='recorder-executor', daemon=True)
+        self._side = (ex, thread)
+        thread.start()
 
     @staticmethod
     def _drop_event_handlers(node) -> None:
@@ -123,9 +169,19 @@ class Bringup:
 
     def shutdown(self) -> None:
         import rclpy
+        aside = []
+        if self._side is not None:     # stop the recorder's executor thread first
+            self._side_stop.set()
+            side, thread = self._side
+            thread.join(timeout=5.0)
+            aside = side.get_nodes()
+            for node in aside:
+                side.remove_node(node)
+            self._side = None
         for node in list(self.nodes.values()):
             try:
-                self.executor.remove_node(node)
+                if node not in aside:
+                    self.executor.remove_node(node)
                 node.destroy_node()
             except Exception:  # noqa: B902 - best effort on the way out
                 pass
@@ -160,7 +216,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help='sim seconds per wall second (sim mode)')
     ap.add_argument('--duration-s', type=float, default=None, help='stop after this wall time')
     ap.add_argument('--multithreaded', action='store_true',
-                    help='MultiThreadedExecutor (default: SingleThreadedExecutor)')
+                    help='MultiThreadedExecutor (same as --executor multi)')
+    ap.add_argument('--executor', choices=EXECUTORS, default=None,
+                    help='rclpy executor of the graph: events (rclpy.experimental.'
+                         'EventsExecutor, the default: fastest; the recorder then spins on a '
+                         'thread of its own), single or multi')
     for who in ('plant', 'controller', 'state'):
         ap.add_argument(f'--{who}', nargs='*', metavar='NAME=VALUE',
                         help=f'extra {who} parameters')
@@ -182,7 +242,8 @@ def main(argv=None) -> int:
         print(f'gr-bringup: {exc}', file=sys.stderr)
         return 2
     from rclpy.executors import ExternalShutdownException
-    bringup = Bringup(opts, multithreaded=a.multithreaded)
+    executor = a.executor or ('multi' if a.multithreaded else 'events')
+    bringup = Bringup(opts, executor=executor)
     bringup.handle_signals()
     try:
         try:

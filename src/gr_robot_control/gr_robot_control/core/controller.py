@@ -35,6 +35,9 @@ from gr_robot_control.core.robot import RobotParams, saturate, wheel_speeds_radp
 import numpy as np
 
 
+LEAD_AUTO = -1.0   # lead_s: the measured loop delay (motor lag + half the command interval)
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     """Parameters of the controller node (all declared with descriptors, validated on change)."""
@@ -75,17 +78,23 @@ class ControllerConfig:
     trigger: str = param('timer', '', 'timer: step at control_rate_hz on the node clock; state: '
                          'step when a state estimate reaches the next control instant (the '
                          'accelerated sim in lockstep: deterministic, no timer phase), the '
-                         'timer still covers a silent input', choices=('timer', 'state'))
+                         'timer still covers a silent input; event: step on every fresh state '
+                         'estimate (hardware: no timer phase), the timer at control_rate_hz '
+                         'only a watchdog for a silent input', choices=('timer', 'state', 'event'))
     lead_s: float = param(0.0, 's', 'latency compensation: evaluate the law at the state '
                           'predicted this far ahead of now, plus the estimate age since its '
                           'stamp (≈ motor lag + half a control period; gr-demo: 0.04); '
-                          '0 = none', min=0.0, max=0.5)
+                          '0 = none; -1 = auto, the measured loop delay: motor lag of the '
+                          'robot file + half the measured command interval (default of the '
+                          'hardware graph)', min=-1.0, max=0.5)
 
     def __post_init__(self):
         validate_fields(self)
         if self.fallback_source != 'none' and self.fallback_source == self.state_source:
             raise ValueError(f'fallback_source must differ from state_source '
                              f'({self.state_source}), got {self.fallback_source}')
+        if not (self.lead_s == LEAD_AUTO or 0.0 <= self.lead_s <= 0.5):
+            raise ValueError(f'lead_s must be -1 (auto) or in [0, 0.5] s, got {self.lead_s}')
         if self.r_soft_m >= self.r_hard_m:
             raise ValueError(f'r_soft_m must be < r_hard_m ({self.r_hard_m}), '
                              f'got {self.r_soft_m}')
@@ -346,6 +355,7 @@ class Controller:
         self._rates = (0.0, 0.0, 0.0)
         self._ramp_from: tuple[float, float, float] | None = None  # (t0, v0, ω0)
         self._last = Command(0.0, 0.0, 0.0, 0.0, Mode.WAITING)
+        self.command_interval_s: float | None = None   # EMA of the measured step interval
 
     def set_law(self, law: ControlLaw) -> None:
         """Swap the spacetime atomically (one reference assignment)."""
@@ -389,6 +399,9 @@ class Controller:
         dt = 1.0 / self.config.control_rate_hz
         if self._last_t is not None and 0.0 < t_s - self._last_t < 5.0 * dt:
             dt = t_s - self._last_t
+            ema = self.command_interval_s
+            # EMA over ~20 steps of the interval actually commanded (lead_s auto)
+            self.command_interval_s = dt if ema is None else ema + 0.05 * (dt - ema)
         self._last_t = t_s
         mode, reason = self.safety.mode(t_s, self.r_m)
         if mode is not Mode.LATCHED and not self._initialised:
@@ -421,6 +434,8 @@ class Controller:
         ṙ = v cos θ,  θ̇ = ω − v sin θ / r   (θ = ψ − φ, φ̇ = v sin θ / r)."""
         r, theta = self.r_m, self.theta_rad
         lead = self.config.lead_s
+        if lead == LEAD_AUTO:
+            lead = self.auto_lead_s()
         if lead <= 0.0:
             return r, theta
         t0, v, w = self._rates
@@ -430,6 +445,13 @@ class Controller:
         if not self.law.contains(r_new):
             return r, theta
         return r_new, theta_new
+
+    def auto_lead_s(self) -> float:
+        """lead_s auto: what of the loop delay the estimate's age does not hold: the motor lag
+        of the robot file plus the mean hold of a command, half the measured command interval
+        (half a control period until one was measured)."""
+        interval = self.command_interval_s or 1.0 / self.config.control_rate_hz
+        return self.robot.motor_time_constant_s + 0.5 * interval
 
     def _zero(self, mode: Mode, reason: str) -> Command:
         self.limiter.reset(0.0)

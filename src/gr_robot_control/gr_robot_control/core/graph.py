@@ -125,8 +125,11 @@ def describe(opts: GraphOptions) -> list[NodeSpec]:
          'state_source': opts.state_source,
          # a QoS deadline is wall time; on a sim clock that may pause, only the age check fits
          'use_qos_deadline': not opts.sim_time,
-         # lockstep sim: command at the control instants the state stamps reach
-         'trigger': 'state' if opts.mode == 'sim' and opts.sim_time else 'timer',
+         # lockstep sim: command at the control instants the state stamps reach; hardware:
+         # command on every fresh estimate (no timer phase), lead_s the measured loop delay
+         'trigger': 'state' if opts.mode == 'sim' and opts.sim_time else
+         ('event' if opts.mode == 'hardware' else 'timer'),
+         **({'lead_s': -1.0} if opts.mode == 'hardware' else {}),
          **opts.controller}))
     if opts.record:
         nodes.append(NodeSpec('recorder', 'gr_robot_control', 'recorder',

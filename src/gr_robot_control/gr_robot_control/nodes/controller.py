@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 
+from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
 from gr_membrane_model.core.paths import resolve_config
@@ -19,8 +20,8 @@ from gr_membrane_model.core.spacetime_file import load_spacetime
 from gr_membrane_model.nodes.plant import load_membrane_named
 from gr_membrane_model.nodes.ros_params import ConfigError, quiet_pub, quiet_sub, run_node, \
     SchemaParameters
-from gr_robot_control.core.controller import (ControlLaw, Controller, ControllerConfig, Mode,
-                                              turning_reach)
+from gr_robot_control.core.controller import (ControlLaw, Controller, ControllerConfig,
+                                              LEAD_AUTO, Mode, turning_reach)
 from gr_robot_control.core.robot import load_robot
 from gr_tracking_bridge.core.state_estimator import yaw_from_quaternion
 from nav_msgs.msg import Odometry
@@ -101,6 +102,8 @@ class ControllerNode(Node):
         self.commands = 0
         self.first_command_s: float | None = None
         self._next_due_ns = 0
+        self._last_step_ns: int | None = None    # trigger event: the watchdog's reference
+        self._cmd_msg = TwistStamped()           # reused: publish() serialises it at once
         self._last_mode = None
         self._publish_spacetime()
         self._check_reach()
@@ -150,7 +153,8 @@ class ControllerNode(Node):
     def _on_state(self, msg: Odometry, source: str) -> None:
         sel = self.core.selector
         was = sel.active
-        now_s = self._now_s()
+        now_ns = self.get_clock().now().nanoseconds    # one clock read per message
+        now_s = now_ns * 1e-9
         if not sel.accept(source, now_s):
             return
         if sel.active != was:
@@ -176,8 +180,9 @@ class ControllerNode(Node):
                                     throttle_duration_sec=1.0)
         if not ok:
             self.get_logger().warning('non-finite state dropped', throttle_duration_sec=1.0)
+        elif self.params.config.trigger == 'event':
+            self._control(now_ns)     # every fresh estimate: no timer phase in the delay
         elif self.params.config.trigger == 'state':
-            now_ns = self.get_clock().now().nanoseconds
             period_ns = int(round(1e9 / self.params.config.control_rate_hz))
             # (or the clock jumped backwards: without this the loop would stay silent until
             # the clock caught up with the old due time)
@@ -218,6 +223,16 @@ class ControllerNode(Node):
 
     # --- the loop -------------------------------------------------------------------------
     def _on_timer(self) -> None:
+        if self.params.config.trigger == 'event':
+            # a watchdog: step only when no estimate has stepped the loop for a control period
+            # (a silent input then ramps to zero and keeps publishing zero at the control rate)
+            period_ns = int(round(1e9 / self.params.config.control_rate_hz))
+            now_ns = self.get_clock().now().nanoseconds
+            last = self._last_step_ns
+            if last is not None and 0 <= now_ns - last < period_ns:
+                return
+            self._control(now_ns)
+            return
         if self.params.config.trigger == 'state':
             # the state trigger commands each control instant; the timer covers silence
             period_ns = int(round(1e9 / self.params.config.control_rate_hz))
@@ -226,10 +241,12 @@ class ControllerNode(Node):
                 return
         self._control()
 
-    def _control(self) -> None:
-        now = self.get_clock().now()
+    def _control(self, now_ns: int | None = None) -> None:
+        if now_ns is None:
+            now_ns = self.get_clock().now().nanoseconds
+        self._last_step_ns = now_ns
         try:
-            cmd = self.core.step(now.nanoseconds * 1e-9)
+            cmd = self.core.step(now_ns * 1e-9)
             v, w = cmd.v_mps, cmd.omega_radps
             mode, reason = cmd.mode, cmd.reason
             left, right = cmd.left_radps, cmd.right_radps
@@ -246,17 +263,21 @@ class ControllerNode(Node):
             else:
                 self.get_logger().info(f'mode {mode.value}')
             self._last_mode = mode
-        msg = TwistStamped()
-        msg.header.stamp = now.to_msg()
+        msg = self._cmd_msg
+        msg.header.stamp = TimeMsg(sec=now_ns // 1_000_000_000, nanosec=now_ns % 1_000_000_000)
         msg.header.frame_id = self.params.config.frame_id
         msg.twist.linear.x = float(v)
         msg.twist.angular.z = float(w)
         self.pub_cmd.publish(msg)
         if self.commands == 0:
-            self.first_command_s = now.nanoseconds * 1e-9
+            self.first_command_s = now_ns * 1e-9
         self.commands += 1
         if self.params.config.publish_wheel_speeds:
             self.pub_wheels.publish(Float64MultiArray(data=[float(left), float(right)]))
+
+    def _lead_s(self) -> float:
+        lead = self.core.config.lead_s
+        return self.core.auto_lead_s() if lead == LEAD_AUTO else lead
 
     def _diagnostics(self) -> None:
         c = self.core
@@ -279,6 +300,7 @@ class ControllerNode(Node):
             ('source_switches', sel.switches),
             ('dropped_inputs', c.safety.dropped_inputs),
             ('deadline_misses', self.deadline_misses), ('commands', self.commands),
+            ('trigger', c.config.trigger), ('lead_s', f'{self._lead_s():.4f}'),
             ('turning_reach', 'ok' if self.reach.ok else self.reach.describe()))]
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()

@@ -38,6 +38,10 @@ class StateNode(Node):
         cfg = self.params.config
         self.filter = PoseDifferentiator(cfg)
         self.last_rx_s: float | None = None
+        self._out = Odometry()       # reused: publish() serialises it at once
+        self._out.twist.covariance[14] = self._out.twist.covariance[21] = \
+            self._out.twist.covariance[28] = 1e6     # not estimated
+        self._clock = self.get_clock()
         self.pub = self.create_publisher(Odometry, 'state/odom',
                                          state_qos(cfg.offered_deadline_s),
                                          event_callbacks=quiet_pub())
@@ -74,24 +78,21 @@ class StateNode(Node):
             self.get_logger().warning('non-finite, out-of-order or jumping pose dropped',
                                       throttle_duration_sec=1.0)
             return
-        self.last_rx_s = self.get_clock().now().nanoseconds * 1e-9
-        out = Odometry()
+        self.last_rx_s = self._clock.now().nanoseconds * 1e-9
+        out = self._out
         out.header.stamp = msg.header.stamp
         out.header.frame_id = cfg.frame_id
         out.child_frame_id = cfg.child_frame_id
         out.pose.pose = msg.pose
-        pc = [0.0] * 36
+        pc = out.pose.covariance       # numpy, in place (the other entries stay 0)
         pc[0], pc[7], pc[35] = st.pose_var
         pc[14] = st.pose_var[0]
         pc[21] = pc[28] = st.pose_var[2]
-        out.pose.covariance = pc
         out.twist.twist.linear.x = st.v_forward_mps
         out.twist.twist.linear.y = st.v_left_mps
         out.twist.twist.angular.z = st.yaw_rate_radps
-        tc = [0.0] * 36
+        tc = out.twist.covariance
         tc[0], tc[7], tc[35] = st.twist_var
-        tc[14] = tc[21] = tc[28] = 1e6     # not estimated
-        out.twist.covariance = tc
         self.pub.publish(out)
 
     def _diagnostics(self) -> None:
