@@ -79,6 +79,7 @@ class Plant(Node):
         self._driven_clocks = []
         self._started = False
         self._commanded = False
+        self._precommand_released = False
         self._blocked = False
         self._last_tick_wall = 0.0
         self._tick_wall_s = 1.0 / (cfg.mocap_rate_hz * cfg.real_time_factor)
@@ -199,11 +200,19 @@ class Plant(Node):
         return self._started
 
     def _waiting_for_command(self, cfg) -> bool:
-        """Lockstep: hold the tick until the command of the latest control instant arrived."""
-        if not self._commanded:
+        """Lockstep: hold the tick until the command of the latest control instant arrived.
+
+        Also before the first command, so the controller engages at the same tick in every run
+        (how far the plant had run ahead while the first estimates were in flight depended on
+        the executor); a controller that stays silent for lockstep_timeout_s (no velocity
+        estimate yet, or none at all) releases the plant until its first command."""
+        if not self._commanded and self._precommand_released:
             return False
         period_ns = int(round(1e9 / cfg.lockstep_rate_hz))
-        due_ns = (self.sim.t_ns // period_ns) * period_ns
+        # the latest control instant the published poses' stamps (capture time, mocap_latency_s
+        # behind) have reached: the controller commands it when its estimate arrives
+        due_ns = ((self.sim.t_ns - int(round(cfg.mocap_latency_s * 1e9))) // period_ns) \
+            * period_ns
         stamp_ns = int(round((self.sim.cmd_stamp_s or 0.0) * 1e9))
         if stamp_ns >= due_ns:
             self._wait_since = None
@@ -212,7 +221,10 @@ class Plant(Node):
         if self._wait_since is None:
             self._wait_since = now
         if now - self._wait_since > cfg.lockstep_timeout_s:
-            self.lockstep_timeouts += 1
+            if not self._commanded:
+                self._precommand_released = True
+            else:
+                self.lockstep_timeouts += 1
             self._wait_since = None
             return False
         return True

@@ -37,6 +37,7 @@ def _node_class(spec: NodeSpec):
 
 
 EXECUTORS = ('single', 'multi', 'events')
+RECORDER_BATCH_S = 0.005   # the recorder's executor thread sleeps this long between callbacks
 
 
 def make_executor(name: str, context):
@@ -130,6 +131,10 @@ class Bringup:
                     if self._side_stop.is_set() or not self.context.ok():
                         return
                     raise
+                # let messages gather (the recorder drains a subscription per callback, its
+                # history holds subscription_depth): one wake-up per batch, not per message,
+                # so the control loop keeps the GIL
+                time.sleep(RECORDER_BATCH_S)
         thread = threading.Thread(target=spin, name='recorder-executor', daemon=True)
         self._side = (ex, thread)
         thread.start()

@@ -107,7 +107,7 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
         # circularises the orbit: e drifted -7.6e-4 per orbit over 8 orbits, +6e-5 with it.
         controller={'control_rate_hz': control_rate_hz, 'lead_s': lead_s})
     wall0 = time.monotonic()
-    bringup = Bringup(opts, domain_id=domain_id, parameter_services=False)
+    bringup = Bringup(opts, domain_id=domain_id, parameter_services=False, executor='events')
     if handle_signals:
         bringup.handle_signals()
     try:

@@ -102,7 +102,8 @@ class ControllerNode(Node):
         self.commands = 0
         self.first_command_s: float | None = None
         self._next_due_ns = 0
-        self._last_step_ns: int | None = None    # trigger event: the watchdog's reference
+        self._last_estimate_step_ns: int | None = None   # trigger event: watchdog reference
+        self._last_estimate_rx_ns: int | None = None     # trigger state: watchdog reference
         self._cmd_msg = TwistStamped()           # reused: publish() serialises it at once
         self._last_mode = None
         self._publish_spacetime()
@@ -182,13 +183,24 @@ class ControllerNode(Node):
             self.get_logger().warning('non-finite state dropped', throttle_duration_sec=1.0)
         elif self.params.config.trigger == 'event':
             self._control(now_ns)     # every fresh estimate: no timer phase in the delay
+            self._last_estimate_step_ns = now_ns
         elif self.params.config.trigger == 'state':
             period_ns = int(round(1e9 / self.params.config.control_rate_hz))
+            self._last_estimate_rx_ns = now_ns
+            # The estimate's own time (its stamp) decides which control instant it reaches: in
+            # the lockstep sim the plant may have ticked on while an older estimate was still
+            # in flight, and stepping that one at the clock's instant made two runs differ by
+            # the executor's order. An estimate a control period or more behind the clock (a
+            # replayed bag's clock, a stamp by another clock) or unstamped: the clock decides.
+            st = msg.header.stamp
+            t_ns = st.sec * 1_000_000_000 + st.nanosec
+            if not 0 <= now_ns - t_ns < period_ns:
+                t_ns = now_ns
             # (or the clock jumped backwards: without this the loop would stay silent until
             # the clock caught up with the old due time)
-            if now_ns >= self._next_due_ns or now_ns < self._next_due_ns - 2 * period_ns:
-                self._next_due_ns = (now_ns // period_ns + 1) * period_ns
-                self._control()
+            if t_ns >= self._next_due_ns or t_ns < self._next_due_ns - 2 * period_ns:
+                self._next_due_ns = (t_ns // period_ns + 1) * period_ns
+                self._control(now_ns)
 
     def _log_source_switch(self, was: str) -> None:
         sel = self.core.selector
@@ -228,23 +240,24 @@ class ControllerNode(Node):
             # (a silent input then ramps to zero and keeps publishing zero at the control rate)
             period_ns = int(round(1e9 / self.params.config.control_rate_hz))
             now_ns = self.get_clock().now().nanoseconds
-            last = self._last_step_ns
+            last = self._last_estimate_step_ns
             if last is not None and 0 <= now_ns - last < period_ns:
                 return
             self._control(now_ns)
             return
         if self.params.config.trigger == 'state':
-            # the state trigger commands each control instant; the timer covers silence
+            # the state trigger commands each control instant; the timer covers silence (no
+            # estimate for two control periods, or the clock jumped back past the last one)
             period_ns = int(round(1e9 / self.params.config.control_rate_hz))
             now_ns = self.get_clock().now().nanoseconds
-            if self._next_due_ns - 2 * period_ns <= now_ns < self._next_due_ns + period_ns:
+            last = self._last_estimate_rx_ns
+            if last is not None and 0 <= now_ns - last < 2 * period_ns:
                 return
         self._control()
 
     def _control(self, now_ns: int | None = None) -> None:
         if now_ns is None:
             now_ns = self.get_clock().now().nanoseconds
-        self._last_step_ns = now_ns
         try:
             cmd = self.core.step(now_ns * 1e-9)
             v, w = cmd.v_mps, cmd.omega_radps
