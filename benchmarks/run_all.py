@@ -46,7 +46,8 @@ def write_summary() -> Path:
         lines.append('| ' + ' | '.join([
             name, f.get('metric', ''), _fmt(f.get('value')), f.get('unit', ''),
             f.get('baseline', ''), _fmt(f.get('baseline_value')), _fmt(f.get('ratio')),
-            f.get('goal', ''), '' if met is None else ('yes' if met else 'NO')]) + ' |')
+            f.get('goal', '') + (f' (not met: {f["why_not"]})' if f.get('why_not') else ''),
+            '' if met is None else ('yes' if met else 'NO')]) + ' |')
     out = RESULTS / 'SUMMARY.md'
     out.write_text('\n'.join(lines) + '\n')
     return out

@@ -217,10 +217,40 @@ def linear_slope(t: list[float], y: list[float]) -> float:
     return float(np.polyfit(np.asarray(t), np.asarray(y), 1)[0])
 
 
+def rtf_figure(rtf: float, requested: float, wall_s: float, cpu_s: float, ticks: int,
+               mocap_hz: float, load_1min: float | None, executor: str) -> dict:
+    """The delivered real-time factor against the requested one; when short, why: the wall
+    time the loop took per tick against the budget the request allows, and how much of a core
+    the process got (the loop is one thread; the rest went to the machine's other load)."""
+    met = rtf >= 0.95 * requested
+    tick_wall_us = 1e6 * wall_s / max(1, ticks)
+    tick_cpu_us = 1e6 * cpu_s / max(1, ticks)
+    budget_us = 1e6 / (mocap_hz * requested)
+    why = None
+    if not met:
+        share = cpu_s / wall_s if wall_s > 0 else float('nan')
+        why = (f'one sim tick took {tick_wall_us:.0f} µs of wall time ({tick_cpu_us:.0f} µs of '
+               f'CPU) on the {executor} executor; ×{requested:g} at {mocap_hz:g} Hz allows '
+               f'{budget_us:.0f} µs. The process got {100 * share:.0f} % of a core at a load '
+               f'average of {load_1min if load_1min is not None else float("nan"):.1f} on '
+               f'{os.cpu_count()} cores: at its full CPU cost per tick the loop reaches '
+               f'×{1e6 / (mocap_hz * max(tick_cpu_us, 1e-9)):.1f} ')
+        why += ('(CPU-bound: the work of one tick exceeds the budget; see the sim tick and '
+                'trivial-node figures of bench_control)'
+                if 1e6 / (mocap_hz * max(tick_cpu_us, 1e-9)) < requested
+                else '(the rest of the wall time went to the other processes on the machine)')
+    return benchlib.figure('real_time_factor', rtf, 'sim s per wall s', baseline='requested',
+                           baseline_value=requested, goal='≥ 0.95 × requested', met=met,
+                           why_not=why, tick_wall_us=tick_wall_us, tick_cpu_us=tick_cpu_us,
+                           tick_budget_us=budget_us, executor=executor,
+                           load_avg_1min_median=load_1min)
+
+
 def run(duration_s: float, real_time_factor: float, sample_s: float, window_orbits: int,
         out_dir: Path, imu_rate_hz: float, lockstep_timeout_s: float = 0.25,
         lead_s: float = 0.04, spacetime: str = 'schwarzschild_isotropic',
-        r0_m: float = 0.3, heading_deg: float = 90.0) -> tuple[list[dict], dict]:
+        r0_m: float = 0.3, heading_deg: float = 90.0,
+        executor: str = 'events') -> tuple[list[dict], dict]:
     from gr_membrane_model.core.orbits import analyze_orbit, predict_orbit
     from gr_membrane_model.core.paths import resolve_config
     from gr_membrane_model.core.spacetime_file import load_spacetime
@@ -249,7 +279,8 @@ def run(duration_s: float, real_time_factor: float, sample_s: float, window_orbi
     rss: list[tuple[float, float]] = []
     load: list[float] = []
     wall0 = time.monotonic()
-    bringup = Bringup(opts, parameter_services=False)
+    bringup = Bringup(opts, parameter_services=False, executor=executor)
+    cpu0 = time.process_time()
     try:
         nodes = bringup.start()
         for node in nodes.values():
@@ -290,6 +321,7 @@ def run(duration_s: float, real_time_factor: float, sample_s: float, window_orbi
         bringup.spin_until(tick, duration_s + 60.0)
         counter.counting = False
         sim_end_s = plant.sim.t_s
+        cpu_s, ticks = time.process_time() - cpu0, plant._ticks
         t_spin_end = time.monotonic()
         bringup.spin_until(lambda: time.monotonic() - t_spin_end > 1.0, 5.0)  # deliver the last
         rec_counts = {'received': rec.received, 'written': rec.written, 'dropped': rec.dropped,
@@ -392,9 +424,8 @@ def run(duration_s: float, real_time_factor: float, sample_s: float, window_orbi
                         baseline_value=ecc[0] if ecc else None,
                         ratio=ecc_drift / ecc[0] if ecc and ecc[0] else None,
                         ratio_meaning='relative eccentricity change per orbit'),
-        benchlib.figure('real_time_factor', sim_end_s / wall, 'sim s per wall s',
-                        baseline='requested', baseline_value=real_time_factor,
-                        load_avg_1min_median=statistics.median(load) if load else None),
+        rtf_figure(sim_end_s / wall, real_time_factor, wall, cpu_s, ticks, 100.0,
+                   statistics.median(load) if load else None, executor),
     ]
     details = {
         'duration_s': duration_s, 'wall_s': wall, 'sim_s': sim_end_s, 'spacetime': spacetime,
@@ -429,6 +460,8 @@ def main(argv=None) -> int:
     ap.add_argument('--lead-s', type=float, default=0.04,
                     help="controller lead_s: compensates the loop's delay (motor lag + half a "
                          'control period) as gr-demo does; 0 lets the orbit circularise')
+    ap.add_argument('--executor', default='events', choices=('events', 'single', 'multi'),
+                    help='rclpy executor of the graph (the default of gr-bringup: events)')
     ap.add_argument('--keep-bag', type=Path, default=None,
                     help='record here and keep the bag (default: a temporary directory)')
     a = ap.parse_args(argv)
@@ -443,14 +476,17 @@ def main(argv=None) -> int:
     try:
         figures, details = run(duration, a.real_time_factor, a.sample_s, window_orbits,
                                out_dir, a.imu_rate_hz, a.lockstep_timeout_s,
-                               lead_s=a.lead_s)
+                               lead_s=a.lead_s, executor=a.executor)
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
     details['quick'] = a.quick
     details['lead_s'] = a.lead_s
+    details['executor'] = a.executor
     benchlib.write_result('soak', figures, **details)
-    return 0 if all(f.get('met', True) for f in figures) else 1
+    # the speed is reported (with why_not when short); the exit code is about the soak's checks
+    return 0 if all(f.get('met', True) for f in figures if f['metric'] != 'real_time_factor') \
+        else 1
 
 
 if __name__ == '__main__':
