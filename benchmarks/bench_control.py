@@ -9,9 +9,10 @@
    flip is the arrival of the first cmd_vel whose ω has the new sign minus the publish time of
    the first flipped pose. Baseline in the same run: the same pose stream through an echo chain
    (two trivial rclpy nodes, separate processes, republishing on arrival: the same three hops and
-   processes). Missed frames: poses without a command (graph) or without an echo (by stamp).
-   CPU of each process (user+system from /proc, % of one core) beside the echo nodes'. The
-   timer-triggered controller (100 Hz, the old hardware mode) is measured once more at 240 Hz.
+   processes), reading the same pose topic at the same time (same frames, same load). Missed
+   frames: poses without a command (graph) or without an echo (by stamp). CPU of each process
+   (user+system from /proc, % of one core) beside the echo nodes'. The timer-triggered
+   controller (100 Hz, the old hardware mode) is measured once more at 240 Hz.
    (lead_s 0 here: the 180° flips are not motions a prediction should extrapolate.)
 2. CPU per node: plant, state and controller as separate processes closing the loop at
    240 Hz mocap (wall time; controller trigger event). Baseline: an echo node at 240 Hz.
@@ -102,40 +103,97 @@ class Procs:
         self.procs.clear()
 
 
-class FlipSource:
-    """Publishes mocap/pose at rate_hz with θ flipping every 100 ms; records flip latencies and
-    every reply (receipt time, and the stamp: the controller's decision time or the echoed pose's
-    capture stamp) for the missed-frame count."""
+class Tap:
+    """The replies of one chain to the flipping pose stream: flip latencies, reply stamps, and
+    (graph) the controller's own command count from /diagnostics."""
 
-    def __init__(self, node, out_topic, reply_topic, reply_type, rate_hz=240.0):
-        from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+    def __init__(self, source, reply_topic, reply_type, echo: bool):
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        self.source = source
+        self.echo = echo
+        # a deep reader history: a reply this (loaded) process takes late is not replaced
+        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT if echo
+                         else ReliabilityPolicy.RELIABLE)
+        source.node.create_subscription(reply_type, reply_topic, self._on_reply, qos)
+        self.flip_t = None
+        self.latencies = []
+        self.reply_ns = []
+        self.diag = []           # (stamp ns, commands published) of the controller, recording
+
+    def _on_reply(self, msg):
+        if self.source.recording:
+            self.reply_ns.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+        if self.flip_t is None:
+            return
+        if hasattr(msg, 'twist'):
+            s = math.copysign(1.0, msg.twist.angular.z) if msg.twist.angular.z else 0.0
+        else:
+            s = math.copysign(1.0, msg.pose.orientation.z)
+        if s == self.source.sign:
+            self.latencies.append(time.perf_counter() - self.flip_t)
+            self.flip_t = None
+
+    def missed_frames(self) -> dict:
+        """Poses sent while recording that got no reply. Echo: by the echoed stamp (exact).
+        Graph: the poses sent between the first and the last controller diagnostics of the
+        recording minus the steps estimates triggered in between, by the controller's own
+        count (`estimate_steps`: a command this process took late, or that a newer one
+        replaced in the depth-1 command QoS, still counts as computed, and a watchdog step in a
+        gap of the stream does not hide a lost frame; ± the frames in flight at each end). The
+        timer trigger computes at most one command per period: its `commands` count. Also the
+        commands received here, for comparison."""
+        sent_ns = self.source.sent_ns
+        if not sent_ns:
+            return {'missed': 0, 'sent': 0}
+        if self.echo:
+            got = set(self.reply_ns)
+            return {'missed': sum(1 for t in sent_ns if t not in got), 'sent': len(sent_ns)}
+        lo, hi = sent_ns[0], sent_ns[-1] + int(1e9 / self.source.rate_hz)
+        received = sum(1 for t in self.reply_ns if lo <= t < hi)
+        out = {'sent': len(sent_ns), 'received_here': received,
+               'missed_received_here': max(0, len(sent_ns) - received)}
+        if len(self.diag) >= 2:
+            (s0, c0), (s1, c1) = self.diag[0], self.diag[-1]
+            n = sum(1 for t in sent_ns if s0 <= t < s1)
+            out.update(missed=max(0, n - (c1 - c0)), sent_between_diagnostics=n,
+                       commands_between_diagnostics=c1 - c0)
+        else:
+            out['missed'] = out['missed_received_here']
+        return out
+
+
+class FlipSource:
+    """Publishes mocap/pose at rate_hz with θ flipping every 100 ms to every chain at once (the
+    graph's state node and the echo chain's first node read the same topic, so both see the
+    same frames at the same moments); each Tap times its chain's replies."""
+
+    def __init__(self, node, out_topic, rate_hz=240.0):
+        from rclpy.qos import qos_profile_sensor_data
         from geometry_msgs.msg import PoseStamped
+        from diagnostic_msgs.msg import DiagnosticArray
         self.node = node
         self.rate_hz = rate_hz
         self.PoseStamped = PoseStamped
         self.pub = node.create_publisher(PoseStamped, out_topic, qos_profile_sensor_data)
-        # a deep reader history: a reply this (loaded) process takes late is not replaced
-        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE
-                         if reply_type.__name__ == 'TwistStamped'
-                         else ReliabilityPolicy.BEST_EFFORT)
-        node.create_subscription(reply_type, reply_topic, self._on_reply, qos)
-        from diagnostic_msgs.msg import DiagnosticArray
         node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
-        self.diag = []           # (stamp ns, commands published) of the controller, recording
+        self.taps = {}
         self.sign = 1.0
-        self.flip_t = None
-        self.latencies = []
         self.i = 0
         self.flip_every = max(1, int(round(rate_hz * 0.1)))      # every 100 ms
         self.recording = False
         self.sent_ns = []        # stamps of the poses sent while recording
-        self.reply_ns = []       # stamps of every reply while recording
+
+    def tap(self, name, reply_topic, reply_type, echo):
+        self.taps[name] = Tap(self, reply_topic, reply_type, echo)
+        return self.taps[name]
 
     def tick(self):
         self.i += 1
         if self.i % self.flip_every == 0:
             self.sign = -self.sign
-            self.flip_t = time.perf_counter()
+            t = time.perf_counter()
+            for tap in self.taps.values():
+                tap.flip_t = t
         m = self.PoseStamped()
         now = self.node.get_clock().now()
         m.header.stamp = now.to_msg()
@@ -148,52 +206,17 @@ class FlipSource:
             self.sent_ns.append(now.nanoseconds)
 
     def _on_diag(self, msg):
+        graph = self.taps.get('graph')
         for st in msg.status:
-            if st.name == 'controller' and self.recording:
+            if st.name == 'controller' and self.recording and graph is not None:
                 kv = {v.key: v.value for v in st.values}
-                if 'commands' in kv:
-                    self.diag.append((msg.header.stamp.sec * 1_000_000_000
-                                      + msg.header.stamp.nanosec, int(kv['commands'])))
-
-    def _on_reply(self, msg):
-        if self.recording:
-            self.reply_ns.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
-        if self.flip_t is None:
-            return
-        if hasattr(msg, 'twist'):
-            s = math.copysign(1.0, msg.twist.angular.z) if msg.twist.angular.z else 0.0
-        else:
-            s = math.copysign(1.0, msg.pose.orientation.z)
-        if s == self.sign:
-            self.latencies.append(time.perf_counter() - self.flip_t)
-            self.flip_t = None
-
-    def missed_frames(self, echo: bool) -> dict:
-        """Poses sent while recording that got no reply. Echo: by the echoed stamp (exact).
-        Graph: the poses sent between the first and the last controller diagnostics of the
-        recording minus the commands the controller says it published in between (its own
-        count, so a command this process took late or that a newer one replaced in the depth-1
-        command QoS still counts as computed; the stream never pauses, so the watchdog adds
-        none; ± the one or two frames in flight at each end). Also the commands received
-        here, for comparison."""
-        if not self.sent_ns:
-            return {'missed': 0, 'sent': 0}
-        if echo:
-            got = set(self.reply_ns)
-            return {'missed': sum(1 for t in self.sent_ns if t not in got),
-                    'sent': len(self.sent_ns)}
-        lo, hi = self.sent_ns[0], self.sent_ns[-1] + int(1e9 / self.rate_hz)
-        received = sum(1 for t in self.reply_ns if lo <= t < hi)
-        out = {'sent': len(self.sent_ns), 'received_here': received,
-               'missed_received_here': max(0, len(self.sent_ns) - received)}
-        if len(self.diag) >= 2:
-            (s0, c0), (s1, c1) = self.diag[0], self.diag[-1]
-            n = sum(1 for t in self.sent_ns if s0 <= t < s1)
-            out.update(missed=max(0, n - (c1 - c0)), sent_between_diagnostics=n,
-                       commands_between_diagnostics=c1 - c0)
-        else:
-            out['missed'] = out['missed_received_here']
-        return out
+                # the steps estimates triggered (the watchdog's, in a gap of the stream, do
+                # not hide a missed frame); the commands count of a timer-driven controller
+                n = kv.get('estimate_steps') if kv.get('trigger') == 'event' else None
+                n = kv.get('commands') if n is None else n
+                if n is not None:
+                    graph.diag.append((msg.header.stamp.sec * 1_000_000_000
+                                       + msg.header.stamp.nanosec, int(n)))
 
 
 def _spin_source(source, seconds, context_node, executor=None):
@@ -215,52 +238,45 @@ def _spin_source(source, seconds, context_node, executor=None):
     ex.remove_node(context_node)
 
 
-def _measure(src, node, procs, seconds):
-    """Warm up, then record for `seconds` (and stream 0.3 s more): latencies, missed, CPU."""
-    _spin_source(src, 8.0, node)                 # discovery and warm-up
-    src.latencies.clear()
-    c0 = procs.cpu()
-    src.recording = True
-    _spin_source(src, seconds, node)
-    src.recording = False
-    c1 = procs.cpu()
-    _spin_source(src, 0.3, node)                 # replies of the last recorded poses
-    return {'latency_s': list(src.latencies), 'sent': len(src.sent_ns),
-            'cpu': {n: 100.0 * (c1[n] - c0[n]) / seconds for n in c1 if n in c0}}
-
-
 def latency_phase(seconds: float, st_path: str, rate_hz: float,
                   controller_params: dict) -> dict:
-    """The graph (state, controller processes) and the echo chain, one after the other."""
+    """The graph (state, controller processes) and the echo chain (two processes) on the same
+    pose stream at the same time: the same frames, the same machine load."""
     import rclpy
     from geometry_msgs.msg import PoseStamped, TwistStamped
-    out = {}
     rclpy.init()
+    procs = Procs()
     try:
-        procs = Procs()
         procs.node('state', 'gr_tracking_bridge.nodes.state')
         args = []
         for k, v in {'spacetime': st_path, 'state_timeout_s': 0.5, **controller_params}.items():
             args += ['-p', f'{k}:={v}']
         procs.node('controller', 'gr_robot_control.nodes.controller', *args)
-        node = rclpy.create_node('bench_source', namespace='/bench')
-        src = FlipSource(node, 'mocap/pose', 'cmd_vel', TwistStamped, rate_hz)
-        out['graph'] = _measure(src, node, procs, seconds)
-        out['graph'].update(src.missed_frames(echo=False))
-        procs.stop()
-        node.destroy_node()
-        # baseline: echo chain, same stream, same three hops and processes
-        procs = Procs()
         me = [sys.executable, str(Path(__file__).resolve()), '--echo']
         procs.start('echo_a', me + ['/bench/mocap/pose', '/bench/echo_a'])
         procs.start('echo_b', me + ['/bench/echo_a', '/bench/echo_b'])
-        node = rclpy.create_node('bench_source_echo', namespace='/bench')
-        src = FlipSource(node, 'mocap/pose', '/bench/echo_b', PoseStamped, rate_hz)
-        out['echo'] = _measure(src, node, procs, seconds)
-        out['echo'].update(src.missed_frames(echo=True))
-        procs.stop()
+        node = rclpy.create_node('bench_source', namespace='/bench')
+        src = FlipSource(node, 'mocap/pose', rate_hz)
+        src.tap('graph', 'cmd_vel', TwistStamped, echo=False)
+        src.tap('echo', '/bench/echo_b', PoseStamped, echo=True)
+        _spin_source(src, 8.0, node)                 # discovery and warm-up
+        for tap in src.taps.values():
+            tap.latencies.clear()
+        c0 = procs.cpu()
+        src.recording = True
+        _spin_source(src, seconds, node)
+        src.recording = False
+        c1 = procs.cpu()
+        _spin_source(src, 0.3, node)                 # replies of the last recorded poses
+        cpu = {n: 100.0 * (c1[n] - c0[n]) / seconds for n in c1 if n in c0}
+        out = {}
+        for name, tap in src.taps.items():
+            out[name] = {'latency_s': list(tap.latencies), **tap.missed_frames(),
+                         'cpu': {n: c for n, c in cpu.items()
+                                 if n.startswith('echo') == (name == 'echo')}}
         node.destroy_node()
     finally:
+        procs.stop()
         rclpy.try_shutdown()
     return out
 
@@ -619,8 +635,36 @@ def main(argv=None) -> int:
         details['sim'] = runs
         details['rings_s_per_message'] = rings
         load['after_sim'] = os.getloadavg()
+    if phases != {'latency', 'cpu', 'sim'}:     # keep the other phases' figures of the last run
+        figures, details = _merge_previous(phases, figures, details)
     benchlib.write_result('control', figures, load_average=load, **details)
     return 0
+
+
+def _phase_of(metric: str) -> str:
+    if metric.startswith(('pose→cmd', 'missed frames')) or (
+            metric.startswith('CPU of') and 'closed loop' not in metric):
+        return 'latency'
+    return 'cpu' if metric.startswith('CPU of') else 'sim'
+
+
+def _merge_previous(phases: set, figures: list, details: dict) -> tuple[list, dict]:
+    """With --only: the figures and details of the phases not run now, from the last result
+    (each keeps its own run's baselines; `run` says when it was measured)."""
+    import json
+    path = benchlib.RESULTS / 'control.json'
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return figures, details
+    kept = [dict(f, run=f.get('run', old.get('date'))) for f in old.get('figures', [])
+            if _phase_of(f['metric']) not in phases]
+    for k, v in old.get('details', {}).items():
+        prefix = ('latency' if k.startswith('latency_')
+                  else 'cpu' if k.startswith('cpu_') else 'sim')
+        if k != 'load_average' and prefix not in phases and k not in details:
+            details[k] = v
+    return kept + figures, details
 
 
 if __name__ == '__main__':

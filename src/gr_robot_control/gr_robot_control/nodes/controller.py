@@ -104,6 +104,7 @@ class ControllerNode(Node):
         self._next_due_ns = 0
         self._last_estimate_step_ns: int | None = None   # trigger event: watchdog reference
         self._last_estimate_rx_ns: int | None = None     # trigger state: watchdog reference
+        self.estimate_steps = 0     # steps an estimate triggered (event/state), not the timer
         self._cmd_msg = TwistStamped()           # reused: publish() serialises it at once
         self._last_mode = None
         self._publish_spacetime()
@@ -184,6 +185,7 @@ class ControllerNode(Node):
         elif self.params.config.trigger == 'event':
             self._control(now_ns)     # every fresh estimate: no timer phase in the delay
             self._last_estimate_step_ns = now_ns
+            self.estimate_steps += 1
         elif self.params.config.trigger == 'state':
             period_ns = int(round(1e9 / self.params.config.control_rate_hz))
             self._last_estimate_rx_ns = now_ns
@@ -201,6 +203,7 @@ class ControllerNode(Node):
             if t_ns >= self._next_due_ns or t_ns < self._next_due_ns - 2 * period_ns:
                 self._next_due_ns = (t_ns // period_ns + 1) * period_ns
                 self._control(now_ns)
+                self.estimate_steps += 1
 
     def _log_source_switch(self, was: str) -> None:
         sel = self.core.selector
@@ -314,6 +317,7 @@ class ControllerNode(Node):
             ('dropped_inputs', c.safety.dropped_inputs),
             ('deadline_misses', self.deadline_misses), ('commands', self.commands),
             ('trigger', c.config.trigger), ('lead_s', f'{self._lead_s():.4f}'),
+            ('estimate_steps', self.estimate_steps),
             ('turning_reach', 'ok' if self.reach.ok else self.reach.describe()))]
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
