@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import time
 
+from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from gr_membrane_model.core.membrane_profile import flat_floor, load_membrane
@@ -40,7 +41,11 @@ def load_membrane_named(name: str):
 
 
 def _stamp(t_s: float):
-    return Time(nanoseconds=int(round(t_s * 1e9))).to_msg()
+    ns = int(round(t_s * 1e9))
+    if ns < 0:
+        return Time(nanoseconds=ns).to_msg()   # raises as rclpy does
+    # the same message as rclpy's Time(...).to_msg(), without its objects (a hot path)
+    return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 class Plant(Node):
@@ -74,6 +79,7 @@ class Plant(Node):
         self._driven_clocks = []
         self._started = False
         self._commanded = False
+        self._precommand_released = False
         self._blocked = False
         self._last_tick_wall = 0.0
         self._tick_wall_s = 1.0 / (cfg.mocap_rate_hz * cfg.real_time_factor)
@@ -96,6 +102,10 @@ class Plant(Node):
                                  event_callbacks=quiet_sub())
         self.rejected_commands = 0
         self._ticks = 0
+        self._pose_msg = PoseStamped()    # reused: publish() serialises it at once
+        self._truth_msg = Odometry()
+        self._imu_msg = Imu()
+        self._imu_cov = None
         self._imu_next_s = 0.0
         self._truth_next_s = 0.0
         self._prev_v = self.sim.y[3]
@@ -148,7 +158,10 @@ class Plant(Node):
         subscriptions are dropped). Same time values as /clock, without a DDS round trip per
         node; this is what lets the in-process sim run several times faster than real time."""
         for node in nodes:
-            if node is self or not node.get_clock().ros_time_is_active:
+            # (the plant's own clock too: otherwise it takes its own /clock through the executor
+            # on every tick; /clock is still published whenever something outside listens)
+            if node.get_clock() in self._driven_clocks or \
+                    not node.get_clock().ros_time_is_active:
                 continue
             node._time_source.detach_node()
             clock = node.get_clock()
@@ -187,11 +200,19 @@ class Plant(Node):
         return self._started
 
     def _waiting_for_command(self, cfg) -> bool:
-        """Lockstep: hold the tick until the command of the latest control instant arrived."""
-        if not self._commanded:
+        """Lockstep: hold the tick until the command of the latest control instant arrived.
+
+        Also before the first command, so the controller engages at the same tick in every run
+        (how far the plant had run ahead while the first estimates were in flight depended on
+        the executor); a controller that stays silent for lockstep_timeout_s (no velocity
+        estimate yet, or none at all) releases the plant until its first command."""
+        if not self._commanded and self._precommand_released:
             return False
         period_ns = int(round(1e9 / cfg.lockstep_rate_hz))
-        due_ns = (self.sim.t_ns // period_ns) * period_ns
+        # the latest control instant the published poses' stamps (capture time, mocap_latency_s
+        # behind) have reached: the controller commands it when its estimate arrives
+        due_ns = ((self.sim.t_ns - int(round(cfg.mocap_latency_s * 1e9))) // period_ns) \
+            * period_ns
         stamp_ns = int(round((self.sim.cmd_stamp_s or 0.0) * 1e9))
         if stamp_ns >= due_ns:
             self._wait_since = None
@@ -200,7 +221,10 @@ class Plant(Node):
         if self._wait_since is None:
             self._wait_since = now
         if now - self._wait_since > cfg.lockstep_timeout_s:
-            self.lockstep_timeouts += 1
+            if not self._commanded:
+                self._precommand_released = True
+            else:
+                self.lockstep_timeouts += 1
             self._wait_since = None
             return False
         return True
@@ -222,14 +246,14 @@ class Plant(Node):
         t = self.sim.t_s
         if self.sim_time:
             self._publish_clock()
+        msg = self._pose_msg
         for t_cap, x, y, z, q in self.sim.mocap():
-            msg = PoseStamped()
             msg.header.stamp = _stamp(t_cap)
             msg.header.frame_id = cfg.frame_id
             p = msg.pose.position
             p.x, p.y, p.z = x, y, z
             o = msg.pose.orientation
-            o.x, o.y, o.z, o.w = (float(v) for v in q)
+            o.x, o.y, o.z, o.w = float(q[0]), float(q[1]), float(q[2]), float(q[3])
             self.pub_pose.publish(msg)
         if t + 1e-9 >= self._truth_next_s:
             self._truth_next_s = max(self._truth_next_s + 1.0 / cfg.ground_truth_rate_hz, t)
@@ -246,14 +270,15 @@ class Plant(Node):
     def _publish_truth(self) -> None:
         cfg = self.params.config
         tr = self.sim.truth()
-        msg = Odometry()
+        msg = self._truth_msg
         msg.header.stamp = _stamp(tr.t_s)
         msg.header.frame_id = cfg.frame_id
         msg.child_frame_id = cfg.child_frame_id
         p = msg.pose.pose.position
         p.x, p.y, p.z = tr.x_m, tr.y_m, tr.z_m
         o = msg.pose.pose.orientation
-        o.x, o.y, o.z, o.w = (float(v) for v in tr.quat_xyzw)
+        q = tr.quat_xyzw
+        o.x, o.y, o.z, o.w = float(q[0]), float(q[1]), float(q[2]), float(q[3])
         msg.twist.twist.linear.x = tr.v_mps
         msg.twist.twist.angular.z = tr.omega_radps
         self.pub_truth.publish(msg)
@@ -268,7 +293,7 @@ class Plant(Node):
             f, g, q = s.linear_acceleration_mps2, s.angular_velocity_radps, s.orientation_xyzw
         else:
             f, g, q = self.sim.imu(dt)
-        msg = Imu()
+        msg = self._imu_msg
         msg.header.stamp = _stamp(self.sim.t_s)
         msg.header.frame_id = cfg.child_frame_id
         msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z = (
@@ -279,8 +304,10 @@ class Plant(Node):
         o.x, o.y, o.z, o.w = (float(a) for a in q)
         av = max(cfg.imu_accel_noise_mps2 ** 2, 1e-6)
         gv = max(cfg.imu_gyro_noise_radps ** 2, 1e-8)
-        msg.linear_acceleration_covariance = [av, 0.0, 0.0, 0.0, av, 0.0, 0.0, 0.0, av]
-        msg.angular_velocity_covariance = [gv, 0.0, 0.0, 0.0, gv, 0.0, 0.0, 0.0, gv]
+        if self._imu_cov != (av, gv):     # set once per noise setting, not per message
+            self._imu_cov = (av, gv)
+            msg.linear_acceleration_covariance = [av, 0.0, 0.0, 0.0, av, 0.0, 0.0, 0.0, av]
+            msg.angular_velocity_covariance = [gv, 0.0, 0.0, 0.0, gv, 0.0, 0.0, 0.0, gv]
         self.pub_imu.publish(msg)
 
     def _diagnostics(self) -> None:
