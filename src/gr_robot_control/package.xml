@@ -15,6 +15,7 @@
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>gr_membrane_model</exec_depend>
   <exec_depend>gr_tracking_bridge</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

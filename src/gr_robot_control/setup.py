@@ -43,6 +43,8 @@ setup(
         'console_scripts': [
             'controller = gr_robot_control.nodes.controller:main',
             'recorder = gr_robot_control.nodes.recorder:main',
+            'foxglove_server = gr_robot_control.nodes.foxglove_server:main',
+            'prediction_markers = gr_robot_control.nodes.prediction_markers:main',
             'gr-bringup = gr_robot_control.cli.bringup:main',
             'gr-bag = gr_robot_control.cli.bag:main',
             'gr-analyze = gr_robot_control.cli.analyze:main',

@@ -4,6 +4,8 @@
         [--membrane flat_floor] [--namespace gr] [--state-source mocap|tilt] [--record]
         [--real-time-factor 4] [--duration-s 60] [--plant initial_x_m=0.3 ...]
     gr-bringup hardware --spacetime schwarzschild_isotropic
+    gr-bringup sim --foxglove [--foxglove-host 127.0.0.1] [--foxglove-port 8765]
+        [--foxglove-client-publish]      (watch it live in the Foxglove app: docs/foxglove.md)
 
 The nodes, parameters and remaps come from `gr_robot_control.core.graph.describe`, the same
 description the launch files use; the classes are imported lazily by module path. In sim the plant
@@ -164,6 +166,8 @@ def build_parser() -> argparse.ArgumentParser:
     for who in ('plant', 'controller', 'state'):
         ap.add_argument(f'--{who}', nargs='*', metavar='NAME=VALUE',
                         help=f'extra {who} parameters')
+    from gr_robot_control.core.live_view import add_foxglove_arguments
+    add_foxglove_arguments(ap)
     return ap
 
 
@@ -171,7 +175,8 @@ def options_from_args(a) -> GraphOptions:
     return GraphOptions(mode=a.mode, spacetime=a.spacetime, robot=a.robot, membrane=a.membrane,
                         namespace=a.namespace, state_source=a.state_source, record=a.record,
                         record_dir=a.record_dir, real_time_factor=a.real_time_factor,
-                        plant=_kv(a.plant), controller=_kv(a.controller), state=_kv(a.state))
+                        plant=_kv(a.plant), controller=_kv(a.controller), state=_kv(a.state),
+                        markers=bool(getattr(a, 'foxglove', False)))
 
 
 def main(argv=None) -> int:
@@ -187,7 +192,10 @@ def main(argv=None) -> int:
     try:
         try:
             bringup.start()
-        except (ValueError, OSError, ImportError) as exc:
+            if a.foxglove:
+                from gr_robot_control.nodes.foxglove_server import serve
+                serve(bringup, a.foxglove_host, a.foxglove_port, a.foxglove_client_publish)
+        except (ValueError, OSError, ImportError, RuntimeError) as exc:
             print(f'[FATAL] [gr-bringup]: {exc}', file=sys.stderr, flush=True)
             return 1
         print(f'gr-bringup {opts.mode}: ' + ', '.join(bringup.nodes) + f' in /{opts.namespace}',

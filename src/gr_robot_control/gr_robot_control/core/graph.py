@@ -58,6 +58,7 @@ class GraphOptions:
     state: dict = field(default_factory=dict)
     natnet: dict = field(default_factory=dict)  # extra natnet_bridge parameters (hardware)
     tilt_filter: bool | None = None             # default: iff tilt is state or fallback source
+    markers: bool = False                       # prediction_markers (viz/markers, Foxglove)
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -128,6 +129,10 @@ def describe(opts: GraphOptions) -> list[NodeSpec]:
          # lockstep sim: command at the control instants the state stamps reach
          'trigger': 'state' if opts.mode == 'sim' and opts.sim_time else 'timer',
          **opts.controller}))
+    if opts.markers:
+        nodes.append(NodeSpec('prediction_markers', 'gr_robot_control', 'prediction_markers',
+                              'gr_robot_control.nodes.prediction_markers', 'PredictionMarkers',
+                              {**common, 'robot': opts.robot}))
     if opts.record:
         nodes.append(NodeSpec('recorder', 'gr_robot_control', 'recorder',
                               'gr_robot_control.nodes.recorder', 'Recorder',
@@ -151,6 +156,8 @@ TOPICS = (
     ('sim/ground_truth', 'nav_msgs/Odometry', 'plant', 'tests, recorder'),
     ('/clock', 'rosgraph_msgs/Clock (use_sim_time)', 'plant', 'every node'),
     ('/diagnostics', 'diagnostic_msgs/DiagnosticArray', 'every node', 'operator'),
+    ('viz/markers', 'visualization_msgs/MarkerArray (latched; markers: true)',
+     'prediction_markers', 'Foxglove 3D panel'),
 )
 
 
@@ -164,23 +171,25 @@ def launch_arguments() -> dict:
         'namespace': (d.namespace, 'namespace of every node'),
         'state_source': (d.state_source, 'mocap | tilt'),
         'record': ('false', 'true: also run the recorder'),
+        'markers': ('false', 'true: also draw the prediction on viz/markers (Foxglove)'),
     }
 
 
-def _bool(text: str) -> bool:
+def _bool(text: str, name: str = 'record') -> bool:
     t = str(text).strip().lower()
     if t in ('true', '1', 'yes', 'on'):
         return True
     if t in ('false', '0', 'no', 'off', ''):
         return False
-    raise ValueError(f'record must be true or false, got {text!r}')
+    raise ValueError(f'{name} must be true or false, got {text!r}')
 
 
 def options_from_launch(mode: str, values: dict) -> GraphOptions:
     """GraphOptions from resolved launch-argument strings."""
     return GraphOptions(mode=mode, spacetime=values['spacetime'], robot=values['robot'],
                         membrane=values['membrane'], namespace=values['namespace'],
-                        state_source=values['state_source'], record=_bool(values['record']))
+                        state_source=values['state_source'], record=_bool(values['record']),
+                        markers=_bool(values.get('markers', 'false'), 'markers'))
 
 
 def launch_nodes(mode: str, values: dict) -> list:

@@ -1,0 +1,401 @@
+"""Foxglove WebSocket server node: every topic of the graph, live, for the Foxglove app.
+
+    ros2 run gr_robot_control foxglove_server --ros-args -p port:=8765 [-p client_publish:=true]
+    gr-bringup sim --foxglove        (in process: also serves the graph's parameters)
+
+What a client sees, as with foxglove_bridge: one channel per topic, the raw ROS 2 CDR bytes
+(`cdr`) with a `ros2msg` schema (`pkg/msg/Type`, the `.msg` text and its dependencies); the
+server time (Time capability: the node clock, so the sim clock under use_sim_time); the
+parameters of the nodes in this process, read and set through each node's own validation
+(Parameters capability); and, only with client_publish, client channels published into the graph
+with the default QoS (reliable, volatile, depth 10), as foxglove_bridge publishes them.
+
+Never in the graph's way:
+- messages are taken by a tap node that no executor spins: the graph's executor pays no wake-up
+  per message; a wall timer takes what has arrived every poll_period_s and hands it to the
+  server (foxglove-sdk), which queues it per client (send_queue_messages, oldest dropped: a slow
+  or stalled client loses its own messages);
+- the server's callbacks (other threads) only enqueue and trigger a guard condition; parameter
+  changes and client messages are handled in the executor, client messages are decoded first
+  and a malformed one is dropped and counted, never published;
+- latched topics (all publishers transient local) keep their last message, re-sent when a
+  client subscribes.
+"""
+from __future__ import annotations
+
+import collections
+import re
+import sys
+import threading
+
+import foxglove
+from foxglove.websocket import Capability
+from gr_membrane_model.nodes.ros_params import run_node, SchemaParameters
+from gr_robot_control.core.live_view import coerce_for, FoxgloveConfig, ros2msg_schema, \
+    to_native
+from gr_robot_control.nodes.recorder import message_class, profile_from_rclpy, \
+    subscription_qos
+from rclpy.clock import Clock, ClockType
+from rclpy.exceptions import InvalidHandle
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile
+from rclpy.serialization import deserialize_message
+
+CLIENT_QOS = QoSProfile(depth=10)    # foxglove_bridge: reliable, volatile, keep last 10
+INBOX_MAX = 1000                     # client messages waiting for the executor
+REQUEST_TIMEOUT_S = 2.0
+
+
+class _Listener(foxglove.websocket.ServerListener):
+    """The server's callbacks (a server thread): enqueue for the node, never touch ROS here."""
+
+    def __init__(self, node: 'FoxgloveServer'):
+        self.node = node
+
+    def on_subscribe(self, client, channel) -> None:
+        self.node._resend.append(channel.id)
+
+    def on_client_advertise(self, client, channel) -> None:
+        self.node._post(('advertise', client.id, channel.id, channel.topic, channel.encoding,
+                         channel.schema_name))
+
+    def on_client_unadvertise(self, client, client_channel_id: int) -> None:
+        self.node._post(('unadvertise', client.id, client_channel_id))
+
+    def on_message_data(self, client, client_channel_id: int, data: bytes) -> None:
+        self.node._post(('message', client.id, client_channel_id, bytes(data)))
+
+    def on_get_parameters(self, client, param_names, request_id=None):
+        return self.node._request('get', list(param_names))
+
+    def on_set_parameters(self, client, parameters, request_id=None):
+        return self.node._request('set', [(p.name, p.get_value()) for p in parameters])
+
+
+class _Tap:
+    """One served topic: the raw subscription (on the tap node) and its channel."""
+
+    def __init__(self, topic, type_name, sub, channel, latched):
+        self.topic = topic
+        self.type_name = type_name
+        self.sub = sub
+        self.channel = channel
+        self.latched = latched
+        self.last: bytes | None = None
+        self.had_sinks = False
+
+
+class FoxgloveServer(Node):
+    """Serve the graph over the Foxglove WebSocket protocol (foxglove-sdk)."""
+
+    def __init__(self, **kwargs):
+        super().__init__('foxglove_server', **kwargs)
+        self.params = SchemaParameters(self, FoxgloveConfig)
+        c = self.config = self.params.config
+        self._exclude = re.compile(c.exclude) if c.exclude else None
+        self._client_topics = re.compile(c.client_topics)
+        # the tap node: subscriptions no executor waits on (taken by the poll timer)
+        self._taps_node = Node('foxglove_server_taps', context=self.context,
+                               namespace=self.get_namespace(), start_parameter_services=False,
+                               use_global_arguments=False)
+        self._taps: dict[str, _Tap] = {}
+        self._by_channel: dict[int, _Tap] = {}
+        self._skipped: set[str] = set()
+        self._resend: collections.deque = collections.deque()
+        self._inbox: collections.deque = collections.deque()
+        self._requests: collections.deque = collections.deque()
+        self._client_pubs: dict[tuple, object] = {}    # (client id, channel id) → (topic, cls)
+        self._client_publishers: dict[tuple, object] = {}     # (topic, type) → rclpy publisher
+        self._graph_nodes: dict[str, Node] = {}
+        self.forwarded = 0
+        self.client_messages = 0
+        self.client_dropped = 0
+        self._wake = self.create_guard_condition(self._serve_inbox)
+        caps = [Capability.Time, Capability.Parameters]
+        if c.client_publish:
+            caps.append(Capability.ClientPublish)
+        self._ctx = foxglove.Context()
+        try:
+            self.server = foxglove.start_server(
+                name=f'gr-robot {self.get_namespace()}', host=c.host, port=c.port,
+                capabilities=caps, server_listener=_Listener(self),
+                supported_encodings=['cdr'] if c.client_publish else None,
+                context=self._ctx, message_backlog_size=c.send_queue_messages)
+        except Exception as exc:  # noqa: B902 - the SDK's error type: port in use, bad address
+            self._taps_node.destroy_node()
+            raise RuntimeError(f'Foxglove server cannot listen on {c.host}:{c.port}: '
+                               f'{exc}') from None
+        self.port = self.server.port
+        wall = Clock(clock_type=ClockType.STEADY_TIME)
+        self._discover()
+        self._poll_timer = self.create_timer(c.poll_period_s, self._poll, clock=wall)
+        self._discovery_timer = self.create_timer(c.discovery_period_s, self._discover,
+                                                  clock=wall)
+        self.get_logger().info(
+            f'Foxglove WebSocket server on ws://{c.host}:{self.port} (client publishing '
+            f'{"ON: clients can publish to the graph" if c.client_publish else "off"}, '
+            f'{c.send_queue_messages} messages per client queue)')
+        if c.host not in ('127.0.0.1', 'localhost', '::1'):
+            self.get_logger().warning(
+                f'bound to {c.host}: anyone who reaches this port watches the run (no '
+                'authentication)' + ('; client publishing is on: they can also drive the robot'
+                                     if c.client_publish else ''))
+
+    # -- the graph's nodes (parameters) -------------------------------------------------------
+    def attach_nodes(self, nodes) -> None:
+        """Serve the parameters of these in-process nodes (a dict or list of rclpy nodes)."""
+        for n in (nodes.values() if isinstance(nodes, dict) else nodes):
+            if n is not self:
+                self._graph_nodes[n.get_fully_qualified_name()] = n
+        self._graph_nodes[self.get_fully_qualified_name()] = self
+
+    # -- discovery ----------------------------------------------------------------------------
+    def _discover(self) -> None:
+        try:
+            seen = set()
+            for topic, types in self.get_topic_names_and_types():
+                seen.add(topic)
+                if topic in self._taps or topic in self._skipped:
+                    continue
+                if self._exclude is not None and self._exclude.search(topic):
+                    continue
+                if len(types) != 1:
+                    self._skip(topic, f'has several types {types}')
+                    continue
+                self._serve(topic, types[0])
+            for topic in [t for t in self._taps if t not in seen]:
+                self._unserve(topic)
+        except Exception as exc:  # noqa: B902 - discovery must never kill the node
+            self.get_logger().error(f'graph discovery failed: {exc!r}',
+                                    throttle_duration_sec=5.0)
+
+    def _skip(self, topic: str, why: str) -> None:
+        self._skipped.add(topic)
+        self.get_logger().warning(f'not serving {topic}: {why}')
+
+    def _serve(self, topic: str, type_name: str) -> None:
+        infos = self.get_publishers_info_by_topic(topic)
+        if not infos:
+            return   # picked up once it has a publisher (its QoS decides ours)
+        offers = [profile_from_rclpy(i.qos_profile) for i in infos]
+        try:
+            cls = message_class(type_name)
+            name, encoding, data = ros2msg_schema(type_name)
+        except (ImportError, AttributeError, ValueError, OSError) as exc:
+            self._skip(topic, f'type {type_name} is not installed ({exc})')
+            return
+        qos = subscription_qos(offers, self.config.subscription_depth)
+        latched = all(o['durability'] == 'transient_local' for o in offers)
+        sub = self._taps_node.create_subscription(cls, topic, _never_called, qos, raw=True)
+        channel = foxglove.Channel(topic, message_encoding='cdr', context=self._ctx,
+                                   schema=foxglove.Schema(name=name, encoding=encoding,
+                                                          data=data.encode()))
+        tap = _Tap(topic, type_name, sub, channel, latched)
+        self._taps[topic] = tap
+        self._by_channel[channel.id()] = tap
+        self.get_logger().info(f'serving {topic} [{name}]{" (latched)" if latched else ""}')
+
+    def _unserve(self, topic: str) -> None:
+        tap = self._taps.pop(topic)
+        self._by_channel.pop(tap.channel.id(), None)
+        tap.channel.close()
+        self._taps_node.destroy_subscription(tap.sub)
+
+    # -- forwarding ---------------------------------------------------------------------------
+    def _poll(self) -> None:
+        now_ns = self.get_clock().now().nanoseconds
+        try:
+            self.server.broadcast_time(now_ns)
+            while self._resend:
+                tap = self._by_channel.get(self._resend.popleft())
+                if tap is not None and tap.last is not None:
+                    tap.channel.log(tap.last, log_time=now_ns)
+            for tap in list(self._taps.values()):
+                self._forward(tap, now_ns)
+        except Exception as exc:  # noqa: B902 - a viewer problem never reaches the graph
+            self.get_logger().error(f'forwarding failed: {exc!r}', throttle_duration_sec=5.0)
+
+    def _forward(self, tap: _Tap, now_ns: int) -> None:
+        sinks = tap.channel.has_sinks()
+        if not sinks and not tap.latched:
+            tap.had_sinks = False
+            return     # nobody watches: the keep-last history simply overwrites
+        fresh = sinks and not tap.had_sinks and not tap.latched
+        tap.had_sinks = sinks
+        sub = tap.sub
+        got = []
+        try:
+            with sub.handle:
+                for _ in range(self.config.subscription_depth):
+                    m = sub.handle.take_message(sub.msg_type, True)
+                    if m is None:
+                        break
+                    got.append(m[0])
+        except InvalidHandle:
+            return
+        if fresh:
+            got = got[-1:]     # a new watcher gets the newest, not the backlog of no one
+        if tap.latched and got:
+            tap.last = got[-1]
+        if sinks:
+            for data in got:
+                tap.channel.log(data, log_time=now_ns)
+            self.forwarded += len(got)
+
+    # -- client channels, parameters (requests from the server's threads) ---------------------
+    def _post(self, item) -> None:
+        if len(self._inbox) >= INBOX_MAX:
+            self.client_dropped += 1
+            return
+        self._inbox.append(item)
+        self._wake.trigger()
+
+    def _request(self, kind: str, payload):
+        done = threading.Event()
+        box: dict = {}
+        self._requests.append((kind, payload, box, done))
+        self._wake.trigger()
+        if not done.wait(REQUEST_TIMEOUT_S):
+            return []
+        return box.get('result', [])
+
+    def _serve_inbox(self) -> None:
+        while self._requests:
+            kind, payload, box, done = self._requests.popleft()
+            try:
+                box['result'] = (self._get_parameters(payload) if kind == 'get'
+                                 else self._set_parameters(payload))
+            except Exception as exc:  # noqa: B902 - a bad request answers nothing
+                self.get_logger().warning(f'parameter request failed: {exc!r}',
+                                          throttle_duration_sec=2.0)
+            finally:
+                done.set()
+        while self._inbox:
+            item = self._inbox.popleft()
+            try:
+                getattr(self, f'_client_{item[0]}')(*item[1:])
+            except Exception as exc:  # noqa: B902 - garbage from a client is dropped
+                self.client_dropped += 1
+                self.get_logger().warning(f'client {item[0]} dropped: {exc!r}',
+                                          throttle_duration_sec=2.0)
+
+    def _client_advertise(self, client_id, channel_id, topic, encoding, schema_name) -> None:
+        if not self.config.client_publish:
+            raise PermissionError('client publishing is off')
+        if encoding != 'cdr':
+            raise ValueError(f'client channel {topic}: encoding must be cdr, got {encoding!r}')
+        topic = self.resolve_topic_name(topic)
+        if not self._client_topics.fullmatch(topic):
+            raise PermissionError(f'{topic} does not match client_topics '
+                                  f'{self.config.client_topics!r}')
+        cls = message_class(schema_name)
+        key = (topic, schema_name)
+        if key not in self._client_publishers:
+            self._client_publishers[key] = self.create_publisher(cls, topic, CLIENT_QOS)
+            self.get_logger().warning(f'a client publishes to {topic} [{schema_name}]')
+        self._client_pubs[(client_id, channel_id)] = (self._client_publishers[key], cls)
+
+    def _client_unadvertise(self, client_id, channel_id) -> None:
+        # the publisher stays: a reliable message just sent is still delivered to late readers
+        self._client_pubs.pop((client_id, channel_id), None)
+
+    def _client_message(self, client_id, channel_id, data: bytes) -> None:
+        pub, cls = self._client_pubs[(client_id, channel_id)]   # KeyError: not advertised
+        msg = deserialize_message(data, cls)      # malformed CDR raises: dropped, counted
+        pub.publish(msg)
+        self.client_messages += 1
+
+    def _get_parameters(self, names: list[str]) -> list:
+        out = []
+        if not names:
+            for fqn, node in self._graph_nodes.items():
+                for pname in node.list_parameters([], 0).names:
+                    out.append(_to_foxglove(f'{fqn}.{pname}', node.get_parameter(pname).value))
+            return out
+        for full in names:
+            fqn, _, pname = full.partition('.')
+            node = self._graph_nodes.get(fqn)
+            if node is not None and node.has_parameter(pname):
+                out.append(_to_foxglove(full, node.get_parameter(pname).value))
+        return out
+
+    def _set_parameters(self, items: list[tuple]) -> list:
+        out = []
+        for full, value in items:
+            fqn, _, pname = full.partition('.')
+            node = self._graph_nodes.get(fqn)
+            if node is None or not node.has_parameter(pname):
+                self.get_logger().warning(f'set {full}: no such parameter',
+                                          throttle_duration_sec=1.0)
+                continue
+            current = node.get_parameter(pname).value
+            try:
+                result = node.set_parameters(
+                    [Parameter(pname, value=coerce_for(current, value))])[0]
+                ok, reason = result.successful, result.reason
+            except Exception as exc:  # noqa: B902 - rclpy's own type/range checks
+                ok, reason = False, str(exc)
+            if not ok:
+                self.get_logger().warning(f'set {full} = {value!r} rejected: {reason}')
+            out.append(_to_foxglove(full, node.get_parameter(pname).value))
+        if out:
+            self.server.publish_parameter_values(out)
+        return out
+
+    # -- shutdown -----------------------------------------------------------------------------
+    def destroy_node(self):
+        try:
+            self.server.stop()
+        except Exception:  # noqa: B902 - already stopped
+            pass
+        for _, _, _, done in list(self._requests):
+            done.set()
+        try:
+            self._taps_node.destroy_node()
+        finally:
+            super().destroy_node()
+
+
+def _never_called(_msg) -> None:   # the tap node is never spun
+    pass
+
+
+def _to_foxglove(name: str, value) -> foxglove.Parameter:
+    v = to_native(value)
+    if isinstance(v, float):
+        return foxglove.Parameter(name, value=v, type=foxglove.ParameterType.Float64)
+    if isinstance(v, bytes):
+        return foxglove.Parameter(name, value=v, type=foxglove.ParameterType.ByteArray)
+    if isinstance(v, list) and v and all(isinstance(x, float) for x in v):
+        return foxglove.Parameter(name, value=v, type=foxglove.ParameterType.Float64Array)
+    if v is None:
+        return foxglove.Parameter(name)
+    return foxglove.Parameter(name, value=v)
+
+
+def serve(bringup, host: str | None = None, port: int | None = None,
+          client_publish: bool = False, **extra) -> FoxgloveServer:
+    """Start a FoxgloveServer in a Bringup's process (its executor, clock, namespace) and serve
+    the parameters of its nodes."""
+    values = {'use_sim_time': bringup.opts.sim_time, 'client_publish': bool(client_publish),
+              **extra}
+    if host is not None:
+        values['host'] = host
+    if port is not None:
+        values['port'] = int(port)
+    node = FoxgloveServer(context=bringup.context, namespace=bringup.opts.namespace,
+                          parameter_overrides=[Parameter(k, value=v) for k, v in values.items()],
+                          use_global_arguments=False,
+                          start_parameter_services=bringup.parameter_services)
+    bringup.add_node(node)
+    node.attach_nodes(bringup.nodes)
+    return node
+
+
+def main(args=None) -> int:
+    return run_node(FoxgloveServer, args, 'foxglove_server', config_errors=(RuntimeError,))
+
+
+if __name__ == '__main__':
+    sys.exit(main())
