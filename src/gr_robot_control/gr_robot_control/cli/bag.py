@@ -2,7 +2,7 @@
 
     gr-bag info BAG [--json]
     gr-bag play BAG [--rate X] [--topics T ...] [--clock [HZ]] [--delay S]
-                    [--wait-for-subscribers S]
+                    [--wait-for-subscribers S] [--foxglove [--foxglove-port 8765]]
     gr-bag recover BAG [--force]
     gr-bag export BAG --topic T --csv [--out FILE]
 
@@ -165,7 +165,11 @@ def cmd_play(args) -> int:
                       file=sys.stderr)
         rclpy.init(args=['gr-bag', '--ros-args', *args.ros_args] if args.ros_args else None)
         node = rclpy.create_node('gr_bag_player')
+        viewer = None
         try:
+            if args.foxglove:
+                from gr_robot_control.nodes.foxglove_server import ReplayViewer
+                viewer = ReplayViewer(args, sorted(r.topics))
             pubs = {t: node.create_publisher(cls, t,
                                              playback_qos(r.topics[t].offered_qos_profiles))
                     for t, cls in classes.items()}
@@ -212,6 +216,8 @@ def cmd_play(args) -> int:
         except KeyboardInterrupt:
             pass
         finally:
+            if viewer is not None:
+                viewer.close()
             node.destroy_node()
             rclpy.try_shutdown()
     return 0
@@ -281,6 +287,8 @@ def parser() -> argparse.ArgumentParser:
                    help='first wait up to S seconds until every topic has a subscriber [s]')
     p.add_argument('--ros-args', nargs=argparse.REMAINDER, default=[], dest='ros_args',
                    help='ROS arguments for the player node (e.g. -r __ns:=/replay)')
+    from gr_robot_control.core.live_view import add_foxglove_arguments
+    add_foxglove_arguments(p, 'the replay')
     p.set_defaults(func=cmd_play)
     p = sub.add_parser('recover', help='rebuild an unfinished (crashed) bag and its metadata')
     p.add_argument('bag')

@@ -73,8 +73,12 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
              mocap_rate_hz: float = 50.0, control_rate_hz: float = 50.0,
              record: bool = False, namespace: str = 'gr', domain_id: int | None = None,
              quiet: bool = False, timeout_s: float = 600.0,
-             handle_signals: bool = False, lead_s: float = 0.04) -> dict:
-    """Run, record, analyse and plot; returns the summary dict."""
+             handle_signals: bool = False, lead_s: float = 0.04,
+             foxglove: dict | None = None) -> dict:
+    """Run, record, analyse and plot; returns the summary dict.
+
+    `foxglove`: serve the run live (keywords of nodes.foxglove_server.serve: host, port,
+    client_publish), with the prediction markers; None: no server."""
     import numpy as np
 
     from gr_membrane_model.core.orbits import analyze_orbit, predict_orbit
@@ -105,13 +109,17 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
         # lead_s: the law is evaluated at the state predicted ahead by the loop's delay (motor
         # lag 0.03 s + half of the 50 Hz control period). Without it the delayed turning slowly
         # circularises the orbit: e drifted -7.6e-4 per orbit over 8 orbits, +6e-5 with it.
-        controller={'control_rate_hz': control_rate_hz, 'lead_s': lead_s})
+        controller={'control_rate_hz': control_rate_hz, 'lead_s': lead_s},
+        markers=foxglove is not None)
     wall0 = time.monotonic()
     bringup = Bringup(opts, domain_id=domain_id, parameter_services=False)
     if handle_signals:
         bringup.handle_signals()
     try:
         nodes = bringup.start()
+        if foxglove is not None:
+            from gr_robot_control.nodes.foxglove_server import serve
+            serve(bringup, **foxglove)
         collector = TruthCollector(bringup.context, namespace)
         bringup.add_node(collector.node)
         plant = nodes['plant']
@@ -257,12 +265,16 @@ def main(argv=None) -> int:
                          'period; 0 = none)')
     ap.add_argument('--record', action=argparse.BooleanOptionalAction, default=True,
                     help='also record an MCAP bag of every topic (gr_robot_control recorder)')
+    from gr_robot_control.core.live_view import add_foxglove_arguments
+    add_foxglove_arguments(ap, 'the demo run')
     a = ap.parse_args(argv)
+    fox = ({'host': a.foxglove_host, 'port': a.foxglove_port,
+            'client_publish': a.foxglove_client_publish} if a.foxglove else None)
     try:
         run_demo(a.out, a.spacetime, a.r0, a.heading_deg, a.orbits, a.real_time_factor,
                  start_before_periapsis=a.start_before_periapsis, record=a.record,
                  lead_s=a.lead_s,
-                 handle_signals=True)
+                 handle_signals=True, foxglove=fox)
     except (ValueError, OSError, RuntimeError) as exc:
         print(f'gr-demo: {exc}', file=sys.stderr)
         return 1

@@ -27,6 +27,7 @@ import collections
 import re
 import sys
 import threading
+import time
 
 import foxglove
 from foxglove.websocket import Capability
@@ -111,6 +112,7 @@ class FoxgloveServer(Node):
         self.forwarded = 0
         self.client_messages = 0
         self.client_dropped = 0
+        self._last_drop_log: dict[str, float] = {}
         self._wake = self.create_guard_condition(self._serve_inbox)
         caps = [Capability.Time, Capability.Parameters]
         if c.client_publish:
@@ -276,9 +278,16 @@ class FoxgloveServer(Node):
             try:
                 getattr(self, f'_client_{item[0]}')(*item[1:])
             except Exception as exc:  # noqa: B902 - garbage from a client is dropped
-                self.client_dropped += 1
-                self.get_logger().warning(f'client {item[0]} dropped: {exc!r}',
-                                          throttle_duration_sec=2.0)
+                self._dropped(item[0], exc)
+
+    def _dropped(self, kind: str, exc: Exception) -> None:
+        """Count a dropped client input; log it, at most every 2 s per kind."""
+        self.client_dropped += 1
+        now = time.monotonic()
+        if now - self._last_drop_log.get(kind, -1e9) >= 2.0:
+            self._last_drop_log[kind] = now
+            self.get_logger().warning(f'client {kind} dropped ({self.client_dropped} client '
+                                      f'inputs dropped so far): {exc!r}')
 
     def _client_advertise(self, client_id, channel_id, topic, encoding, schema_name) -> None:
         if not self.config.client_publish:
@@ -307,17 +316,20 @@ class FoxgloveServer(Node):
         self.client_messages += 1
 
     def _get_parameters(self, names: list[str]) -> list:
-        out = []
         if not names:
-            for fqn, node in self._graph_nodes.items():
-                for pname in node.list_parameters([], 0).names:
-                    out.append(_to_foxglove(f'{fqn}.{pname}', node.get_parameter(pname).value))
-            return out
+            names = [f'{fqn}.{p}' for fqn, node in self._graph_nodes.items()
+                     for p in node.list_parameters([], 0).names]
+        out = []
         for full in names:
             fqn, _, pname = full.partition('.')
             node = self._graph_nodes.get(fqn)
-            if node is not None and node.has_parameter(pname):
-                out.append(_to_foxglove(full, node.get_parameter(pname).value))
+            if node is None or not node.has_parameter(pname):
+                continue
+            try:
+                value = node.get_parameter(pname).value
+            except Exception:  # noqa: B902 - declared without a value (uninitialized): unset
+                value = None
+            out.append(_to_foxglove(full, value))
         return out
 
     def _set_parameters(self, items: list[tuple]) -> list:
@@ -391,6 +403,52 @@ def serve(bringup, host: str | None = None, port: int | None = None,
     bringup.add_node(node)
     node.attach_nodes(bringup.nodes)
     return node
+
+
+class ReplayViewer:
+    """gr-bag play --foxglove: a FoxgloveServer (and, for a bag recorded without markers, a
+    PredictionMarkers per recorded `spacetime`) spun in a thread beside the player."""
+
+    def __init__(self, args, bag_topics: list[str]):
+        from rclpy.executors import SingleThreadedExecutor
+        sim_time = Parameter('use_sim_time', value=bool(args.clock))
+        self.nodes = [FoxgloveServer(parameter_overrides=[
+            sim_time, Parameter('host', value=args.foxglove_host),
+            Parameter('port', value=int(args.foxglove_port)),
+            Parameter('client_publish', value=bool(args.foxglove_client_publish))])]
+        self.server = self.nodes[0]
+        from gr_robot_control.nodes.prediction_markers import PredictionMarkers
+        for topic in bag_topics:
+            ns = topic[:-len('/spacetime')]
+            if topic.endswith('/spacetime') and f'{ns}/viz/markers' not in bag_topics:
+                self.nodes.append(PredictionMarkers(namespace=ns or '/',
+                                                    parameter_overrides=[sim_time]))
+        self.server.attach_nodes(self.nodes)
+        self.executor = SingleThreadedExecutor()
+        for n in self.nodes:
+            self.executor.add_node(n)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, name='foxglove', daemon=True)
+        self._thread.start()
+        print(f'gr-bag: Foxglove server on ws://{args.foxglove_host}:{self.server.port}',
+              file=sys.stderr, flush=True)
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except Exception:  # noqa: B902 - shutting down under us
+                if self._stop.is_set():
+                    return
+                raise
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        for n in self.nodes:
+            self.executor.remove_node(n)
+            n.destroy_node()
+        self.executor.shutdown(timeout_sec=1.0)
 
 
 def main(args=None) -> int:
