@@ -1,0 +1,201 @@
+"""The live view's cost: the control graph with the Foxglove server and one client subscribed to
+every topic, against the same run without the server (goal: p99 latency and RTF within 10 %).
+
+    python benchmarks/bench_foxglove.py [--quick]
+
+1. pose→cmd latency, as bench_control measures it (mocap/pose at 240 Hz with θ flipping every
+   100 ms; state and controller each in their own process; latency of a flip = first cmd_vel
+   with the new sign − publish time of the first flipped pose), with a foxglove_server process
+   and a client (the npm @foxglove/ws-protocol client, node) subscribed to every channel, against
+   the same graph without them. Runs alternate (base, served, base, served) so a change in the
+   machine's load hits both.
+2. The in-process sim real-time factor (gr-bringup's Bringup, lockstep, 240 Hz mocap, 100 Hz
+   control, x8 requested) with the server in the same process and executor (as `gr-bringup sim
+   --foxglove`, markers included) and the client subscribed to every channel, against the same
+   run without the server. Alternating, as above.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+CLIENT_DIR = ROOT / 'tests' / 'foxglove_client'
+sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(ROOT / 'tests'))
+
+import bench_control  # noqa: E402
+import benchlib  # noqa: E402
+
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+os.environ.setdefault('ROS_DOMAIN_ID', '78')
+PORT_RE = re.compile(r'ws://127\.0\.0\.1:(\d+)')
+
+
+def node_client() -> str:
+    node, npm = shutil.which('node'), shutil.which('npm')
+    if node is None or npm is None:
+        raise SystemExit('bench_foxglove: node/npm not installed (the client is the npm one)')
+    if not (CLIENT_DIR / 'node_modules' / '.package-lock.json').exists():
+        subprocess.run([npm, 'ci', '--no-audit', '--no-fund', '--loglevel=error'],
+                       cwd=CLIENT_DIR, check=True)
+    return node
+
+
+def start_client(node: str, port: int, seconds: float) -> subprocess.Popen:
+    plan = {'url': f'ws://127.0.0.1:{port}', 'subscribe': '*', 'duration_s': seconds}
+    return subprocess.Popen([node, str(CLIENT_DIR / 'client.mjs'), json.dumps(plan)],
+                            cwd=CLIENT_DIR, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                            text=True)
+
+
+def client_counts(proc: subprocess.Popen) -> dict:
+    out, _ = proc.communicate(timeout=60)
+    for line in out.splitlines():
+        if '"summary"' in line:
+            return json.loads(line)['counts']
+    return {}
+
+
+def latency_run(seconds: float, st_path: str, served: bool, node: str) -> dict:
+    import rclpy
+    from geometry_msgs.msg import TwistStamped
+    procs = bench_control.Procs()
+    procs.node('state', 'gr_tracking_bridge.nodes.state')
+    procs.node('controller', 'gr_robot_control.nodes.controller', '-p',
+               f'spacetime:={st_path}', '-p', 'state_timeout_s:=0.5')
+    log = None
+    if served:
+        log = tempfile.NamedTemporaryFile('w+', suffix='.log', delete=False)
+        env = dict(os.environ, PYTHONUNBUFFERED='1')
+        procs.procs['foxglove'] = subprocess.Popen(
+            [sys.executable, '-m', 'gr_robot_control.nodes.foxglove_server', '--ros-args',
+             '-r', '__ns:=/bench', '-p', 'port:=0'], env=env, stdout=log, stderr=log,
+            start_new_session=True)
+    rclpy.init()
+    client = None
+    try:
+        src_node = rclpy.create_node('bench_source', namespace='/bench')
+        src = bench_control.FlipSource(src_node, 'mocap/pose', 'cmd_vel', TwistStamped)
+        bench_control._spin_source(src, 6.0, src_node)       # discovery and warm-up
+        counts = {}
+        if served:
+            port = _port(Path(log.name))
+            bench_control._spin_source(src, 2.0, src_node)   # the server subscribes
+            client = start_client(node, port, seconds + 4.0)
+            bench_control._spin_source(src, 2.0, src_node)
+        src.latencies.clear()
+        bench_control._spin_source(src, seconds, src_node)
+        lat = list(src.latencies)
+        if client is not None:
+            counts = client_counts(client)
+        src_node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+        procs.stop()
+    return {'latency_s': lat, 'client_counts': counts}
+
+
+def _port(log: Path, timeout_s: float = 30.0) -> int:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        m = PORT_RE.search(log.read_text(errors='replace'))
+        if m:
+            return int(m.group(1))
+        time.sleep(0.1)
+    raise RuntimeError(f'foxglove_server did not start:\n{log.read_text()[-2000:]}')
+
+
+def rtf_run(sim_seconds: float, st_path: str, served: bool, node: str) -> dict:
+    from gr_robot_control.cli.bringup import Bringup
+    from gr_robot_control.core.graph import GraphOptions
+    opts = GraphOptions(spacetime=st_path, real_time_factor=8.0, namespace='bench_rtf',
+                        plant={'initial_x_m': 0.3, 'initial_yaw_rad': 1.2,
+                               'initial_v_mps': 0.16, 'mocap_rate_hz': 240.0,
+                               'imu_rate_hz': 0.0},
+                        controller={'control_rate_hz': 100.0}, markers=served)
+    b = Bringup(opts, parameter_services=False)   # the demo's fast in-process mode
+    client = None
+    try:
+        nodes = b.start()
+        plant = nodes['plant']
+        if served:
+            from gr_robot_control.nodes.foxglove_server import serve
+            server = serve(b, port=0)
+            b.spin_until(None, 1.5)                      # discovery: every topic served
+            client = start_client(node, server.port, 1e6)   # until we stop it
+            b.spin_until(None, 2.0)                      # the client subscribes
+        b.spin_until(lambda: nodes['controller'].commands > 0, 30.0)
+        t0_sim, t0 = plant.sim.t_s, time.perf_counter()
+        b.spin_until(lambda: plant.sim.t_s - t0_sim >= sim_seconds, 300.0)
+        rtf = (plant.sim.t_s - t0_sim) / (time.perf_counter() - t0)
+        forwarded = server.forwarded if served else 0
+    finally:
+        if client is not None:
+            client.terminate()
+            client.wait(timeout=10)
+        b.shutdown()
+    return {'rtf': rtf, 'forwarded': forwarded}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--quick', action='store_true')
+    a = ap.parse_args(argv)
+    from closed_loop_support import write_spacetime
+    node = node_client()
+    st_path = str(write_spacetime(Path(tempfile.mkdtemp()) / 'bench_st.yaml'))
+    seconds = 10.0 if a.quick else 25.0
+    reps = 2
+    lat = {'base': [], 'served': []}
+    rtf = {'base': [], 'served': []}
+    extra = {'client_counts': [], 'forwarded': []}
+    for _ in range(reps):
+        for served in (False, True):
+            r = latency_run(seconds, st_path, served, node)
+            lat['served' if served else 'base'] += r['latency_s']
+            if served:
+                extra['client_counts'].append(r['client_counts'])
+    for _ in range(reps):
+        for served in (False, True):
+            r = rtf_run(seconds, st_path, served, node)
+            rtf['served' if served else 'base'].append(r['rtf'])
+            if served:
+                extra['forwarded'].append(r['forwarded'])
+    p = benchlib.percentile
+    g = [x * 1e3 for x in lat['served']]
+    e = [x * 1e3 for x in lat['base']]
+    p99, p99_base = p(g, 99), p(e, 99)
+    rtf_s = sum(rtf['served']) / len(rtf['served'])
+    rtf_b = sum(rtf['base']) / len(rtf['base'])
+    figures = [
+        benchlib.figure('pose→cmd latency p50 with foxglove_server + 1 client on every topic',
+                        p(g, 50), 'ms', baseline='same graph, no server', baseline_value=p(e, 50),
+                        samples=len(g)),
+        benchlib.figure('pose→cmd latency p99 with foxglove_server + 1 client on every topic',
+                        p99, 'ms', baseline='same graph, no server p99', baseline_value=p99_base,
+                        goal='≤ 1.10 × baseline', met=p99 <= 1.10 * p99_base, samples=len(g)),
+        benchlib.figure('in-process sim RTF with the server in process + 1 client on every topic',
+                        rtf_s, 'sim s / wall s', baseline='same run, no server',
+                        baseline_value=rtf_b, goal='≥ 0.90 × baseline', met=rtf_s >= 0.9 * rtf_b),
+    ]
+    benchlib.write_result('foxglove', figures, latency_ms={'served': g, 'base': e},
+                          rtf_runs=rtf, client_counts=extra['client_counts'],
+                          forwarded=extra['forwarded'], load_average=os.getloadavg())
+    for f in figures:
+        print(f"{f['metric']}: {f['value']:.4g} vs {f['baseline_value']:.4g} "
+              f"(ratio {f.get('ratio', float('nan')):.3f}) met={f.get('met')}")
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
