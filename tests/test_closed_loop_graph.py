@@ -96,13 +96,14 @@ def test_launch_file_builds_the_nodes_of_the_description(monkeypatch, mode):
     exec(compile(path.read_text(), str(path), 'exec'), ns)
     ld = ns['generate_launch_description']()
     assert set(built['args']) == {'spacetime', 'robot', 'membrane', 'namespace',
-                                  'state_source', 'record'}
-    ctx = dict(built['args'], record='true', state_source='tilt')
+                                  'state_source', 'record', 'markers'}
+    ctx = dict(built['args'], record='true', state_source='tilt', markers='true')
     fn = [a for a in ld if isinstance(a, opaque)][0].function
     fn(ctx)
     names = [n['name'] for n in built['nodes']]
     want = [s.name for s in describe(graph.options_from_launch(mode, ctx))]
     assert names == want and 'recorder' in names and 'tilt_filter' in names
+    assert 'prediction_markers' in names
     assert all(n['namespace'] == 'gr' for n in built['nodes'])
 
 

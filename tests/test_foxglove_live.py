@@ -379,3 +379,75 @@ def test_stalled_client_never_slows_the_graph(ros_domain_id, node_client, tmp_pa
     assert span > 8.0, f'sim advanced only {span:.1f} s in 12 s wall at x4 requested'
     steps = [b - a for a, b in zip(sim, sim[1:])]
     assert max(steps) < 0.25 * span, f'sim clock stalled for {max(steps):.2f} s'
+
+
+LAYOUT = HERE.parent / 'config' / 'foxglove' / 'gr_robot.json'
+PANEL_TYPES = {'3D', 'Plot', 'RawMessages', 'DiagnosticSummary', 'Parameters', 'Publish'}
+
+
+def _layout_leaves(node) -> list[str]:
+    if isinstance(node, str):
+        return [node]
+    assert set(node) <= {'first', 'second', 'direction', 'splitPercentage'}, node
+    assert node['direction'] in ('row', 'column')
+    return _layout_leaves(node['first']) + _layout_leaves(node['second'])
+
+
+def _layout_paths(layout: dict) -> list[str]:
+    """Every message path (topic + fields) a panel of the layout reads."""
+    c = layout['configById']
+    paths = [p['value'] for k, v in c.items() if k.startswith('Plot!') for p in v['paths']]
+    paths += [v['topicPath'] for k, v in c.items() if k.startswith('RawMessages!')]
+    paths += [t for k, v in c.items() if k.startswith('3D!') for t in v['topics']]
+    paths += [v['topicToRender'] for k, v in c.items() if k.startswith('DiagnosticSummary!')]
+    return paths
+
+
+def _resolve(path: str) -> tuple[str, str]:
+    """'/gr/state/odom.pose.pose.position.x' → (topic, type of that field), through the
+    installed message classes (a path the app could not resolve fails here)."""
+    import importlib
+    from gr_robot_control.core.graph import TOPICS
+    topic, *fields = path.split('.')
+    types = {f'{NS}/{t}' if not t.startswith('/') else t: ty.split(' ')[0]
+             for t, ty, _a, _b in TOPICS}
+    assert topic in types, f'{topic} is not a topic of the graph'
+    pkg, name = types[topic].split('/')
+    cls = getattr(importlib.import_module(f'{pkg}.msg'), name)
+    ftype = f'{pkg}/{name}'
+    for f in fields:
+        fields_of = cls.get_fields_and_field_types()
+        assert f in fields_of, f'{path}: no field {f} in {cls.__name__}'
+        ftype = fields_of[f]
+        if '/' in ftype:
+            p2, n2 = ftype.split('/')
+            cls = getattr(importlib.import_module(f'{p2}.msg'), n2)
+    return topic, ftype
+
+
+def test_layout_is_a_valid_foxglove_layout_of_our_topics():
+    layout = json.loads(LAYOUT.read_text())
+    assert set(layout) >= {'configById', 'layout', 'globalVariables', 'userNodes'}
+    leaves = _layout_leaves(layout['layout'])
+    assert sorted(leaves) == sorted(layout['configById']), 'panels and mosaic leaves differ'
+    assert {k.split('!')[0] for k in leaves} <= PANEL_TYPES
+    for path in _layout_paths(layout):
+        _resolve(path)
+    three_d = layout['configById']['3D!membrane']
+    assert three_d['followTf'] == 'membrane'            # the frame of the markers and odometry
+    assert three_d['topics'][f'{NS}/viz/markers']['visible']
+    for k, v in layout['configById'].items():
+        if k.startswith('Plot!'):      # every plotted type has a header: plot by its stamp
+            assert all(p['timestampMethod'] == 'headerStamp' for p in v['paths'])
+    pub = layout['configById']['Publish!estop']
+    assert (pub['topicName'], pub['datatype']) == (f'{NS}/estop', 'std_msgs/msg/Bool')
+    assert json.loads(pub['value']) == {'data': True}
+
+
+def test_every_topic_of_the_layout_is_served(sim_run):
+    chans = {c['topic']: c for e in events(sim_run['events'], 'advertise')
+             for c in e['channels']}
+    layout = json.loads(LAYOUT.read_text())
+    for path in _layout_paths(layout):
+        topic = path.split('.')[0]
+        assert topic in chans, f'the layout shows {topic}; the server does not serve it'
