@@ -355,30 +355,36 @@ def test_estop_from_a_client_stops_the_robot_and_garbage_changes_nothing(
     assert any('e-stop' in s['message'] for s in diags)
 
 
-def test_stalled_client_never_slows_the_graph(ros_domain_id, node_client, tmp_path):
-    g = bringup(ros_domain_id, tmp_path, duration_s=18.0, rtf=4.0)
+def test_stalled_client_loses_its_own_messages_and_never_slows_the_graph(
+        ros_domain_id, node_client, tmp_path):
+    g = bringup(ros_domain_id, tmp_path, duration_s=20.0, rtf=4.0)
     port = g.port()
     time.sleep(2.0)
     url = f'ws://127.0.0.1:{port}'
-    stalled = Client(node_client, {'url': url, 'subscribe': '*', 'duration_s': 12,
-                                   'stall_after_s': 1.0})
-    healthy = Client(node_client, {'url': url, 'duration_s': 12, 'subscribe': ['/clock'],
+    # stops reading at 1 s (while it keeps re-subscribing the ~180 kB latched markers, which the
+    # server re-sends), reads again at 11 s: the kernel buffers and its send queue overflow
+    stalled = Client(node_client, {'url': url, 'subscribe': '*', 'duration_s': 13,
+                                   'stall_after_s': 1.0, 'resume_after_s': 11.0,
+                                   'flood': {'topic': f'{NS}/viz/markers', 'every_s': 0.1}})
+    healthy = Client(node_client, {'url': url, 'duration_s': 13, 'subscribe': ['/clock'],
                                    'dump': ['/clock']})
     evs = healthy.result()
     stalled_evs = stalled.result()
     assert g.wait() == 0, g.text()[-3000:]
-    assert events(stalled_evs, 'stalled')
-    clock = [(e['log_time'] * 1e-9, m['clock']['sec'] + 1e-9 * m['clock']['nanosec'])
-             for e, m in ((e, e['msg']) for e in evs
-                          if e['event'] == 'message' and e['topic'] == '/clock')]
+    assert events(stalled_evs, 'stalled') and events(stalled_evs, 'resumed')
+    clock = [m['clock']['sec'] + 1e-9 * m['clock']['nanosec'] for m in messages(evs, '/clock')]
     assert len(clock) > 100, f'healthy client got {len(clock)} /clock messages'
-    sim = [c for _, c in clock]
     # the sim kept advancing during the whole stall: no silent stretch in what the healthy
     # client received (a blocked graph stops the lockstep sim clock itself)
-    span = sim[-1] - sim[0]
-    assert span > 8.0, f'sim advanced only {span:.1f} s in 12 s wall at x4 requested'
-    steps = [b - a for a, b in zip(sim, sim[1:])]
+    span = clock[-1] - clock[0]
+    assert span > 8.0, f'sim advanced only {span:.1f} s in 13 s wall at x4 requested'
+    steps = [b - a for a, b in zip(clock, clock[1:])]
     assert max(steps) < 0.25 * span, f'sim clock stalled for {max(steps):.2f} s'
+    # the stalled client lost (its own) messages, the healthy one got them in order, once
+    got = events(stalled_evs, 'summary')[0]['counts'].get('/clock', 0)
+    assert got < 0.9 * len(clock), f'stalled client got {got} of {len(clock)} /clock'
+    ticks = [round(c * 1e3) for c in clock]
+    assert len(set(ticks)) == len(ticks) and ticks == sorted(ticks)
 
 
 LAYOUT = HERE.parent / 'config' / 'foxglove' / 'gr_robot.json'

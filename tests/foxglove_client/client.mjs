@@ -128,6 +128,26 @@ if (plan.stall_after_s != null) {
     out({ event: "stalled" });
   }, plan.stall_after_s * 1000);
 }
+if (plan.resume_after_s != null) {
+  setTimeout(() => {
+    ws._socket.resume();
+    stalled = false;
+    out({ event: "resumed" });
+  }, plan.resume_after_s * 1000);
+}
+if (plan.flood) {
+  // while stalled, keep re-subscribing a large latched topic: the server re-sends it each time
+  setInterval(() => {
+    for (const [subId, chId] of subs) {
+      if (channels.get(chId)?.topic === plan.flood.topic) {
+        client.unsubscribe(subId);
+        subs.delete(subId);
+        subs.set(client.subscribe(chId), chId);
+        break;
+      }
+    }
+  }, (plan.flood.every_s ?? 0.1) * 1000);
+}
 
 setTimeout(() => {
   out({ event: "summary", counts, stalled, elapsed_s: (Date.now() - t0) / 1000,

@@ -18,8 +18,9 @@ Never in the graph's way:
 - the server's callbacks (other threads) only enqueue and trigger a guard condition; parameter
   changes and client messages are handled in the executor, client messages are decoded first
   and a malformed one is dropped and counted, never published;
-- latched topics (all publishers transient local) keep their last message, re-sent when a
-  client subscribes.
+- topics are taken best effort (no acknowledgements asked of the graph's publishers), except
+  latched topics (all publishers transient local): reliable + transient local, their last
+  message kept and re-sent when a client subscribes.
 """
 from __future__ import annotations
 
@@ -40,12 +41,13 @@ from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 
 CLIENT_QOS = QoSProfile(depth=10)    # foxglove_bridge: reliable, volatile, keep last 10
 INBOX_MAX = 1000                     # client messages waiting for the executor
 REQUEST_TIMEOUT_S = 2.0
+RESEND_MIN_S = 0.5                   # latched re-sends per topic at most this often
 
 
 class _Listener(foxglove.websocket.ServerListener):
@@ -85,6 +87,7 @@ class _Tap:
         self.latched = latched
         self.last: bytes | None = None
         self.had_sinks = False
+        self.resent_at = -1e9
 
 
 class FoxgloveServer(Node):
@@ -104,6 +107,7 @@ class FoxgloveServer(Node):
         self._by_channel: dict[int, _Tap] = {}
         self._skipped: set[str] = set()
         self._resend: collections.deque = collections.deque()
+        self._resend_due: set[int] = set()
         self._inbox: collections.deque = collections.deque()
         self._requests: collections.deque = collections.deque()
         self._client_pubs: dict[tuple, object] = {}    # (client id, channel id) → (topic, cls)
@@ -188,7 +192,11 @@ class FoxgloveServer(Node):
             self._skip(topic, f'type {type_name} is not installed ({exc})')
             return
         qos = subscription_qos(offers, self.config.subscription_depth)
-        latched = all(o['durability'] == 'transient_local' for o in offers)
+        latched = qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
+        if not latched:
+            # a viewer needs no acknowledgements: no reliable-reader traffic for the graph's
+            # publishers (a latched topic needs reliable to get the publisher's history)
+            qos.reliability = ReliabilityPolicy.BEST_EFFORT
         sub = self._taps_node.create_subscription(cls, topic, _never_called, qos, raw=True)
         channel = foxglove.Channel(topic, message_encoding='cdr', context=self._ctx,
                                    schema=foxglove.Schema(name=name, encoding=encoding,
@@ -209,14 +217,27 @@ class FoxgloveServer(Node):
         now_ns = self.get_clock().now().nanoseconds
         try:
             self.server.broadcast_time(now_ns)
-            while self._resend:
-                tap = self._by_channel.get(self._resend.popleft())
-                if tap is not None and tap.last is not None:
-                    tap.channel.log(tap.last, log_time=now_ns)
+            self._resend_latched(now_ns)
             for tap in list(self._taps.values()):
                 self._forward(tap, now_ns)
         except Exception as exc:  # noqa: B902 - a viewer problem never reaches the graph
             self.get_logger().error(f'forwarding failed: {exc!r}', throttle_duration_sec=5.0)
+
+    def _resend_latched(self, now_ns: int) -> None:
+        """A latched topic's last message again for a client that subscribed. It goes to every
+        subscriber of the channel (the SDK addresses no single client), so at most once per
+        RESEND_MIN_S per topic: a client re-subscribing in a loop cannot flood the others."""
+        while self._resend:
+            self._resend_due.add(self._resend.popleft())
+        t = time.monotonic()
+        for cid in list(self._resend_due):
+            tap = self._by_channel.get(cid)
+            if tap is None or tap.last is None:
+                self._resend_due.discard(cid)
+            elif t - tap.resent_at >= RESEND_MIN_S:
+                tap.channel.log(tap.last, log_time=now_ns)
+                tap.resent_at = t
+                self._resend_due.discard(cid)
 
     def _forward(self, tap: _Tap, now_ns: int) -> None:
         sinks = tap.channel.has_sinks()
