@@ -94,15 +94,25 @@ def latency_run(seconds: float, st_path: str, served: bool, node: str) -> dict:
             client = start_client(node, port, seconds + 4.0)
             bench_control._spin_source(src, 2.0, src_node)
         src.latencies.clear()
+        c0 = _cpu(procs, client)
         bench_control._spin_source(src, seconds, src_node)
+        c1 = _cpu(procs, client)
         lat = list(src.latencies)
+        cpu = {n: 100.0 * (c1[n] - c0[n]) / seconds for n in c1 if n in c0}
         if client is not None:
             counts = client_counts(client)
         src_node.destroy_node()
     finally:
         rclpy.try_shutdown()
         procs.stop()
-    return {'latency_s': lat, 'client_counts': counts}
+    return {'latency_s': lat, 'client_counts': counts, 'cpu_percent': cpu}
+
+
+def _cpu(procs, client) -> dict:
+    out = procs.cpu()
+    if client is not None and client.poll() is None:
+        out['client'] = bench_control._cpu_s(client.pid)
+    return out
 
 
 def _port(log: Path, timeout_s: float = 30.0) -> int:
@@ -154,17 +164,21 @@ def main(argv=None) -> int:
     from closed_loop_support import write_spacetime
     node = node_client()
     st_path = str(write_spacetime(Path(tempfile.mkdtemp()) / 'bench_st.yaml'))
-    seconds = 10.0 if a.quick else 25.0
-    reps = 2
+    seconds = 10.0 if a.quick else 15.0
+    reps = 2 if a.quick else 4
     lat = {'base': [], 'served': []}
     rtf = {'base': [], 'served': []}
-    extra = {'client_counts': [], 'forwarded': []}
+    extra = {'client_counts': [], 'forwarded': [], 'cpu_percent': [], 'p99_pairs_ms': []}
     for _ in range(reps):
+        pair = []
         for served in (False, True):
             r = latency_run(seconds, st_path, served, node)
             lat['served' if served else 'base'] += r['latency_s']
+            pair.append(benchlib.percentile([x * 1e3 for x in r['latency_s']], 99))
+            extra['cpu_percent'].append({'served': served, **r['cpu_percent']})
             if served:
                 extra['client_counts'].append(r['client_counts'])
+        extra['p99_pairs_ms'].append(pair)
     for _ in range(reps):
         for served in (False, True):
             r = rtf_run(seconds, st_path, served, node)
@@ -189,8 +203,8 @@ def main(argv=None) -> int:
                         baseline_value=rtf_b, goal='≥ 0.90 × baseline', met=rtf_s >= 0.9 * rtf_b),
     ]
     benchlib.write_result('foxglove', figures, latency_ms={'served': g, 'base': e},
-                          rtf_runs=rtf, client_counts=extra['client_counts'],
-                          forwarded=extra['forwarded'], load_average=os.getloadavg())
+                          rtf_runs=rtf, load_average=os.getloadavg(),
+                          seconds_per_run=seconds, alternating_pairs=reps, **extra)
     for f in figures:
         print(f"{f['metric']}: {f['value']:.4g} vs {f['baseline_value']:.4g} "
               f"(ratio {f.get('ratio', float('nan')):.3f}) met={f.get('met')}")
