@@ -145,16 +145,30 @@ def rtf_run(sim_seconds: float, st_path: str, served: bool, node: str) -> dict:
             client = start_client(node, server.port, 1e6)   # until we stop it
             b.spin_until(None, 2.0)                      # the client subscribes
         b.spin_until(lambda: nodes['controller'].commands > 0, 30.0)
-        t0_sim, t0 = plant.sim.t_s, time.perf_counter()
+        t0_sim, t0, cpu0 = plant.sim.t_s, time.perf_counter(), _own_cpu_s()
         b.spin_until(lambda: plant.sim.t_s - t0_sim >= sim_seconds, 300.0)
-        rtf = (plant.sim.t_s - t0_sim) / (time.perf_counter() - t0)
+        sim = plant.sim.t_s - t0_sim
+        rtf = sim / (time.perf_counter() - t0)
+        cpu_per_sim_s = (_own_cpu_s() - cpu0) / sim
         forwarded = server.forwarded if served else 0
     finally:
         if client is not None:
             client.terminate()
             client.wait(timeout=10)
         b.shutdown()
-    return {'rtf': rtf, 'forwarded': forwarded}
+    return {'rtf': rtf, 'forwarded': forwarded, 'cpu_per_sim_s': cpu_per_sim_s}
+
+
+def _own_cpu_s() -> float:
+    """CPU time of this process, every thread (executor, DDS, the SDK's server threads)."""
+    import resource
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def _mean(xs) -> float:
+    xs = list(xs)
+    return sum(xs) / len(xs) if xs else float('nan')
 
 
 def main(argv=None) -> int:
@@ -179,18 +193,21 @@ def main(argv=None) -> int:
             if served:
                 extra['client_counts'].append(r['client_counts'])
         extra['p99_pairs_ms'].append(pair)
+    cps = {'base': [], 'served': []}
     for _ in range(reps):
         for served in (False, True):
             r = rtf_run(seconds, st_path, served, node)
             rtf['served' if served else 'base'].append(r['rtf'])
+            cps['served' if served else 'base'].append(r['cpu_per_sim_s'])
             if served:
                 extra['forwarded'].append(r['forwarded'])
+    extra['cpu_s_per_sim_s'] = cps
     p = benchlib.percentile
     g = [x * 1e3 for x in lat['served']]
     e = [x * 1e3 for x in lat['base']]
     p99, p99_base = p(g, 99), p(e, 99)
-    rtf_s = sum(rtf['served']) / len(rtf['served'])
-    rtf_b = sum(rtf['base']) / len(rtf['base'])
+    rtf_s, rtf_b = _mean(rtf['served']), _mean(rtf['base'])
+    cps_s, cps_b = _mean(cps['served']), _mean(cps['base'])
     figures = [
         benchlib.figure('pose→cmd latency p50 with foxglove_server + 1 client on every topic',
                         p(g, 50), 'ms', baseline='same graph, no server', baseline_value=p(e, 50),
@@ -201,6 +218,17 @@ def main(argv=None) -> int:
         benchlib.figure('in-process sim RTF with the server in process + 1 client on every topic',
                         rtf_s, 'sim s / wall s', baseline='same run, no server',
                         baseline_value=rtf_b, goal='≥ 0.90 × baseline', met=rtf_s >= 0.9 * rtf_b),
+        # CPU per sim second does not depend on the share of the machine the run gets: it is
+        # the cost a loaded machine turns into a lower RTF
+        benchlib.figure('in-process graph CPU per sim second, server in process + 1 client',
+                        cps_s, 'CPU s / sim s', baseline='same run, no server',
+                        baseline_value=cps_b, goal='≤ 1.10 × baseline (RTF within 10 % on an '
+                        'idle core)', met=cps_s <= 1.10 * cps_b),
+        benchlib.figure('CPU of the foxglove_server process (latency runs, 240 Hz graph)',
+                        _mean([c['foxglove'] for c in extra['cpu_percent'] if 'foxglove' in c]),
+                        '% of one core', baseline='the controller process, same runs',
+                        baseline_value=_mean([c['controller'] for c in extra['cpu_percent']
+                                              if c['served']])),
     ]
     benchlib.write_result('foxglove', figures, latency_ms={'served': g, 'base': e},
                           rtf_runs=rtf, load_average=os.getloadavg(),

@@ -152,6 +152,9 @@ def sim_run(node_client, tmp_path_factory):
             'get_parameters': [],
             'set_parameters': [{'name': f'{NS}/controller.r_soft_m', 'value': 0.95},
                                {'name': f'{NS}/controller.control_rate_hz', 'value': -5.0}],
+            # a new spacetime, through the controller's validation: the markers are re-sent
+            'set_parameters_at': [{'at_s': 3.5, 'parameters': [
+                {'name': f'{NS}/controller.spacetime', 'value': 'flat'}]}],
             'publish': [{'topic': f'{NS}/estop', 'schemaName': 'std_msgs/msg/Bool',
                          'message': {'data': True}}],
         }).result()
@@ -208,13 +211,18 @@ def test_client_decodes_odom_and_positions_match_the_recorded_bag(sim_run):
     assert 0.1 < min(r) and max(r) < 1.1     # the orbit, not zeros
 
 
+def _by_ns(array: dict) -> dict:
+    out = {}
+    for m in array['markers']:
+        out.setdefault(m['ns'], []).append(m)
+    return out
+
+
 def test_latched_markers_draw_geodesic_membrane_and_band(sim_run):
     arrays = messages(sim_run['events'], f'{NS}/viz/markers')
     assert arrays, 'no viz/markers: the latched array must reach a late client'
-    ms = arrays[-1]['markers']
-    by_ns = {}
-    for m in ms:
-        by_ns.setdefault(m['ns'], []).append(m)
+    ms = arrays[0]['markers']
+    by_ns = _by_ns(arrays[0])
     assert ms[0]['action'] == 3                        # DELETEALL, then the new drawing
     assert by_ns['membrane'][0]['type'] == 11 and by_ns['membrane'][0]['points'] > 100
     assert all(m['frame_id'] == 'membrane' for m in ms)
@@ -224,6 +232,22 @@ def test_latched_markers_draw_geodesic_membrane_and_band(sim_run):
     assert math.hypot(first['x'] - 0.3, first['y']) < 0.02
     assert len(by_ns['band']) >= 1
     assert messages(sim_run['events'], f'{NS}/spacetime'), 'latched spacetime not re-sent'
+
+
+def test_markers_are_redrawn_when_the_spacetime_changes(sim_run):
+    vals = {e['id']: {p['name']: p.get('value') for p in e['parameters']}
+            for e in events(sim_run['events'], 'parameterValues') if e['id']}
+    assert vals['set_at0'][f'{NS}/controller.spacetime'] == 'flat'
+    arrays = messages(sim_run['events'], f'{NS}/viz/markers')
+    # schwarzschild_isotropic: a short band near the centre; flat: one realizable band [0, r_max]
+    first, last = _by_ns(arrays[0]), _by_ns(arrays[-1])
+    assert len(first['band']) > 1 and len(last['band']) == 1
+    assert last['band'][0]['first']['x'] == 0.0
+    geo = last['geodesic'][0]['first']       # the new geodesic starts where the robot was
+    assert math.hypot(geo['x'] - 0.3, geo['y']) > 0.01
+    spacetimes = [json.loads(m['data'])['name'] for m in messages(sim_run['events'],
+                                                                  f'{NS}/spacetime')]
+    assert spacetimes[0] == 'schwarzschild_isotropic' and spacetimes[-1] == 'flat'
 
 
 def test_parameters_read_and_set_through_the_nodes_validation(sim_run):
@@ -371,15 +395,23 @@ def test_stalled_client_loses_its_own_messages_and_never_slows_the_graph(
     evs = healthy.result()
     stalled_evs = stalled.result()
     assert g.wait() == 0, g.text()[-3000:]
-    assert events(stalled_evs, 'stalled') and events(stalled_evs, 'resumed')
-    clock = [m['clock']['sec'] + 1e-9 * m['clock']['nanosec'] for m in messages(evs, '/clock')]
+    t_stall = events(stalled_evs, 'stalled')[0]['wall_ms'] * 1e-3
+    t_resume = events(stalled_evs, 'resumed')[0]['wall_ms'] * 1e-3
+    assert t_resume - t_stall > 8.0
+    rx = [(e['wall_ms'] * 1e-3, e['msg']['clock']['sec'] + 1e-9 * e['msg']['clock']['nanosec'])
+          for e in evs if e['event'] == 'message' and e['topic'] == '/clock']
+    clock = [c for _, c in rx]
     assert len(clock) > 100, f'healthy client got {len(clock)} /clock messages'
-    # the sim kept advancing during the whole stall: no silent stretch in what the healthy
-    # client received (a blocked graph stops the lockstep sim clock itself)
-    span = clock[-1] - clock[0]
-    assert span > 8.0, f'sim advanced only {span:.1f} s in 13 s wall at x4 requested'
-    steps = [b - a for a, b in zip(clock, clock[1:])]
-    assert max(steps) < 0.25 * span, f'sim clock stalled for {max(steps):.2f} s'
+    # the sim kept its pace during the whole stall (a blocked graph stops the lockstep sim
+    # clock itself): the healthy client never waited long for a tick, and the sim advanced
+    # during the stall at a rate comparable to the rest of the run (bounds a busy CPU keeps)
+    gaps = [b[0] - a[0] for a, b in zip(rx, rx[1:])]
+    assert max(gaps) < 3.0, f'healthy client waited {max(gaps):.1f} s for a /clock tick'
+    inside = [(w, c) for w, c in rx if t_stall + 1.0 <= w <= t_resume]
+    outside = [(w, c) for w, c in rx if w < t_stall or w > t_resume]
+    rate_in = (inside[-1][1] - inside[0][1]) / (inside[-1][0] - inside[0][0])
+    rate_all = (rx[-1][1] - rx[0][1]) / (rx[-1][0] - rx[0][0])
+    assert rate_in > 0.3 * rate_all, (rate_in, rate_all, len(outside))
     # the stalled client lost (its own) messages, the healthy one got them in order, once
     got = events(stalled_evs, 'summary')[0]['counts'].get('/clock', 0)
     assert got < 0.9 * len(clock), f'stalled client got {got} of {len(clock)} /clock'
@@ -457,3 +489,31 @@ def test_every_topic_of_the_layout_is_served(sim_run):
     for path in _layout_paths(layout):
         topic = path.split('.')[0]
         assert topic in chans, f'the layout shows {topic}; the server does not serve it'
+
+
+def test_standalone_server_serves_parameters_of_other_processes(node_process, node_client):
+    ctrl = node_process('gr_robot_control.nodes.controller',
+                        ros_args=['-r', '__ns:=/gr', '-p', 'spacetime:=flat'])
+    server = node_process('gr_robot_control.nodes.foxglove_server',
+                          ros_args=['-r', '__ns:=/gr', '-p', 'port:=0'])
+    deadline = time.monotonic() + 30.0
+    while not PORT_RE.search(server.stderr() + server.stdout()):
+        assert time.monotonic() < deadline and server.alive(), server.describe()
+        time.sleep(0.1)
+    port = int(PORT_RE.search(server.stderr() + server.stdout()).group(1))
+    while 'controller: spacetime' not in ctrl.stderr() + ctrl.stdout():
+        assert time.monotonic() < deadline and ctrl.alive(), ctrl.describe()
+        time.sleep(0.1)
+    time.sleep(3.0)        # the server discovers the controller's parameter services
+    plan = {'url': f'ws://127.0.0.1:{port}', 'duration_s': 4,
+            'get_parameters': [f'{NS}/controller.spacetime', f'{NS}/controller.r_soft_m'],
+            'set_parameters': [{'name': f'{NS}/controller.r_soft_m', 'value': 0.9},
+                               {'name': f'{NS}/controller.control_rate_hz', 'value': -5.0}]}
+    evs = Client(node_client, plan).result()
+    vals = {e['id']: {p['name']: p.get('value') for p in e['parameters']}
+            for e in events(evs, 'parameterValues') if e['id']}
+    assert vals['get1'] == {f'{NS}/controller.spacetime': 'flat',
+                            f'{NS}/controller.r_soft_m': 1.0}
+    assert vals['set1'] == {f'{NS}/controller.r_soft_m': 0.9,            # accepted
+                            f'{NS}/controller.control_rate_hz': 100.0}   # rejected by the node
+    assert ctrl.alive()

@@ -5,7 +5,8 @@
 //
 // Plan: {url, subscribe: ['/gr/state/odom', ...] | '*', dump: [topics to print decoded],
 //        duration_s, get_parameters: [names] | null, set_parameters: [{name, value}],
-//        publish: [{topic, schemaName, at_s, message, garbage}], stall_after_s}
+//        set_parameters_at: [{at_s, parameters}], publish: [{topic, schemaName, at_s, message,
+//        garbage, repeat}], stall_after_s, resume_after_s, flood: {topic, every_s}}
 // Output: one JSON object per line: {event: 'serverInfo' | 'advertise' | 'message' |
 //         'parameterValues' | 'published' | 'summary' | 'error', ...}.
 import wsProtocol from "@foxglove/ws-protocol";
@@ -57,6 +58,9 @@ client.on("serverInfo", (info) => {
   if (plan.set_parameters?.length) {
     setTimeout(() => client.setParameters(plan.set_parameters, "set1"), 300);
   }
+  for (const [i, req] of (plan.set_parameters_at ?? []).entries()) {
+    setTimeout(() => client.setParameters(req.parameters, `set_at${i}`), req.at_s * 1000);
+  }
   for (const p of plan.publish ?? []) {
     setTimeout(() => publish(p), (p.at_s ?? 0) * 1000);
   }
@@ -87,7 +91,7 @@ client.on("message", ({ subscriptionId, timestamp, data }) => {
   if ((plan.dump ?? []).includes(ch.topic) && ch.reader) {
     try {
       const bytes = new Uint8Array(data.buffer, data.byteOffset, data.byteLength);
-      out({ event: "message", topic: ch.topic, log_time: timestamp,
+      out({ event: "message", topic: ch.topic, log_time: timestamp, wall_ms: Date.now(),
             msg: summarize(ch.topic, ch.reader.readMessage(bytes)) });
     } catch (e) {
       out({ event: "error", topic: ch.topic, message: `decode: ${e.message}` });
@@ -125,14 +129,14 @@ if (plan.stall_after_s != null) {
     // stop reading: the socket's receive buffer fills and the server's queue for us with it
     ws._socket.pause();
     stalled = true;
-    out({ event: "stalled" });
+    out({ event: "stalled", wall_ms: Date.now() });
   }, plan.stall_after_s * 1000);
 }
 if (plan.resume_after_s != null) {
   setTimeout(() => {
     ws._socket.resume();
     stalled = false;
-    out({ event: "resumed" });
+    out({ event: "resumed", wall_ms: Date.now() });
   }, plan.resume_after_s * 1000);
 }
 if (plan.flood) {

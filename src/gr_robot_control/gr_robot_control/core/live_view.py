@@ -48,6 +48,9 @@ class FoxgloveConfig:
                                     max=100_000, read_only=True)
     exclude: str = param('', '', 'regex (search) of topics not served; empty: serve all',
                          read_only=True)
+    remote_parameters: bool = param(True, '', 'also serve the parameters of nodes in other '
+                                    'processes, through their parameter services',
+                                    read_only=True)
 
     def __post_init__(self):
         validate_fields(self)

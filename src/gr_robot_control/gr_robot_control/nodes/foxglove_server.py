@@ -46,7 +46,7 @@ from rclpy.serialization import deserialize_message
 
 CLIENT_QOS = QoSProfile(depth=10)    # foxglove_bridge: reliable, volatile, keep last 10
 INBOX_MAX = 1000                     # client messages waiting for the executor
-REQUEST_TIMEOUT_S = 2.0
+REQUEST_TIMEOUT_S = 3.0
 RESEND_MIN_S = 0.5                   # latched re-sends per topic at most this often
 
 
@@ -113,6 +113,8 @@ class FoxgloveServer(Node):
         self._client_pubs: dict[tuple, object] = {}    # (client id, channel id) → (topic, cls)
         self._client_publishers: dict[tuple, object] = {}     # (topic, type) → rclpy publisher
         self._graph_nodes: dict[str, Node] = {}
+        self._param_clients: dict[str, object] = {}
+        self._rounds = 0
         self.forwarded = 0
         self.client_messages = 0
         self.client_dropped = 0
@@ -172,6 +174,10 @@ class FoxgloveServer(Node):
                 self._serve(topic, types[0])
             for topic in [t for t in self._taps if t not in seen]:
                 self._unserve(topic)
+            if self._rounds:   # (not in __init__: attach_nodes has not named ours yet)
+                for fqn in self.remote_nodes():    # matched before a client asks
+                    self.param_client(fqn)
+            self._rounds += 1
         except Exception as exc:  # noqa: B902 - discovery must never kill the node
             self.get_logger().error(f'graph discovery failed: {exc!r}',
                                     throttle_duration_sec=5.0)
@@ -287,12 +293,12 @@ class FoxgloveServer(Node):
         while self._requests:
             kind, payload, box, done = self._requests.popleft()
             try:
-                box['result'] = (self._get_parameters(payload) if kind == 'get'
-                                 else self._set_parameters(payload))
+                local = (self._get_parameters(payload) if kind == 'get'
+                         else self._set_parameters(payload))
+                _Answer(self, kind, payload, local, box, done).start()
             except Exception as exc:  # noqa: B902 - a bad request answers nothing
                 self.get_logger().warning(f'parameter request failed: {exc!r}',
                                           throttle_duration_sec=2.0)
-            finally:
                 done.set()
         while self._inbox:
             item = self._inbox.popleft()
@@ -358,7 +364,9 @@ class FoxgloveServer(Node):
         for full, value in items:
             fqn, _, pname = full.partition('.')
             node = self._graph_nodes.get(fqn)
-            if node is None or not node.has_parameter(pname):
+            if node is None:
+                continue      # another process's node: _Answer asks its parameter services
+            if not node.has_parameter(pname):
                 self.get_logger().warning(f'set {full}: no such parameter',
                                           throttle_duration_sec=1.0)
                 continue
@@ -372,9 +380,30 @@ class FoxgloveServer(Node):
             if not ok:
                 self.get_logger().warning(f'set {full} = {value!r} rejected: {reason}')
             out.append(_to_foxglove(full, node.get_parameter(pname).value))
-        if out:
-            self.server.publish_parameter_values(out)
         return out
+
+    def remote_nodes(self) -> list[str]:
+        """Fully qualified names of the graph's nodes in other processes that serve parameters
+        (ROS parameter services), when remote_parameters is on."""
+        if not self.config.remote_parameters:
+            return []
+        out = []
+        mine = set(self._graph_nodes) | {self.get_fully_qualified_name(),
+                                         self._taps_node.get_fully_qualified_name()}
+        for name, ns in self.get_node_names_and_namespaces():
+            fqn = f'{ns.rstrip("/")}/{name}'
+            if fqn in mine or name.startswith('_'):
+                continue
+            services = {s for s, _ in self.get_service_names_and_types_by_node(name, ns)}
+            if f'{fqn}/get_parameters' in services and f'{fqn}/set_parameters' in services:
+                out.append(fqn)
+        return out
+
+    def param_client(self, fqn: str):
+        from rclpy.parameter_client import AsyncParameterClient
+        if fqn not in self._param_clients:
+            self._param_clients[fqn] = AsyncParameterClient(self, fqn)
+        return self._param_clients[fqn]
 
     # -- shutdown -----------------------------------------------------------------------------
     def destroy_node(self):
@@ -388,6 +417,94 @@ class FoxgloveServer(Node):
             self._taps_node.destroy_node()
         finally:
             super().destroy_node()
+
+
+class _Answer:
+    """One client parameter request: the in-process part is done; the nodes of other processes
+    are asked through their parameter services (asynchronously, in the executor), and the
+    answer goes back when every part is in. A set is validated by the remote node itself."""
+
+    def __init__(self, server: FoxgloveServer, kind: str, payload, local: list, box, done):
+        self.server, self.kind, self.payload = server, kind, payload
+        self.out = list(local)
+        self.box, self.done = box, done
+        self.waiting = 0
+
+    def start(self) -> None:
+        try:   # nodes whose parameter services this server has matched
+            remote = [n for n in self.server.remote_nodes()
+                      if self.server.param_client(n).services_are_ready()]
+        except Exception:  # noqa: B902 - the graph query failed: answer with what we have
+            remote = []
+        if self.kind == 'get':
+            wanted = self._by_node([(n, None) for n in self.payload], remote)
+            for fqn in remote:
+                if not self.payload:
+                    self._call(self.server.param_client(fqn).list_parameters(),
+                               lambda f, fqn=fqn: self._got_list(fqn, f))
+                elif fqn in wanted:
+                    self._get(fqn, [p for p, _ in wanted[fqn]])
+        else:
+            for fqn, items in self._by_node(self.payload, remote).items():
+                self._get(fqn, [p for p, _ in items], then_set=dict(items))
+        self._maybe_finish()
+
+    @staticmethod
+    def _by_node(items, remote) -> dict:
+        out: dict = {}
+        for full, value in items:
+            fqn, _, pname = full.partition('.')
+            if fqn in remote:
+                out.setdefault(fqn, []).append((pname, value))
+        return out
+
+    def _call(self, future, callback) -> None:
+        self.waiting += 1
+
+        def finished(f):
+            try:
+                callback(f)
+            except Exception as exc:  # noqa: B902 - one node failing leaves the others
+                self.server.get_logger().warning(f'remote parameters: {exc!r}',
+                                                 throttle_duration_sec=2.0)
+            finally:
+                self.waiting -= 1
+                self._maybe_finish()
+        future.add_done_callback(finished)
+
+    def _got_list(self, fqn: str, future) -> None:
+        names = list(future.result().result.names)
+        if names:
+            self._get(fqn, names)
+
+    def _get(self, fqn: str, names: list[str], then_set: dict | None = None) -> None:
+        def got(f):
+            from rclpy.parameter import parameter_value_to_python
+            values = [parameter_value_to_python(v) for v in f.result().values]
+            if then_set is None:
+                self.out += [_to_foxglove(f'{fqn}.{n}', v) for n, v in zip(names, values)]
+                return
+            current = dict(zip(names, values))
+            params = [Parameter(n, value=coerce_for(current.get(n), v))
+                      for n, v in then_set.items()]
+            self._call(self.server.param_client(fqn).set_parameters(params),
+                       lambda f2: self._set_done(fqn, list(then_set), params, f2))
+        self._call(self.server.param_client(fqn).get_parameters(names), got)
+
+    def _set_done(self, fqn: str, names: list[str], params, future) -> None:
+        for p, r in zip(params, future.result().results):
+            if not r.successful:
+                self.server.get_logger().warning(f'set {fqn}.{p.name} = {p.value!r} '
+                                                 f'rejected: {r.reason}')
+        self._get(fqn, names)
+
+    def _maybe_finish(self) -> None:
+        if self.waiting or self.done.is_set():
+            return
+        self.box['result'] = self.out
+        if self.kind == 'set' and self.out:
+            self.server.server.publish_parameter_values(self.out)
+        self.done.set()
 
 
 def _never_called(_msg) -> None:   # the tap node is never spun
