@@ -7,8 +7,9 @@ every topic, against the same run without the server (goal: p99 latency and RTF 
    100 ms; state and controller each in their own process; latency of a flip = first cmd_vel
    with the new sign − publish time of the first flipped pose), with a foxglove_server process
    and a client (the npm @foxglove/ws-protocol client, node) subscribed to every channel, against
-   the same graph without them. Runs alternate (base, served, base, served) so a change in the
-   machine's load hits both.
+   the same graph without them. The server process runs at its default nice_increment (10: it
+   yields the CPU to the control graph); the client at normal priority. Runs alternate (base,
+   served, base, served) so a change in the machine's load hits both.
 2. The in-process sim real-time factor (gr-bringup's Bringup, lockstep, 240 Hz mocap, 100 Hz
    control, x8 requested) with the server in the same process and executor (as `gr-bringup sim
    --foxglove`, markers included) and the client subscribed to every channel, against the same
@@ -93,6 +94,8 @@ def latency_run(seconds: float, st_path: str, served: bool, node: str) -> dict:
             bench_control._spin_source(src, 2.0, src_node)   # the server subscribes
             client = start_client(node, port, seconds + 4.0)
             bench_control._spin_source(src, 2.0, src_node)
+        else:
+            bench_control._spin_source(src, 4.0, src_node)   # the same warm-up
         src.latencies.clear()
         c0 = _cpu(procs, client)
         bench_control._spin_source(src, seconds, src_node)
@@ -138,12 +141,15 @@ def rtf_run(sim_seconds: float, st_path: str, served: bool, node: str) -> dict:
     try:
         nodes = b.start()
         plant = nodes['plant']
+        # the same warm-up in both runs (discovery, first commands), then the measured window
         if served:
             from gr_robot_control.nodes.foxglove_server import serve
             server = serve(b, port=0)
             b.spin_until(None, 1.5)                      # discovery: every topic served
             client = start_client(node, server.port, 1e6)   # until we stop it
             b.spin_until(None, 2.0)                      # the client subscribes
+        else:
+            b.spin_until(None, 3.5)
         b.spin_until(lambda: nodes['controller'].commands > 0, 30.0)
         t0_sim, t0, cpu0 = plant.sim.t_s, time.perf_counter(), _own_cpu_s()
         b.spin_until(lambda: plant.sim.t_s - t0_sim >= sim_seconds, 300.0)

@@ -51,6 +51,10 @@ class FoxgloveConfig:
     remote_parameters: bool = param(True, '', 'also serve the parameters of nodes in other '
                                     'processes, through their parameter services',
                                     read_only=True)
+    nice_increment: int = param(10, '', 'the standalone executable lowers its own CPU '
+                                'priority by this (os.nice) so the control graph runs first on a '
+                                'busy machine; 0 keeps it; in process (gr-bringup) never applied',
+                                min=0, max=19, read_only=True)
 
     def __post_init__(self):
         validate_fields(self)

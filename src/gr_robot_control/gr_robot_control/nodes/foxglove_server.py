@@ -25,6 +25,7 @@ Never in the graph's way:
 from __future__ import annotations
 
 import collections
+import os
 import re
 import sys
 import threading
@@ -48,6 +49,7 @@ CLIENT_QOS = QoSProfile(depth=10)    # foxglove_bridge: reliable, volatile, keep
 INBOX_MAX = 1000                     # client messages waiting for the executor
 REQUEST_TIMEOUT_S = 3.0
 RESEND_MIN_S = 0.5                   # latched re-sends per topic at most this often
+_STANDALONE = False                  # set by main(): its own process (nice_increment applies)
 
 
 class _Listener(foxglove.websocket.ServerListener):
@@ -97,6 +99,8 @@ class FoxgloveServer(Node):
         super().__init__('foxglove_server', **kwargs)
         self.params = SchemaParameters(self, FoxgloveConfig)
         c = self.config = self.params.config
+        if _STANDALONE and c.nice_increment:
+            os.nice(c.nice_increment)    # the viewer yields the CPU to the control loop
         self._exclude = re.compile(c.exclude) if c.exclude else None
         self._client_topics = re.compile(c.client_topics)
         # the tap node: subscriptions no executor waits on (taken by the poll timer)
@@ -540,6 +544,7 @@ def serve(bringup, host: str | None = None, port: int | None = None,
                           start_parameter_services=bringup.parameter_services)
     bringup.add_node(node)
     node.attach_nodes(bringup.nodes)
+    bringup.nodes['foxglove_server'] = node    # Bringup.shutdown stops the server with the rest
     return node
 
 
@@ -590,6 +595,8 @@ class ReplayViewer:
 
 
 def main(args=None) -> int:
+    global _STANDALONE
+    _STANDALONE = True
     return run_node(FoxgloveServer, args, 'foxglove_server', config_errors=(RuntimeError,))
 
 
