@@ -8,8 +8,9 @@ every topic, against the same run without the server (goal: p99 latency and RTF 
    with the new sign − publish time of the first flipped pose), with a foxglove_server process
    and a client (the npm @foxglove/ws-protocol client, node) subscribed to every channel, against
    the same graph without them. The server process runs at its default nice_increment (10: it
-   yields the CPU to the control graph); the client at normal priority. Runs alternate (base,
-   served, base, served) so a change in the machine's load hits both.
+   yields the CPU to the control graph); the client at normal priority. Runs alternate ABBA
+   (base, served, served, base, ...) so a change in the machine's load, or a warm second run,
+   hits both.
 2. The in-process sim real-time factor (gr-bringup's Bringup, lockstep, 240 Hz mocap, 100 Hz
    control, x8 requested) with the server in the same process and executor (as `gr-bringup sim
    --foxglove`, markers included) and the client subscribed to every channel, against the same
@@ -189,19 +190,20 @@ def main(argv=None) -> int:
     lat = {'base': [], 'served': []}
     rtf = {'base': [], 'served': []}
     extra = {'client_counts': [], 'forwarded': [], 'cpu_percent': [], 'p99_pairs_ms': []}
-    for _ in range(reps):
+    orders = [(False, True) if i % 2 == 0 else (True, False) for i in range(reps)]
+    for order in orders:       # ABBA: neither condition always runs second
         pair = []
-        for served in (False, True):
+        for served in order:
             r = latency_run(seconds, st_path, served, node)
             lat['served' if served else 'base'] += r['latency_s']
-            pair.append(benchlib.percentile([x * 1e3 for x in r['latency_s']], 99))
+            pair.append((served, benchlib.percentile([x * 1e3 for x in r['latency_s']], 99)))
             extra['cpu_percent'].append({'served': served, **r['cpu_percent']})
             if served:
                 extra['client_counts'].append(r['client_counts'])
         extra['p99_pairs_ms'].append(pair)
     cps = {'base': [], 'served': []}
-    for _ in range(reps):
-        for served in (False, True):
+    for order in orders:
+        for served in order:
             r = rtf_run(seconds, st_path, served, node)
             rtf['served' if served else 'base'].append(r['rtf'])
             cps['served' if served else 'base'].append(r['cpu_per_sim_s'])
