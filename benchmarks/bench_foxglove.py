@@ -158,12 +158,14 @@ def rtf_run(sim_seconds: float, st_path: str, served: bool, node: str) -> dict:
         rtf = sim / (time.perf_counter() - t0)
         cpu_per_sim_s = (_own_cpu_s() - cpu0) / sim
         forwarded = server.forwarded if served else 0
+        timeouts = plant.lockstep_timeouts
     finally:
         if client is not None:
             client.terminate()
             client.wait(timeout=10)
         b.shutdown()
-    return {'rtf': rtf, 'forwarded': forwarded, 'cpu_per_sim_s': cpu_per_sim_s}
+    return {'rtf': rtf, 'forwarded': forwarded, 'cpu_per_sim_s': cpu_per_sim_s,
+            'lockstep_timeouts': timeouts}
 
 
 def _own_cpu_s() -> float:
@@ -209,6 +211,7 @@ def main(argv=None) -> int:
             cps['served' if served else 'base'].append(r['cpu_per_sim_s'])
             if served:
                 extra['forwarded'].append(r['forwarded'])
+            extra.setdefault('lockstep_timeouts', []).append(r['lockstep_timeouts'])
     extra['cpu_s_per_sim_s'] = cps
     p = benchlib.percentile
     g = [x * 1e3 for x in lat['served']]
