@@ -8,6 +8,7 @@ independent mcap-ros2-support reader.
 """
 from __future__ import annotations
 
+import fcntl
 import json
 import math
 import os
@@ -40,10 +41,12 @@ def node_client():
         pytest.skip('node/npm not installed: the Foxglove client tests need Node.js (v20)')
     stamp = CLIENT_DIR / 'node_modules' / '.package-lock.json'
     lock = CLIENT_DIR / 'package-lock.json'
-    if not stamp.exists() or stamp.stat().st_mtime < lock.stat().st_mtime:
-        r = subprocess.run([npm, 'ci', '--no-audit', '--no-fund', '--loglevel=error'],
-                           cwd=CLIENT_DIR, capture_output=True, text=True, timeout=300)
-        assert r.returncode == 0, f'npm ci failed:\n{r.stdout}\n{r.stderr}'
+    with open(CLIENT_DIR.parent.parent / '.gr-setup.lock', 'a') as guard:
+        fcntl.flock(guard, fcntl.LOCK_EX)     # one npm ci at a time per checkout
+        if not stamp.exists() or stamp.stat().st_mtime < lock.stat().st_mtime:
+            r = subprocess.run([npm, 'ci', '--no-audit', '--no-fund', '--loglevel=error'],
+                               cwd=CLIENT_DIR, capture_output=True, text=True, timeout=300)
+            assert r.returncode == 0, f'npm ci failed:\n{r.stdout}\n{r.stderr}'
     return node
 
 
