@@ -5,7 +5,10 @@ description with the unit), builds the validated config, and validates every lat
 on-set callback (rejected with the schema's error message); accepted changes are handed to
 `apply(config, changed_names, prepared)` after they are set. `run_node(NodeClass, args)` is the
 `main()` every node of this workspace uses: bad configuration at start-up gives one fatal line
-and exit code 1, Ctrl-C a clean exit.
+and exit code 1, Ctrl-C a clean exit.  Every signal pattern a lab sends (SIGINT, SIGINT twice,
+`timeout -s INT`, SIGINT during cleanup, SIGTERM, launch's SIGINT-then-SIGTERM) ends in exit code
+0 without a traceback: `shutdown.StopSignals` turns the first signal into a stop request and
+ignores the rest, so destroy_node() always runs to its end.
 """
 from __future__ import annotations
 
@@ -20,7 +23,10 @@ import rclpy
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+
+SPIN_PERIOD_S = 0.1   # longest wait between a stop signal and the end of spinning
 
 
 def quiet_pub() -> PublisherEventCallbacks:
@@ -127,24 +133,39 @@ def run_node(node_cls, args=None, name: str | None = None,
     Bad configuration is ValueError, OSError, rclpy's ParameterException (e.g. a value outside
     its declared range) or any of `config_errors`; it ends in one FATAL line and exit code 1.
     """
-    rclpy.init(args=args)
+    from gr_membrane_model.nodes.qos_guard import watch_qos
+    from gr_membrane_model.nodes.shutdown import StopSignals
+    stop = StopSignals().install()   # before the first signal can find rclpy's handler
     node = None
+    executor = None
     try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
         try:
             node = node_cls()
         except (ValueError, OSError, ParameterException, *config_errors) as exc:
             print(f'[FATAL] [{name or node_cls.__name__}]: invalid configuration: {exc}',
                   file=sys.stderr, flush=True)
             return 1
-        rclpy.spin(node)
+        stop.defer()
+        watch_qos(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop.requested and rclpy.ok():
+            executor.spin_once(timeout_sec=SPIN_PERIOD_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:  # noqa: B902 - e.g. an rcl error racing a Ctrl-C shutdown
-        if rclpy.ok():
+        if rclpy.ok() and not stop.requested:
             print(f'[FATAL] [{name or node_cls.__name__}]: {exc!r}', file=sys.stderr,
                   flush=True)
             return 1
     finally:
+        stop.defer()
+        if executor is not None:
+            try:
+                executor.shutdown(timeout_sec=1.0)
+            except Exception:  # noqa: B902 - best effort on the way out
+                pass
         if node is not None:
             try:
                 node.destroy_node()

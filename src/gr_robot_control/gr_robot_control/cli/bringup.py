@@ -3,7 +3,8 @@
     gr-bringup sim --spacetime schwarzschild_isotropic [--robot lab_vehicle]
         [--membrane flat_floor] [--namespace gr] [--state-source mocap|tilt] [--record]
         [--real-time-factor 4] [--duration-s 60] [--plant initial_x_m=0.3 ...]
-    gr-bringup hardware --spacetime schwarzschild_isotropic
+    gr-bringup hardware --spacetime schwarzschild_isotropic [--server-address 127.0.0.1
+        --local-interface 127.0.0.1 --transport unicast --command-port 1510]
 
 The nodes, parameters and remaps come from `gr_robot_control.core.graph.describe`, the same
 description the launch files use; the classes are imported lazily by module path. In sim the plant
@@ -13,12 +14,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import signal
 import sys
 import time
 from typing import Callable
 
-from gr_robot_control.core.graph import describe, GraphOptions, NodeSpec
+from gr_robot_control.core.graph import describe, GraphOptions, natnet_overrides, NodeSpec
 import yaml
 
 
@@ -58,13 +58,22 @@ class Bringup:
         self.stop_requested = False
 
     def handle_signals(self) -> None:
-        """Ctrl-C / SIGTERM end spin_until cleanly (replaces rclpy's handler for this process)."""
-        def stop(_sig, _frame):
+        """Ctrl-C / SIGTERM end spin_until cleanly (replaces rclpy's handler for this process).
+
+        The first SIGINT/SIGTERM requests the stop; later ones (a second Ctrl-C, `timeout -s
+        INT` signalling the group, launch's SIGTERM) never interrupt shutdown()
+        (`gr_membrane_model.nodes.shutdown`). A StopSignals the caller installed is reused.
+        """
+        from gr_membrane_model.nodes.shutdown import installed, StopSignals
+        stop = installed() or StopSignals(raise_first=False).install()
+        stop.defer()
+
+        def request() -> None:
             self.stop_requested = True
-        signal.signal(signal.SIGINT, stop)
-        signal.signal(signal.SIGTERM, stop)
+        stop.on_stop(request)
 
     def start(self) -> dict:
+        from gr_membrane_model.nodes.qos_guard import watch_qos
         from rclpy.parameter import Parameter
         for spec in self.specs:
             cls = _node_class(spec)
@@ -82,6 +91,7 @@ class Bringup:
             self.nodes[spec.name] = node
             if not self.parameter_services:
                 self._drop_event_handlers(node)
+            watch_qos(node)   # loud QoS mismatches, as under run_node
             self.executor.add_node(node)
         plant = self.nodes.get('plant')
         if plant is not None and self.opts.sim_time and hasattr(plant, 'drive_clocks'):
@@ -161,7 +171,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--duration-s', type=float, default=None, help='stop after this wall time')
     ap.add_argument('--multithreaded', action='store_true',
                     help='MultiThreadedExecutor (default: SingleThreadedExecutor)')
-    for who in ('plant', 'controller', 'state'):
+    from gr_robot_control.core.graph import NATNET_ARGUMENTS
+    for name, (kind, desc) in NATNET_ARGUMENTS.items():
+        ap.add_argument(f'--{name.replace("_", "-")}', dest=f'natnet_{name}', default='',
+                        metavar='PORT' if kind is int else 'VALUE',
+                        help=f'hardware: natnet_bridge {name}: {desc}')
+    for who in ('plant', 'controller', 'state', 'natnet'):
         ap.add_argument(f'--{who}', nargs='*', metavar='NAME=VALUE',
                         help=f'extra {who} parameters')
     return ap
@@ -171,7 +186,10 @@ def options_from_args(a) -> GraphOptions:
     return GraphOptions(mode=a.mode, spacetime=a.spacetime, robot=a.robot, membrane=a.membrane,
                         namespace=a.namespace, state_source=a.state_source, record=a.record,
                         record_dir=a.record_dir, real_time_factor=a.real_time_factor,
-                        plant=_kv(a.plant), controller=_kv(a.controller), state=_kv(a.state))
+                        plant=_kv(a.plant), controller=_kv(a.controller), state=_kv(a.state),
+                        natnet={**natnet_overrides({k[len('natnet_'):]: v for k, v in
+                                                    vars(a).items() if k.startswith('natnet_')}),
+                                **_kv(a.natnet)})
 
 
 def main(argv=None) -> int:
@@ -181,10 +199,13 @@ def main(argv=None) -> int:
     except ValueError as exc:
         print(f'gr-bringup: {exc}', file=sys.stderr)
         return 2
+    from gr_membrane_model.nodes.shutdown import StopSignals
     from rclpy.executors import ExternalShutdownException
-    bringup = Bringup(opts, multithreaded=a.multithreaded)
-    bringup.handle_signals()
+    StopSignals().install()   # a signal while rclpy starts: KeyboardInterrupt, caught below
+    bringup = None
     try:
+        bringup = Bringup(opts, multithreaded=a.multithreaded)
+        bringup.handle_signals()
         try:
             bringup.start()
         except (ValueError, OSError, ImportError) as exc:
@@ -196,7 +217,9 @@ def main(argv=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        bringup.shutdown()
+        if bringup is not None:
+            bringup.handle_signals()   # (again, if the first signal came before it)
+            bringup.shutdown()
     return 0
 
 

@@ -258,6 +258,8 @@ def main(argv=None) -> int:
     ap.add_argument('--record', action=argparse.BooleanOptionalAction, default=True,
                     help='also record an MCAP bag of every topic (gr_robot_control recorder)')
     a = ap.parse_args(argv)
+    from gr_membrane_model.nodes.shutdown import StopSignals
+    stop = StopSignals().install()   # while starting: KeyboardInterrupt; once running: a stop
     try:
         run_demo(a.out, a.spacetime, a.r0, a.heading_deg, a.orbits, a.real_time_factor,
                  start_before_periapsis=a.start_before_periapsis, record=a.record,
@@ -267,7 +269,9 @@ def main(argv=None) -> int:
         print(f'gr-demo: {exc}', file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        return 130
+        # a stop signal is a clean end: the graph was shut down, the bag (if any) finished
+        print(f'gr-demo: stopped by {stop.name or "SIGINT"}', flush=True)
+        return 0
     return 0
 
 

@@ -334,12 +334,27 @@ class Recorder(Node):
         if self._closed:
             return None
         self._closed = True
+        self._drain_subscriptions()
         self._stop.set()
         self._thread.join(timeout=30.0)
         meta = self._writer.close()
         self.get_logger().info(f'closed {self.bag_dir}: {self.written} messages written, '
                                f'{self.dropped} dropped, {self.write_errors} write errors')
         return meta
+
+    def _drain_subscriptions(self) -> None:
+        """Take what DDS already delivered but the executor had not handed over yet, so every
+        message received before the stop signal reaches the bag."""
+        for topic, sub in list(self._subs.items()):
+            try:
+                with sub.handle:
+                    for _ in range(min(self.config.queue_limit, 100_000)):
+                        got = sub.handle.take_message(sub.msg_type, True)
+                        if got is None:
+                            break
+                        self._enqueue(topic, got[0], got[1])
+            except Exception:  # noqa: B902 - destroyed or shut down meanwhile: nothing to take
+                continue
 
     def destroy_node(self):
         try:

@@ -1,0 +1,260 @@
+"""Safety inputs that obey every publisher, and QoS mismatches that cannot go unnoticed.
+
+`EstopInput(node, on_estop)` is the e-stop subscription every node that can move the robot
+uses (the controller; a vehicle link). It is a pair of subscriptions on one topic:
+
+    latched half   reliable + transient_local, depth 1   sees a latched `true` published before
+                                                          this node started (late joiner stops)
+    any half       best_effort + volatile, depth 10      matches every publisher: reliable or
+                                                          best effort, volatile or latched
+
+so `ros2 topic pub --once -w 1 /gr/estop std_msgs/msg/Bool "{data: true}"` (reliable, volatile),
+the same with `--qos-reliability best_effort`, rqt, Foxglove's publish panel, a teleop node and
+a latched `--qos-durability transient_local` publisher all reach the node. A latched publisher
+reaches both halves, so `on_estop(engaged: bool)` may be called twice for one message: it must
+be idempotent (a latch is). The latched half is incompatible with every volatile publisher by
+design; it is created without rclpy's default QoS-event handler (no WARN), and `QosWatch` does
+not count it as a fault because the other half of the pair matches.
+
+`QosWatch(node)` (installed on every node by `run_node` and by `gr-bringup`, see `watch_qos`)
+checks, once per `period_s` of wall time, every subscription and publisher of its node against
+the graph's endpoints on the same topic (`rclpy.qos.qos_check_compatible`). A peer endpoint
+none of the node's endpoints on that topic can talk to is a mismatch: one ERROR line naming the
+topic, both endpoints, the policy and the fix, and a `<node> qos` status at level ERROR on
+`/diagnostics` for as long as it lasts (OK again, and an INFO line, once it is resolved).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, qos_check_compatible, QoSCompatibility
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Bool
+
+ESTOP_LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                               reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
+ESTOP_ANY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                           reliability=ReliabilityPolicy.BEST_EFFORT,
+                           durability=DurabilityPolicy.VOLATILE)
+# rcl's own topics: their QoS is rcl's, not ours to report
+IGNORED_TOPICS = ('/rosout', '/parameter_events')
+
+
+class EstopInput:
+    """The e-stop subscription pair on `topic` (relative names resolve in the node's namespace).
+
+    `on_estop(engaged)` runs on the node's executor for every message of every publisher; a
+    latched publisher's message arrives on both halves (so twice). Exceptions in it are caught,
+    counted in `errors` and logged (throttled), never raised into the executor.
+    """
+
+    def __init__(self, node, on_estop: Callable[[bool], None], topic: str = 'estop',
+                 callback_group=None):
+        self._node = node
+        self._on_estop = on_estop
+        self.errors = 0
+        self.received = 0
+        quiet = SubscriptionEventCallbacks(use_default_callbacks=False)
+        self.latched = node.create_subscription(Bool, topic, self._on, ESTOP_LATCHED_QOS,
+                                                callback_group=callback_group,
+                                                event_callbacks=quiet)
+        self.any = node.create_subscription(Bool, topic, self._on, ESTOP_ANY_QOS,
+                                            callback_group=callback_group,
+                                            event_callbacks=SubscriptionEventCallbacks(
+                                                use_default_callbacks=False))
+
+    @property
+    def topic_name(self) -> str:
+        return self.any.topic_name
+
+    def _on(self, msg: Bool) -> None:
+        self.received += 1
+        try:
+            self._on_estop(bool(msg.data))
+        except Exception as exc:  # noqa: B902 - never raise from a callback
+            self.errors += 1
+            self._node.get_logger().error(f'e-stop handling failed: {exc!r}',
+                                          throttle_duration_sec=1.0)
+
+
+@dataclass(frozen=True)
+class Mismatch:
+    """One peer endpoint that none of this node's endpoints on `topic` can talk to."""
+
+    topic: str
+    kind: str          # 'subscription' (ours; the peer publishes) | 'publisher' (ours)
+    peer: str          # the peer node's full name
+    policy: str        # RELIABILITY | DURABILITY | DEADLINE | LIVELINESS | ...
+    reason: str        # rmw's words
+    offered: str       # the publisher's QoS, short
+    requested: str     # the subscription's QoS, short
+
+    @property
+    def key(self) -> tuple:
+        return (self.topic, self.kind, self.peer, self.policy)
+
+    def describe(self, node_name: str) -> str:
+        pub, sub = (self.peer, node_name) if self.kind == 'subscription' else \
+            (node_name, self.peer)
+        return (f'QoS mismatch on {self.topic}: publisher {pub} offers {self.offered}, '
+                f'subscription {sub} requests {self.requested}; incompatible {self.policy}, '
+                f'no messages flow. Fix: {fix_for(self.policy, self.topic)}')
+
+
+def policy_of(reason: str) -> str:
+    r = reason.lower()
+    for word, policy in (('reliab', 'RELIABILITY'), ('best effort', 'RELIABILITY'),
+                         ('durab', 'DURABILITY'), ('volatile', 'DURABILITY'),
+                         ('transient', 'DURABILITY'), ('deadline', 'DEADLINE'),
+                         ('lease', 'LIVELINESS'), ('liveliness', 'LIVELINESS')):
+        if word in r:
+            return policy
+    return 'QOS'
+
+
+def fix_for(policy: str, topic: str) -> str:
+    if policy == 'RELIABILITY':
+        return ('publish reliable (ros2 topic pub: drop --qos-reliability best_effort), or '
+                'subscribe best_effort')
+    if policy == 'DURABILITY':
+        return ('publish transient_local (ros2 topic pub --qos-durability transient_local), or '
+                'subscribe volatile')
+    if policy == 'DEADLINE':
+        hint = ' (controller: -p use_qos_deadline:=false)' if topic.endswith('state/odom') \
+            else ''
+        return ('offer a deadline at least as short on the publisher, or request none on the '
+                f'subscription{hint}')
+    if policy == 'LIVELINESS':
+        return 'match the liveliness kind and lease duration of both sides'
+    return 'make the publisher offer at least what the subscription requests'
+
+
+def short_qos(q) -> str:
+    parts = [q.reliability.short_key, q.durability.short_key]
+    ns = int(q.deadline.nanoseconds)
+    if 0 < ns < (1 << 62):
+        parts.append(f'deadline {ns * 1e-9:g} s')
+    return '+'.join(parts)
+
+
+def _full_name(info) -> str:
+    ns = info.node_namespace.rstrip('/')
+    return f'{ns}/{info.node_name}'
+
+
+def find_mismatches(node) -> list[Mismatch]:
+    """Every peer endpoint on this node's topics that none of its endpoints there matches."""
+    me = node.get_fully_qualified_name()
+    out: list[Mismatch] = []
+    ours: dict[tuple[str, str], list] = {}
+    for kind, ents in (('subscription', node.subscriptions), ('publisher', node.publishers)):
+        for ent in list(ents):
+            try:
+                ours.setdefault((kind, ent.topic_name), []).append(ent.qos_profile)
+            except Exception:  # noqa: B902 - destroyed meanwhile
+                continue
+    for (kind, topic), profiles in ours.items():
+        if topic in IGNORED_TOPICS:
+            continue
+        if kind == 'subscription':
+            peers = node.get_publishers_info_by_topic(topic)
+        else:
+            peers = node.get_subscriptions_info_by_topic(topic)
+        by_peer: dict[str, list] = {}
+        for info in peers:
+            name = _full_name(info)
+            if name != me:
+                by_peer.setdefault(name, []).append(info.qos_profile)
+        for peer, theirs in by_peer.items():
+            first = None
+            matched = False
+            for a in profiles:
+                for b in theirs:
+                    pub, sub = (b, a) if kind == 'subscription' else (a, b)
+                    compat, reason = qos_check_compatible(pub, sub)
+                    if compat != QoSCompatibility.ERROR:
+                        matched = True
+                        break
+                    if first is None:
+                        first = (pub, sub, reason)
+                if matched:
+                    break
+            if not matched and first is not None:
+                pub, sub, reason = first
+                out.append(Mismatch(topic, kind, peer, policy_of(reason), reason.strip(),
+                                    short_qos(pub), short_qos(sub)))
+    return out
+
+
+class QosWatch:
+    """Periodic QoS check of one node's endpoints (see the module docstring)."""
+
+    def __init__(self, node, period_s: float = 1.0, diagnostics: bool = True):
+        self._node = node
+        self.active: dict[tuple, Mismatch] = {}
+        self.reported = 0
+        self.checks = 0
+        self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', 10) \
+            if diagnostics else None
+        self._timer = node.create_timer(period_s, self.check,
+                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def check(self) -> list[Mismatch]:
+        node = self._node
+        try:
+            found = find_mismatches(node)
+        except Exception as exc:  # noqa: B902 - graph queries race a shutdown
+            node.get_logger().debug(f'QoS check failed: {exc!r}')
+            return list(self.active.values())
+        self.checks += 1
+        me = node.get_fully_qualified_name()
+        now = {m.key: m for m in found}
+        for key, m in now.items():
+            if key not in self.active:
+                self.reported += 1
+                node.get_logger().error(m.describe(me))
+        for key, m in self.active.items():
+            if key not in now:
+                node.get_logger().info(f'QoS mismatch on {m.topic} with {m.peer} resolved')
+        self.active = now
+        self._publish(me)
+        return found
+
+    def _publish(self, me: str) -> None:
+        if self._pub is None:
+            return
+        st = DiagnosticStatus(name=f'{me.lstrip("/")} qos', hardware_id=me)
+        if self.active:
+            st.level = DiagnosticStatus.ERROR
+            st.message = '; '.join(m.describe(me) for m in self.active.values())
+        else:
+            st.level = DiagnosticStatus.OK
+            st.message = 'every peer endpoint matched'
+        st.values = [KeyValue(key='mismatches', value=str(len(self.active)))] + [
+            KeyValue(key=f'{m.topic} {m.policy}', value=f'{m.kind} vs {m.peer}: {m.reason}')
+            for m in self.active.values()]
+        msg = DiagnosticArray()
+        msg.header.stamp = self._node.get_clock().now().to_msg()
+        msg.status = [st]
+        try:
+            self._pub.publish(msg)
+        except Exception:  # noqa: B902 - context shut down meanwhile
+            pass
+
+
+def watch_qos(node, period_s: float = 1.0) -> QosWatch:
+    """Install one QosWatch on `node` (idempotent: a node that made its own keeps it)."""
+    existing = getattr(node, 'qos_watch', None)
+    if isinstance(existing, QosWatch):
+        return existing
+    watch = QosWatch(node, period_s)
+    try:
+        node.qos_watch = watch
+    except AttributeError:
+        pass
+    return watch
