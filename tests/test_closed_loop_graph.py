@@ -96,7 +96,8 @@ def test_launch_file_builds_the_nodes_of_the_description(monkeypatch, mode):
     exec(compile(path.read_text(), str(path), 'exec'), ns)
     ld = ns['generate_launch_description']()
     assert set(built['args']) == {'spacetime', 'robot', 'membrane', 'namespace',
-                                  'state_source', 'record'}
+                                  'state_source', 'record'} | (
+        set(graph.NATNET_ARGUMENTS) if mode == 'hardware' else set())
     ctx = dict(built['args'], record='true', state_source='tilt')
     fn = [a for a in ld if isinstance(a, opaque)][0].function
     fn(ctx)

@@ -49,4 +49,4 @@ def test_hardware_graph_drives_the_robot_through_natnet_on_loopback(ros_graph, t
     r_true = math.hypot(*plant.sim.y[:2])
     assert abs(ctrl.core.r_m - r_true) < 0.01       # the state came through NatNet
     assert r_true != 0.3                              # and the robot moved
-    assert ctrl.params.config.use_qos_deadline        # hardware: wall-time deadline on
+    assert not ctrl.params.config.use_qos_deadline    # no deadline: any state publisher fits

@@ -3,6 +3,13 @@
     ros2 launch gr_robot_control hardware.launch.py spacetime:=schwarzschild_isotropic \
         robot:=lab_vehicle membrane:=lab_spandex namespace:=gr state_source:=mocap record:=true
 
+Rehearsal on loopback (the NatNet emulator serving on 127.0.0.1; no file edited):
+
+    ros2 launch gr_robot_control hardware.launch.py server_address:=127.0.0.1 \
+        local_interface:=127.0.0.1 transport:=unicast command_port:=1510
+
+server_address, local_interface, transport, multicast_group, command_port and data_port
+default to '' = natnet_bridge.yaml (the lab's addresses).
 The IMU driver (imu/data) and the motor driver (cmd_vel or wheel_speeds) are the robot's own.
 The node list comes from gr_robot_control.core.graph.describe, the same description
 `gr-bringup hardware` runs in one process.

@@ -55,8 +55,10 @@ class ControllerConfig:
                                  choices=('none', 'tilt'))
     state_timeout_s: float = param(0.2, 's', 'state older than this (receipt time, node clock) '
                                    '→ ramp to zero', min=0.0, min_open=True, max=10.0)
-    use_qos_deadline: bool = param(True, '', 'also request a QoS deadline of state_timeout_s on '
-                                   'the state topic (its publisher must offer one ≤ it)')
+    use_qos_deadline: bool = param(False, '', 'opt in: also request a QoS deadline of '
+                                   'state_timeout_s on state/odom; a publisher offering none or a '
+                                   'longer one (any standard driver) then delivers nothing (a '
+                                   'loud QoS ERROR); the age check applies either way')
     stop_ramp_s: float = param(0.05, 's', 'ramp time to zero when the state goes stale',
                                min=0.0, max=5.0)
     r_soft_m: float = param(1.0, 'm', 'soft geofence radius: beyond it steer inward, cap speed',

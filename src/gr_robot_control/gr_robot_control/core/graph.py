@@ -123,8 +123,9 @@ def describe(opts: GraphOptions) -> list[NodeSpec]:
         'ControllerNode',
         {**common, 'spacetime': opts.spacetime, 'robot': opts.robot, 'membrane': opts.membrane,
          'state_source': opts.state_source,
-         # a QoS deadline is wall time; on a sim clock that may pause, only the age check fits
-         'use_qos_deadline': not opts.sim_time,
+         # no QoS deadline: any state/odom publisher must match (the age check stops a stale
+         # robot within state_timeout_s); on a sim clock a wall-time deadline would not fit
+         'use_qos_deadline': False,
          # lockstep sim: command at the control instants the state stamps reach
          'trigger': 'state' if opts.mode == 'sim' and opts.sim_time else 'timer',
          **opts.controller}))
@@ -146,7 +147,8 @@ TOPICS = (
      'plant | motor driver'),
     ('wheel_speeds', 'std_msgs/Float64MultiArray [left, right] rad/s', 'controller',
      'microcontroller'),
-    ('estop', 'std_msgs/Bool (reliable, transient local)', 'operator', 'controller'),
+    ('estop', 'std_msgs/Bool (any QoS: reliable or best effort, volatile or latched)',
+     'operator', 'controller'),
     ('spacetime', 'std_msgs/String JSON (transient local)', 'controller', 'recorder, analysis'),
     ('sim/ground_truth', 'nav_msgs/Odometry', 'plant', 'tests, recorder'),
     ('/clock', 'rosgraph_msgs/Clock (use_sim_time)', 'plant', 'every node'),
@@ -167,6 +169,44 @@ def launch_arguments() -> dict:
     }
 
 
+# hardware launch arguments → natnet_bridge parameters; '' (the default) keeps the value of
+# natnet_bridge.yaml, the lab's, so `server_address:=127.0.0.1 local_interface:=127.0.0.1
+# transport:=unicast command_port:=...` rehearses the hardware graph on loopback, no file edited
+NATNET_ARGUMENTS = {
+    'server_address': (str, "NatNet server (the Motive PC); '' = natnet_bridge.yaml "
+                            '(lab: 192.168.1.10)'),
+    'local_interface': (str, "this host's NIC on the mocap network; '' = natnet_bridge.yaml "
+                             '(lab: 192.168.1.20)'),
+    'transport': (str, "multicast | unicast, as Motive streams; '' = natnet_bridge.yaml "
+                       '(lab: multicast)'),
+    'multicast_group': (str, "Motive's multicast group; '' = natnet_bridge.yaml "
+                             '(lab: 239.255.42.99)'),
+    'command_port': (int, "Motive's command port; '' = natnet_bridge.yaml (lab: 1510)"),
+    'data_port': (int, "Motive's data port; '' = natnet_bridge.yaml (lab: 1511)"),
+}
+
+
+def natnet_overrides(values: dict) -> dict:
+    """natnet_bridge parameters from launch-argument strings (empty ones are left out)."""
+    out: dict[str, Any] = {}
+    for name, (kind, _) in NATNET_ARGUMENTS.items():
+        value = values.get(name)
+        text = '' if value is None else str(value).strip()
+        if not text:
+            continue
+        if kind is int:
+            try:
+                port = int(text)
+            except ValueError:
+                raise ValueError(f'{name} must be a port number, got {text!r}') from None
+            if not 0 <= port <= 65535:
+                raise ValueError(f'{name} must be in [0, 65535], got {port}')
+            out[name] = port
+        else:
+            out[name] = text
+    return out
+
+
 def _bool(text: str) -> bool:
     t = str(text).strip().lower()
     if t in ('true', '1', 'yes', 'on'):
@@ -180,7 +220,8 @@ def options_from_launch(mode: str, values: dict) -> GraphOptions:
     """GraphOptions from resolved launch-argument strings."""
     return GraphOptions(mode=mode, spacetime=values['spacetime'], robot=values['robot'],
                         membrane=values['membrane'], namespace=values['namespace'],
-                        state_source=values['state_source'], record=_bool(values['record']))
+                        state_source=values['state_source'], record=_bool(values['record']),
+                        natnet=natnet_overrides(values) if mode == 'hardware' else {})
 
 
 def launch_nodes(mode: str, values: dict) -> list:
@@ -205,6 +246,7 @@ def launch_description(mode: str):
     args = launch_arguments()
     if mode == 'hardware':
         args = {**args, 'membrane': ('lab_spandex', args['membrane'][1])}
+        args.update({name: ('', desc) for name, (_, desc) in NATNET_ARGUMENTS.items()})
 
     def _nodes(context):
         values = {name: LaunchConfiguration(name).perform(context) for name in args}

@@ -17,6 +17,7 @@ from geometry_msgs.msg import TwistStamped
 from gr_membrane_model.core.paths import resolve_config
 from gr_membrane_model.core.spacetime_file import load_spacetime
 from gr_membrane_model.nodes.plant import load_membrane_named
+from gr_membrane_model.nodes.qos_guard import EstopInput
 from gr_membrane_model.nodes.ros_params import ConfigError, quiet_pub, quiet_sub, run_node, \
     SchemaParameters
 from gr_robot_control.core.controller import (ControlLaw, Controller, ControllerConfig, Mode,
@@ -27,7 +28,7 @@ from nav_msgs.msg import Odometry
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
-from std_msgs.msg import Bool, Float64MultiArray, String
+from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 CMD_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
@@ -93,7 +94,8 @@ class ControllerNode(Node):
         self.sub_tilt = self.create_subscription(
             Odometry, 'tilt/odom', lambda m: self._on_state(m, 'tilt'), qos_profile_sensor_data,
             event_callbacks=quiet_sub())
-        self.create_subscription(Bool, 'estop', self._on_estop, LATCHED_QOS)
+        # every publisher kind reaches it: reliable or best effort, volatile or latched
+        self.estop_input = EstopInput(self, self._on_estop)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.timer = self.create_timer(1.0 / cfg.control_rate_hz, self._on_timer)
         self.diag_timer = self.create_timer(cfg.diagnostics_period_s, self._diagnostics)
@@ -203,10 +205,12 @@ class ControllerNode(Node):
         if not self.core.selector.on_fallback:   # the fallback's freshness is checked by age
             self.core.safety.note_deadline_missed()
 
-    def _on_estop(self, msg: Bool) -> None:
-        self.core.safety.note_estop(self._now_s(), bool(msg.data))
-        if msg.data:
+    def _on_estop(self, engaged: bool) -> None:
+        was = self.core.safety.latched_reason
+        self.core.safety.note_estop(self._now_s(), engaged)
+        if engaged and not was:
             self.get_logger().warning('e-stop engaged: stopped until ~/reset')
+            self._control()   # the zero command now, not at the next control instant
 
     def _on_reset(self, _req, resp):
         was = self.core.safety.latched_reason
