@@ -23,7 +23,8 @@ from typing import Callable, Iterable, Sequence
 
 LOCK_DIR = Path(tempfile.gettempdir()) / 'gr_robot_ros_domains'
 # Fast DDS maps domains above 232 to invalid ports; 0 is everyone's default, so avoid it.
-DOMAIN_RANGE = range(1, 232)
+# 100-109: the domains engineers run manual graphs on today; a test landing there met them.
+DOMAIN_RANGE = [d for d in range(1, 232) if not 100 <= d < 110]
 CLEAN_EXIT_CODES = (0, -signal.SIGINT, 130)
 
 

@@ -12,9 +12,13 @@ so `ros2 topic pub --once -w 1 /gr/estop std_msgs/msg/Bool "{data: true}"` (reli
 the same with `--qos-reliability best_effort`, rqt, Foxglove's publish panel, a teleop node and
 a latched `--qos-durability transient_local` publisher all reach the node. A latched publisher
 reaches both halves, so `on_estop(engaged: bool)` may be called twice for one message: it must
-be idempotent (a latch is). The latched half is incompatible with every volatile publisher by
-design; it is created without rclpy's default QoS-event handler (no WARN), and `QosWatch` does
-not count it as a fault because the other half of the pair matches.
+be idempotent (a latch is). `ready()` tells a node when it may start moving (not before a
+latched publisher visible on the graph delivered its history). The latched half is
+incompatible with every volatile publisher by design; it is created without rclpy's default
+QoS-event handler (no WARN in this node), and `QosWatch` does not count it as a fault because
+the other half of the pair matches. (The volatile publisher's own process still logs rclpy's
+WARN 'New subscription discovered ... incompatible QoS ... DURABILITY' for the latched half:
+expected; its message reaches the other half.)
 
 `QosWatch(node)` (installed on every node by `run_node` and by `gr-bringup`, see `watch_qos`)
 checks, once per `period_s` of wall time, every subscription and publisher of its node against
@@ -53,14 +57,22 @@ class EstopInput:
     counted in `errors` and logged (throttled), never raised into the executor.
     """
 
+    SETTLE_S = 0.5       # discovery time granted to a latched publisher before motion
+    MAX_HOLD_S = 3.0     # longest hold for a visible latched publisher's history
+
     def __init__(self, node, on_estop: Callable[[bool], None], topic: str = 'estop',
                  callback_group=None):
         self._node = node
         self._on_estop = on_estop
         self.errors = 0
         self.received = 0
+        self.latched_received = 0
+        self._clock = Clock(clock_type=ClockType.STEADY_TIME)
+        self._t0_ns = self._clock.now().nanoseconds
+        self._ready = False
         quiet = SubscriptionEventCallbacks(use_default_callbacks=False)
-        self.latched = node.create_subscription(Bool, topic, self._on, ESTOP_LATCHED_QOS,
+        self.latched = node.create_subscription(Bool, topic, self._on_latched,
+                                                ESTOP_LATCHED_QOS,
                                                 callback_group=callback_group,
                                                 event_callbacks=quiet)
         self.any = node.create_subscription(Bool, topic, self._on, ESTOP_ANY_QOS,
@@ -71,6 +83,36 @@ class EstopInput:
     @property
     def topic_name(self) -> str:
         return self.any.topic_name
+
+    def ready(self) -> bool:
+        """May the node start moving? Not while a latched e-stop could still be on its way.
+
+        False for SETTLE_S (steady time) after construction, then as long as a transient_local
+        publisher is visible on the graph but its history has not reached the latched half
+        (at most MAX_HOLD_S after construction). Once True, it stays True. A node that moves
+        the robot calls it before its first motion command and holds (commands nothing, or
+        zero) while it is False: a latched `true` published before the node started then
+        stops it before it ever moves.
+        """
+        if self._ready:
+            return True
+        age_s = (self._clock.now().nanoseconds - self._t0_ns) * 1e-9
+        if age_s < self.SETTLE_S:
+            return False
+        if age_s < self.MAX_HOLD_S and not self.latched_received:
+            try:
+                infos = self._node.get_publishers_info_by_topic(self.latched.topic_name)
+            except Exception:  # noqa: B902 - shutting down
+                return False
+            if any(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                   for i in infos):
+                return False
+        self._ready = True
+        return True
+
+    def _on_latched(self, msg: Bool) -> None:
+        self.latched_received += 1
+        self._on(msg)
 
     def _on(self, msg: Bool) -> None:
         self.received += 1
@@ -148,23 +190,30 @@ def _full_name(info) -> str:
 
 
 def find_mismatches(node) -> list[Mismatch]:
-    """Every peer endpoint on this node's topics that none of its endpoints there matches."""
+    """Every peer endpoint on this node's topics that none of its endpoints there matches.
+
+    Both sides' profiles are the graph's (as DDS uses them: an unset duration reads infinite),
+    not the profile the node asked for (where an unset duration is 0).
+    """
     me = node.get_fully_qualified_name()
-    out: list[Mismatch] = []
-    ours: dict[tuple[str, str], list] = {}
+    topics: set[tuple[str, str]] = set()
     for kind, ents in (('subscription', node.subscriptions), ('publisher', node.publishers)):
         for ent in list(ents):
             try:
-                ours.setdefault((kind, ent.topic_name), []).append(ent.qos_profile)
+                topics.add((kind, ent.topic_name))
             except Exception:  # noqa: B902 - destroyed meanwhile
                 continue
-    for (kind, topic), profiles in ours.items():
+    out: list[Mismatch] = []
+    for kind, topic in sorted(topics):
         if topic in IGNORED_TOPICS:
             continue
         if kind == 'subscription':
+            mine = node.get_subscriptions_info_by_topic(topic)
             peers = node.get_publishers_info_by_topic(topic)
         else:
+            mine = node.get_publishers_info_by_topic(topic)
             peers = node.get_subscriptions_info_by_topic(topic)
+        profiles = [i.qos_profile for i in mine if _full_name(i) == me]
         by_peer: dict[str, list] = {}
         for info in peers:
             name = _full_name(info)

@@ -241,6 +241,8 @@ class ControllerNode(Node):
             v = w = left = right = 0.0
             mode, reason = Mode.LATCHED, f'controller step failed: {exc!r}'
             self.core.safety.latch(reason)
+        if mode is not Mode.LATCHED and self.commands == 0 and not self.estop_input.ready():
+            mode = Mode.WAITING   # a latched e-stop may still be on its way: do not move yet
         if mode is Mode.WAITING:
             self._last_mode = mode
             return   # nothing commanded yet: stay silent (the motor watchdog holds the robot)

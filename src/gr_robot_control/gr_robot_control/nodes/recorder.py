@@ -338,7 +338,8 @@ class Recorder(Node):
         self._stop.set()
         self._thread.join(timeout=30.0)
         meta = self._writer.close()
-        self.get_logger().info(f'closed {self.bag_dir}: {self.written} messages written, '
+        self.get_logger().info(f'closed {self.bag_dir}: {self.received} messages received, '
+                               f'{self.written} written, '
                                f'{self.dropped} dropped, {self.write_errors} write errors')
         return meta
 
