@@ -6,8 +6,8 @@
   node), the default SIGINT disposition restored, stdout/stderr to files, optional stdin pipe.
 - `apply_pattern(proc, pattern)`: the signal patterns of a lab (issue 10), returns the
   monotonic time of the first signal; `PATTERNS` lists them. The `timeout_int` pattern is real
-  GNU `timeout -s INT` (start the process with `timeout_s`): it signals its child, then its whole
-  process group.
+  GNU `timeout -s INT` (start the process with `timeout_s`), made to expire at once by the
+  SIGALRM its own timer would send: it signals its child, then its whole process group.
 - `bag_report(bag_dir)`: a finished bag read back by rosbags.
 """
 from __future__ import annotations
@@ -130,12 +130,13 @@ def apply_pattern(proc: Proc, pattern: str) -> float:
 
     Blocks until the pattern is complete (or the process exited).
     """
-    if pattern == 'timeout_int':    # GNU timeout does it by itself at started_s + timeout_s
-        first = proc.started_s + proc.timeout_s
-        while time.monotonic() < first:
-            time.sleep(0.01)
-        return first
     first = time.monotonic()
+    if pattern == 'timeout_int':
+        # GNU timeout's expiry, now: on SIGALRM (its own timer's signal) it sends SIGINT to its
+        # child, then to its whole process group, then SIGCONT (coreutils timeout.c cleanup())
+        assert proc.timeout_s is not None, 'start the process with timeout_s'
+        proc.signal(signal.SIGALRM)
+        return first
     if pattern == 'sigterm':
         proc.signal(signal.SIGTERM)
         return first

@@ -134,7 +134,7 @@ def run_node(node_cls, args=None, name: str | None = None,
     its declared range) or any of `config_errors`; it ends in one FATAL line and exit code 1.
     """
     from gr_membrane_model.nodes.qos_guard import watch_qos
-    from gr_membrane_model.nodes.shutdown import StopSignals
+    from gr_membrane_model.nodes.shutdown import exit_now, StopSignals
     stop = StopSignals().install()   # before the first signal can find rclpy's handler
     node = None
     executor = None
@@ -172,4 +172,6 @@ def run_node(node_cls, args=None, name: str | None = None,
             except Exception:  # noqa: B902 - already torn down by the shutdown
                 pass
         rclpy.try_shutdown()
+    if stop.requested:
+        exit_now(0)   # signalled, cleanup complete: end now (see shutdown.exit_now)
     return 0

@@ -13,7 +13,10 @@ executor's wait). SIGKILL stays what it is: the bag's crash recovery handles it.
 """
 from __future__ import annotations
 
+import ctypes
+import os
 import signal
+import sys
 import time
 from typing import Callable
 
@@ -70,3 +73,24 @@ class StopSignals:
                 pass
         if self._raise:
             raise KeyboardInterrupt
+
+
+def exit_now(code: int = 0) -> None:
+    """End a process that a stop signal ended, once its cleanup is complete (nodes destroyed,
+    bag closed): flush Python's and C's stdio, then skip interpreter finalization.
+
+    Finalization (module teardown, the rmw participant's destructors) took 0.5-2.7 s more on
+    this loaded 2-core machine, which alone broke the 2 s exit budget of gr-bringup. Only for
+    a process that is ending because of a signal: never call it from library code a test runs
+    in-process.
+    """
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    try:
+        ctypes.CDLL(None).fflush(None)   # rcutils' log lines, if buffered
+    except (OSError, AttributeError):
+        pass
+    os._exit(code)

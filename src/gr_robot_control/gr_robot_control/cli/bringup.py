@@ -199,9 +199,9 @@ def main(argv=None) -> int:
     except ValueError as exc:
         print(f'gr-bringup: {exc}', file=sys.stderr)
         return 2
-    from gr_membrane_model.nodes.shutdown import StopSignals
+    from gr_membrane_model.nodes.shutdown import exit_now, StopSignals
     from rclpy.executors import ExternalShutdownException
-    StopSignals().install()   # a signal while rclpy starts: KeyboardInterrupt, caught below
+    stop = StopSignals().install()   # a signal while rclpy starts: KeyboardInterrupt, below
     bringup = None
     try:
         bringup = Bringup(opts, multithreaded=a.multithreaded)
@@ -220,6 +220,8 @@ def main(argv=None) -> int:
         if bringup is not None:
             bringup.handle_signals()   # (again, if the first signal came before it)
             bringup.shutdown()
+    if stop.requested:
+        exit_now(0)   # signalled, cleanup complete: end now (see shutdown.exit_now)
     return 0
 
 

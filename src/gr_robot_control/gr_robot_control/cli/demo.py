@@ -258,7 +258,7 @@ def main(argv=None) -> int:
     ap.add_argument('--record', action=argparse.BooleanOptionalAction, default=True,
                     help='also record an MCAP bag of every topic (gr_robot_control recorder)')
     a = ap.parse_args(argv)
-    from gr_membrane_model.nodes.shutdown import StopSignals
+    from gr_membrane_model.nodes.shutdown import exit_now, StopSignals
     stop = StopSignals().install()   # while starting: KeyboardInterrupt; once running: a stop
     try:
         run_demo(a.out, a.spacetime, a.r0, a.heading_deg, a.orbits, a.real_time_factor,
@@ -271,6 +271,7 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         # a stop signal is a clean end: the graph was shut down, the bag (if any) finished
         print(f'gr-demo: stopped by {stop.name or "SIGINT"}', flush=True)
+        exit_now(0)   # cleanup complete (graph down, bag closed): end now
         return 0
     return 0
 
