@@ -61,7 +61,8 @@ class EstopInput:
     MAX_HOLD_S = 3.0     # longest hold for a visible latched publisher's history
 
     def __init__(self, node, on_estop: Callable[[bool], None], topic: str = 'estop',
-                 callback_group=None):
+                 callback_group=None, settle_s: float | None = None):
+        self.settle_s = self.SETTLE_S if settle_s is None else float(settle_s)
         self._node = node
         self._on_estop = on_estop
         self.errors = 0
@@ -87,9 +88,9 @@ class EstopInput:
     def ready(self) -> bool:
         """May the node start moving? Not while a latched e-stop could still be on its way.
 
-        False for SETTLE_S (steady time) after construction, then as long as a transient_local
-        publisher is visible on the graph but its history has not reached the latched half
-        (at most MAX_HOLD_S after construction). Once True, it stays True. A node that moves
+        False for `settle_s` (steady time; default SETTLE_S) after construction, then as long
+        as a transient_local publisher is visible on the graph but its history has not reached
+        the latched half (at most MAX_HOLD_S after construction). Once True, it stays True. A node that moves
         the robot calls it before its first motion command and holds (commands nothing, or
         zero) while it is False: a latched `true` published before the node started then
         stops it before it ever moves.
@@ -97,7 +98,7 @@ class EstopInput:
         if self._ready:
             return True
         age_s = (self._clock.now().nanoseconds - self._t0_ns) * 1e-9
-        if age_s < self.SETTLE_S:
+        if age_s < self.settle_s:
             return False
         if age_s < self.MAX_HOLD_S and not self.latched_received:
             try:

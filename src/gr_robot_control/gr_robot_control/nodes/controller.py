@@ -95,7 +95,11 @@ class ControllerNode(Node):
             Odometry, 'tilt/odom', lambda m: self._on_state(m, 'tilt'), qos_profile_sensor_data,
             event_callbacks=quiet_sub())
         # every publisher kind reaches it: reliable or best effort, volatile or latched
-        self.estop_input = EstopInput(self, self._on_estop)
+        # (on a sim clock no settling hold: the simulated robot starts moving by itself, and a
+        # wall-time hold would change an accelerated run's start; visible latched publishers
+        # are still waited for)
+        self.estop_input = EstopInput(self, self._on_estop, settle_s=0.0 if bool(
+            self.get_parameter('use_sim_time').value) else None)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.timer = self.create_timer(1.0 / cfg.control_rate_hz, self._on_timer)
         self.diag_timer = self.create_timer(cfg.diagnostics_period_s, self._diagnostics)
