@@ -90,10 +90,10 @@ class EstopInput:
 
         False for `settle_s` (steady time; default SETTLE_S) after construction, then as long
         as a transient_local publisher is visible on the graph but its history has not reached
-        the latched half (at most MAX_HOLD_S after construction). Once True, it stays True. A node that moves
-        the robot calls it before its first motion command and holds (commands nothing, or
-        zero) while it is False: a latched `true` published before the node started then
-        stops it before it ever moves.
+        the latched half (at most MAX_HOLD_S after construction). Once True, it stays True.
+        A node that moves the robot calls it before its first motion command and holds
+        (commands nothing, or zero) while it is False: a latched `true` published before the
+        node started then stops it before it ever moves.
         """
         if self._ready:
             return True
