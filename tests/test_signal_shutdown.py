@@ -75,8 +75,10 @@ def _check_finished_bag(bag_dir, proc: Proc) -> dict:
     return rep
 
 
+# 'sigint' alone is the first half of 'sigint_then_sigterm' (SIGTERM only if the process still
+# runs 5 s later, and every process must be gone within 2 s): the same signals, one run less
 @pytest.mark.slow
-@pytest.mark.parametrize('pattern', PATTERNS)
+@pytest.mark.parametrize('pattern', [p for p in PATTERNS if p != 'sigint'])
 def test_every_executable_exits_0_without_traceback_within_2_s_and_bags_finish(
         pattern, ros_graph, ros_domain_id, tmp_path):
     logs = tmp_path / 'logs'

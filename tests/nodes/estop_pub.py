@@ -5,7 +5,8 @@
 
 reliable = `ros2 topic pub` default (reliable, volatile, depth 10); best_effort = with
 `--qos-reliability best_effort`; latched = with `--qos-durability transient_local` (reliable,
-depth 1). Once a subscription matched (`-w 1`) it prints `ready`. Each stdin line `true` or
+depth 1). Once a subscription matched (`-w 1`), and 1 s later (so the reader has matched
+this writer too), it prints `ready`. Each stdin line `true` or
 `false` is published; right before the publish it prints `sent <value> <time_ns>` (CLOCK_REALTIME,
 the clock the controller stamps cmd_vel with). stdin closed or SIGINT: exit 0.
 """
@@ -49,6 +50,11 @@ def main() -> int:
 
     try:
         while wait_matched and pub.get_subscription_count() < 1:
+            executor.spin_once(timeout_sec=0.05)
+        # the writer has matched; give the reader time to match the writer too, or a single
+        # best-effort message can be dropped by a reader that does not know this writer yet
+        t_end = time.monotonic() + (1.0 if wait_matched else 0.0)
+        while time.monotonic() < t_end:
             executor.spin_once(timeout_sec=0.05)
         print('ready', flush=True)
         threading.Thread(target=read_stdin, daemon=True).start()
