@@ -3,7 +3,8 @@
     gr-bringup sim --spacetime schwarzschild_isotropic [--robot lab_vehicle]
         [--membrane flat_floor] [--namespace gr] [--state-source mocap|tilt] [--record]
         [--real-time-factor 4] [--duration-s 60] [--plant initial_x_m=0.3 ...]
-    gr-bringup hardware --spacetime schwarzschild_isotropic
+    gr-bringup hardware --spacetime schwarzschild_isotropic [--server-address 127.0.0.1
+        --local-interface 127.0.0.1 --transport unicast --command-port 1510]
     gr-bringup sim --foxglove [--foxglove-host 127.0.0.1] [--foxglove-port 8765]
         [--foxglove-client-publish]      (watch it live in the Foxglove app: docs/foxglove.md)
 
@@ -15,13 +16,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import signal
 import sys
 import threading
 import time
 from typing import Callable
 
-from gr_robot_control.core.graph import describe, GraphOptions, NodeSpec
+from gr_robot_control.core.graph import describe, GraphOptions, natnet_overrides, NodeSpec
 import yaml
 
 
@@ -86,13 +86,22 @@ class Bringup:
         self.stop_requested = False
 
     def handle_signals(self) -> None:
-        """Ctrl-C / SIGTERM end spin_until cleanly (replaces rclpy's handler for this process)."""
-        def stop(_sig, _frame):
+        """Ctrl-C / SIGTERM end spin_until cleanly (replaces rclpy's handler for this process).
+
+        The first SIGINT/SIGTERM requests the stop; later ones (a second Ctrl-C, `timeout -s
+        INT` signalling the group, launch's SIGTERM) never interrupt shutdown()
+        (`gr_membrane_model.nodes.shutdown`). A StopSignals the caller installed is reused.
+        """
+        from gr_membrane_model.nodes.shutdown import installed, StopSignals
+        stop = installed() or StopSignals(raise_first=False).install()
+        stop.defer()
+
+        def request() -> None:
             self.stop_requested = True
-        signal.signal(signal.SIGINT, stop)
-        signal.signal(signal.SIGTERM, stop)
+        stop.on_stop(request)
 
     def start(self) -> dict:
+        from gr_membrane_model.nodes.qos_guard import watch_qos
         from rclpy.parameter import Parameter
         for spec in self.specs:
             cls = _node_class(spec)
@@ -110,6 +119,7 @@ class Bringup:
             self.nodes[spec.name] = node
             if not self.parameter_services:
                 self._drop_event_handlers(node)
+            watch_qos(node)   # loud QoS mismatches, as under run_node
             if spec.name == 'recorder' and self.recorder_thread:
                 self._spin_aside(node)
                 continue
@@ -228,7 +238,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help='rclpy executor of the graph: events (rclpy.experimental.'
                          'EventsExecutor, the default: fastest; the recorder then spins on a '
                          'thread of its own), single or multi')
-    for who in ('plant', 'controller', 'state'):
+    from gr_robot_control.core.graph import NATNET_ARGUMENTS
+    for name, (kind, desc) in NATNET_ARGUMENTS.items():
+        ap.add_argument(f'--{name.replace("_", "-")}', dest=f'natnet_{name}', default='',
+                        metavar='PORT' if kind is int else 'VALUE',
+                        help=f'hardware: natnet_bridge {name}: {desc}')
+    for who in ('plant', 'controller', 'state', 'natnet'):
         ap.add_argument(f'--{who}', nargs='*', metavar='NAME=VALUE',
                         help=f'extra {who} parameters')
     from gr_robot_control.core.live_view import add_foxglove_arguments
@@ -241,7 +256,10 @@ def options_from_args(a) -> GraphOptions:
                         namespace=a.namespace, state_source=a.state_source, record=a.record,
                         record_dir=a.record_dir, real_time_factor=a.real_time_factor,
                         plant=_kv(a.plant), controller=_kv(a.controller), state=_kv(a.state),
-                        markers=bool(getattr(a, 'foxglove', False)))
+                        markers=bool(getattr(a, 'foxglove', False)),
+                        natnet={**natnet_overrides({k[len('natnet_'):]: v for k, v in
+                                                    vars(a).items() if k.startswith('natnet_')}),
+                                **_kv(a.natnet)})
 
 
 def main(argv=None) -> int:
@@ -251,11 +269,14 @@ def main(argv=None) -> int:
     except ValueError as exc:
         print(f'gr-bringup: {exc}', file=sys.stderr)
         return 2
+    from gr_membrane_model.nodes.shutdown import exit_now, StopSignals
     from rclpy.executors import ExternalShutdownException
     executor = a.executor or ('multi' if a.multithreaded else 'events')
-    bringup = Bringup(opts, executor=executor)
-    bringup.handle_signals()
+    stop = StopSignals().install()   # a signal while rclpy starts: KeyboardInterrupt, below
+    bringup = None
     try:
+        bringup = Bringup(opts, executor=executor)
+        bringup.handle_signals()
         try:
             bringup.start()
             if a.foxglove:
@@ -270,7 +291,11 @@ def main(argv=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        bringup.shutdown()
+        if bringup is not None:
+            bringup.handle_signals()   # (again, if the first signal came before it)
+            bringup.shutdown()
+    if stop.requested:
+        exit_now(0)   # signalled, cleanup complete: end now (see shutdown.exit_now)
     return 0
 
 

@@ -270,6 +270,8 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     fox = ({'host': a.foxglove_host, 'port': a.foxglove_port,
             'client_publish': a.foxglove_client_publish} if a.foxglove else None)
+    from gr_membrane_model.nodes.shutdown import exit_now, StopSignals
+    stop = StopSignals().install()   # while starting: KeyboardInterrupt; once running: a stop
     try:
         run_demo(a.out, a.spacetime, a.r0, a.heading_deg, a.orbits, a.real_time_factor,
                  start_before_periapsis=a.start_before_periapsis, record=a.record,
@@ -279,7 +281,10 @@ def main(argv=None) -> int:
         print(f'gr-demo: {exc}', file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        return 130
+        # a stop signal is a clean end: the graph was shut down, the bag (if any) finished
+        print(f'gr-demo: stopped by {stop.name or "SIGINT"}', flush=True)
+        exit_now(0)   # cleanup complete (graph down, bag closed): end now
+        return 0
     return 0
 
 
