@@ -147,7 +147,7 @@ class Bringup:
                 # history holds subscription_depth): one wake-up per batch, not per message,
                 # so the control loop keeps the GIL
                 time.sleep(RECORDER_BATCH_S)
-        thread = threading.Thread(target=spin, name='recorder-executor', daemon=True)
+        thread = threading.Thread(target=spin, name='side-executor', daemon=True)
         self._side = (ex, thread)
         thread.start()
 
@@ -165,9 +165,19 @@ class Bringup:
                     node.remove_waitable(h)
             ent.event_handlers = keep     # destroy_* removes exactly these later
 
-    def add_node(self, node) -> None:
-        """An extra node (a test probe, the demo's collector) on the same executor and clock."""
-        self.executor.add_node(node)
+    def add_node(self, node, aside: bool = False) -> None:
+        """An extra node (a test probe, the demo's collector) on the same executor and clock.
+
+        aside: spin it on the side executor thread (the recorder's) instead, e.g. a node whose
+        waitables the EventsExecutor does not support (guard conditions, rclpy 7.1), or one
+        that must never hold up the control loop.
+        """
+        if not aside:
+            self.executor.add_node(node)
+        elif self._side is None:
+            self._spin_aside(node)
+        else:
+            self._side[0].add_node(node)
         plant = self.nodes.get('plant')
         if plant is not None and self.opts.sim_time and hasattr(plant, 'drive_clocks'):
             plant.drive_clocks([node])

@@ -542,7 +542,9 @@ def serve(bringup, host: str | None = None, port: int | None = None,
                           parameter_overrides=[Parameter(k, value=v) for k, v in values.items()],
                           use_global_arguments=False,
                           start_parameter_services=bringup.parameter_services)
-    bringup.add_node(node)
+    # the EventsExecutor cannot wait on the server's guard condition (rclpy 7.1): the server
+    # then spins on the side thread with the recorder, out of the control loop's executor
+    bringup.add_node(node, aside=getattr(bringup, 'executor_name', '') == 'events')
     node.attach_nodes(bringup.nodes)
     bringup.nodes['foxglove_server'] = node    # Bringup.shutdown stops the server with the rest
     return node
