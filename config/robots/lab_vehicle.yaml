@@ -13,3 +13,4 @@
       max_omega_radps: 6.0
       v_min_mps: 0.02                 # below this ω = a_n / v_min (no blow-up at rest)
       motor_time_constant_s: 0.03     # first-order motor + driver lag
+      slope_turn_max_radps: 6.0       # assumed: most the slope can yaw it (docs/membrane.md)

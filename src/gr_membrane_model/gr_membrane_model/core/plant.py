@@ -1,11 +1,21 @@
 """The simulated plant: a differential-drive vehicle on the membrane, integrated in SI floats.
 
 State (x, y, yaw, v, ω_w): horizontal position in the `membrane` frame, heading of the body x
-axis projected on the horizontal plane, surface speed and the wheels' yaw rate. Equations:
-    θ = yaw − φ,  s = z'(r) cos θ (slope along the heading),  v_h = v / sqrt(1 + s²)
+axis projected on the horizontal plane, surface speed and the wheels' turn rate (about the
+surface normal: the differential of the wheel speeds over the track). Equations (the vehicle on
+the surface z(r) of `dynamics.membrane_vehicle_rhs`, docs/membrane.md "Vehicle on a slope"):
+    θ = yaw − φ,  c = cos θ, s = sin θ,  D = sqrt(1 + z'² c²),  Ψ = sqrt(1 + z'²)
+    v_h = v / D (horizontal speed),  sin θ_s = s / D (heading on the surface)
     ẋ = v_h cos yaw,  ẏ = v_h sin yaw
-    d yaw/dt = ω_w + k_mem(r) sin θ / v_h           (the membrane's own turning, 0 when flat)
+    d yaw/dt = (D²/Ψ) (ω_w + ω_mem) + s v_h (z' z'' c² + z'² s² / r) / Ψ²
+    ω_mem = a_mem v / max(v, v_t)²,  a_mem = k_mem(r) sin θ_s,  v_t = |a_mem| / ω_slope
     v̇ = (v_cmd − v) / τ,   ω̇_w = (ω_cmd − ω_w) / τ  (first-order motor lag; τ = 0: instant)
+ω_mem is the membrane's own turning (paper Sec. 2: a = k sin θ at cruise, k_mem = C g |z'|):
+exactly a_mem / v wherever that rate is within `slope_turn_max_radps` (ω_slope), the most the
+slope can yaw the vehicle through its speed-controlled wheels and their friction; below the
+speed v_t where a_mem / v would exceed it, the slope's turn falls linearly to 0 at rest (a robot
+standing on the slope does not spin: the wheels hold it). With ω_w = 0, v constant and
+v ≥ v_t this is `membrane_vehicle_rhs(MembraneDrive(membrane, v), membrane)` term for term.
 integrated by classical RK4 with the command held over a tick. Wheel slip: each tick the ground
 speed of each wheel is its commanded speed × (1 + σ ξ), ξ ~ N(0, 1) from a seeded generator.
 Motor watchdog: a command older than cmd_timeout_s is replaced by zero.
@@ -83,23 +93,39 @@ class WheelGeometry:
     wheel_separation_m: float = 0.08
     wheel_radius_m: float = 0.016
     motor_time_constant_s: float = 0.03
+    slope_turn_max_radps: float = 6.0     # ω_slope: the most the slope can yaw the vehicle
 
 
 def read_wheel_geometry(path: str | Path) -> WheelGeometry:
-    """The plant's three numbers from a robot file (format: gr_robot_control.core.robot)."""
+    """The plant's numbers from a robot file (format: gr_robot_control.core.robot)."""
     doc = yaml.safe_load(Path(path).read_text())
     try:
         robot = next(iter(doc.values()))['ros__parameters']['robot']
     except (AttributeError, KeyError, StopIteration, TypeError):
         raise ValueError(f'{path}: expected /**: ros__parameters: robot: {{...}}') from None
     out = {}
-    for key in ('wheel_separation_m', 'wheel_radius_m', 'motor_time_constant_s'):
+    for key in ('wheel_separation_m', 'wheel_radius_m', 'motor_time_constant_s',
+                'slope_turn_max_radps'):
         v = robot.get(key, getattr(WheelGeometry, key))
         if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0 or (
                 v == 0 and key != 'motor_time_constant_s'):
             raise ValueError(f'{path}: robot.{key} must be a positive number, got {v!r}')
         out[key] = float(v)
     return WheelGeometry(**out)
+
+
+def membrane_turn_rate_radps(a_mps2: float, v_mps: float, max_rate_radps: float) -> float:
+    """The slope's own yaw rate for a normal acceleration a_mps2 at surface speed v_mps.
+
+    a / v while that is at most max_rate_radps (cruise: the paper's a = k sin θ exactly);
+    below v_t = |a| / max_rate_radps it falls linearly, a v / v_t², to 0 at rest; never above
+    max_rate_radps in magnitude. Continuous in v, odd in a."""
+    v = abs(v_mps)
+    v_t = abs(a_mps2) / max_rate_radps if max_rate_radps > 0 else math.inf
+    m = max(v, v_t)
+    if m <= 0.0 or not math.isfinite(m):
+        return 0.0
+    return a_mps2 * v / (m * m)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -201,18 +227,30 @@ class PlantSim:
         phi = math.atan2(yy, x)
         theta = yaw - phi
         mem = self.membrane
-        dz = 0.0 if self._flat or r < 1e-9 else mem.dz_dr(r)
         v_g = v * slip[0]
         w_g = w * slip[1]
-        s = dz * math.cos(theta)
-        v_h = v_g / math.sqrt(1.0 + s * s)
-        yaw_dot = w_g
-        if not self._flat and v_h > 1e-4:
-            yaw_dot += mem.k_mps2(r) * math.sin(theta) / v_h
         tau = self.wheels.motor_time_constant_s
-        return np.array([v_h * math.cos(yaw), v_h * math.sin(yaw), yaw_dot,
-                         (v_cmd - v) / tau if tau > 0 else 0.0,
-                         (w_cmd - w) / tau if tau > 0 else 0.0])
+        dv = (v_cmd - v) / tau if tau > 0 else 0.0
+        dw = (w_cmd - w) / tau if tau > 0 else 0.0
+        if self._flat:
+            return np.array([v_g * math.cos(yaw), v_g * math.sin(yaw), w_g, dv, dw])
+        dz = mem.dz_dr(r) if r > 1e-9 else 0.0
+        c, s = math.cos(theta), math.sin(theta)
+        zp2 = dz * dz
+        d2 = 1.0 + zp2 * c * c                            # D²
+        psi = math.sqrt(1.0 + zp2)                        # Ψ
+        dd = math.sqrt(d2)
+        v_h = v_g / dd
+        # the membrane's own turning a_mem = k_mem sin θ_s (θ_s: heading on the surface)
+        a_mem = mem.k_mps2(r) * s / dd if r > 1e-9 else 0.0
+        w_mem = membrane_turn_rate_radps(a_mem, v_g, self.wheels.slope_turn_max_radps)
+        # a straight line on the surface, seen from above (the geodesic term of Eqs.
+        # reformulate1/2 projected): s v_h (z' z'' c² + z'² s² / r) / Ψ²
+        geo = 0.0
+        if r > 1e-9 and zp2 > 0.0:
+            geo = s * v_h * (dz * mem.d2z_dr2(r) * c * c + zp2 * s * s / r) / (psi * psi)
+        yaw_dot = d2 / psi * (w_g + w_mem) + geo
+        return np.array([v_h * math.cos(yaw), v_h * math.sin(yaw), yaw_dot, dv, dw])
 
     def tick(self) -> None:
         """Advance one mocap period with the command active at the tick's start."""

@@ -30,6 +30,7 @@ from typing import Any, Mapping
 
 from gr_membrane_model.core.membrane_profile import MembraneProfile
 from gr_membrane_model.core.param_schema import from_mapping, param, validate_fields
+from gr_membrane_model.core.plant import membrane_turn_rate_radps
 from gr_membrane_model.core.spacetime_file import SpacetimeTables
 from gr_robot_control.core.robot import RobotParams, saturate, wheel_speeds_radps
 import numpy as np
@@ -120,6 +121,19 @@ class ControlLaw:
         if not self._flat:
             k -= self.membrane.k_mps2(r_m)
         return k * math.sin(theta_rad)
+
+    def turn_rate_radps(self, r_m: float, theta_rad: float, v_mps: float,
+                        robot: RobotParams) -> float:
+        """ω the wheels must add: k sin θ / max(v, v_min) minus the membrane's own turning
+        at this speed (`plant.membrane_turn_rate_radps`: k_mem sin θ / v at cruise, falling to
+        0 at rest), so a starting robot is not over-compensated. Equals
+        (k − k_mem) sin θ / v wherever v ≥ v_min and the slope's rate is within its limit."""
+        sn = math.sin(theta_rad)
+        omega = self.tables.k_mps2(r_m) * sn / max(v_mps, robot.v_min_mps)
+        if not self._flat:
+            omega -= membrane_turn_rate_radps(self.membrane.k_mps2(r_m) * sn, v_mps,
+                                              robot.slope_turn_max_radps)
+        return omega
 
 
 @dataclass(frozen=True)
@@ -412,7 +426,7 @@ class Controller:
         if mode is Mode.SOFT:
             omega = self.config.soft_steer_gain_per_s * wrap_rad(math.pi - theta)
         else:
-            omega = self.law.turn_accel_mps2(r, theta) / max(v, self.robot.v_min_mps)
+            omega = self.law.turn_rate_radps(r, theta, v, self.robot)
         return self._out(v, omega, mode, reason)
 
     def _predicted(self, t_s: float) -> tuple[float, float]:

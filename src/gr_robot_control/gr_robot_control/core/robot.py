@@ -14,6 +14,7 @@ Format (ROS 2 parameter YAML)::
           max_omega_radps: 6.0
           v_min_mps: 0.02
           motor_time_constant_s: 0.03
+          slope_turn_max_radps: 6.0
 
 Wheel saturation scales v and ω together, so the curvature κ = ω/v of the commanded path is
 preserved (diff_drive_controller clamps v and ω separately, which bends the path).
@@ -56,6 +57,11 @@ class RobotParams:
                              min=0.0, min_open=True)
     motor_time_constant_s: float = param(
         0.03, 's', 'first-order motor lag of the wheels (used by the simulated plant)', min=0.0)
+    slope_turn_max_radps: float = param(
+        6.0, 'rad/s', 'most the membrane slope can yaw the vehicle through its speed-controlled '
+        'wheels and their friction; below the speed where k_mem sin θ / v would exceed it the '
+        "slope's turn falls to 0 at rest (plant model, controller compensation)",
+        min=0.0, min_open=True)
 
     def __post_init__(self):
         validate_fields(self)
