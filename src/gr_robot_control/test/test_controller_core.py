@@ -232,7 +232,9 @@ def test_turning_reach_counts_the_membrane_turning_the_wheels_must_cancel():
     from gr_robot_control.core.controller import turning_reach
     law = _constant_law(0.0)
     membrane = load_membrane(resolve_config('membranes', 'lab_spandex'))
-    robot = RobotParams()
+    # the slope yaws the vehicle at k_mem/v, up to slope_turn_max_radps (6): a robot that can
+    # turn at only 4 rad/s cannot cancel that where k_mem / v > 4
+    robot = RobotParams(max_omega_radps=4.0)
     assert turning_reach(law, robot).ok
     on_membrane = turning_reach(ControlLaw(law.tables, membrane), robot)
     assert not on_membrane.ok     # k_mem = C g |z'| is steep near the actuator

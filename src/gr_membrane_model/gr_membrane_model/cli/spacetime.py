@@ -3,6 +3,7 @@
   gr-spacetime generate KIND [NAME=VALUE ...] --r0 R --v0 V -o FILE [--name N] [--description D]
                         [--r-min R] [--r-max R]
   gr-spacetime check FILE [FILE ...]
+  gr-spacetime reach SPACETIME --membrane M --robot R [--r0 R0 --heading-deg H]
   gr-spacetime kinds
 
 Examples:
@@ -62,6 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument('--no-density', action='store_true',
                    help='skip the interpolant-density check against the named metric')
     sub.add_parser('kinds', help='list the metric kinds')
+    from gr_membrane_model.cli import spacetime_reach
+    spacetime_reach.add_parser(sub)
     return ap
 
 
@@ -112,6 +115,9 @@ def main(argv=None) -> int:
             return _generate(args, argv)
         if args.command == 'check':
             return _check(args)
+        if args.command == 'reach':
+            from gr_membrane_model.cli import spacetime_reach
+            return spacetime_reach.run(args)
         print('\n'.join(KINDS + (OFFDIAGONAL_KIND,)))
         return 0
     except (ValueError, FileNotFoundError) as exc:

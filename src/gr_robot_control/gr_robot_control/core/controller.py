@@ -33,7 +33,6 @@ from gr_membrane_model.core.param_schema import from_mapping, param, validate_fi
 from gr_membrane_model.core.plant import membrane_turn_rate_radps
 from gr_membrane_model.core.spacetime_file import SpacetimeTables
 from gr_robot_control.core.robot import RobotParams, saturate, wheel_speeds_radps
-import numpy as np
 
 
 @dataclass(frozen=True)
@@ -161,23 +160,12 @@ class TurningReach:
 
 
 def turning_reach(law: ControlLaw, robot: RobotParams, n: int = 600) -> TurningReach:
-    """Check `law` against the robot's yaw-rate and wheel-speed limits over the whole table."""
-    r = np.linspace(law.tables.r_min_m, law.tables.r_max_m, n)
-    v = np.asarray(law.tables.v_mps(r))
-    k = np.asarray(law.tables.k_mps2(r))
-    if not law.membrane.is_flat:
-        k = k - np.asarray(law.membrane.k_mps2(r))
-    omega = np.abs(k) / np.maximum(v, robot.v_min_mps)           # sin θ = 1
-    wheel = (v + omega * robot.wheel_separation_m / 2.0) / robot.wheel_radius_m
-    short = (omega > robot.max_omega_radps) | (wheel > robot.max_wheel_speed_radps)
-    spans, start = [], None
-    for i, bad in enumerate(short):
-        if bad and start is None:
-            start = r[i]
-        if start is not None and (not bad or i == n - 1):
-            spans.append((float(start), float(r[i] if bad else r[i - 1])))
-            start = None
-    return TurningReach(float(omega.max()), float(wheel.max()), tuple(spans))
+    """Check `law` against the robot's yaw-rate and wheel-speed limits over the whole table
+    (`gr_membrane_model.core.reach.reach_map`, the same function as `gr-spacetime reach`)."""
+    from gr_membrane_model.core.reach import reach_map
+    m = reach_map(law.tables, law.membrane, robot, n)
+    return TurningReach(float(m.omega_required_radps.max()),
+                        float(m.wheel_required_radps.max()), m.short_intervals_m)
 
 
 class RateLimiter:
