@@ -148,26 +148,59 @@ class AnalyticMembrane:
                                g_mps2=self.g_mps2)
 
 
+#: The lab actuator's pull on the membrane centre [N] (assumed): small, so that the central
+#: depression is a sink only for vehicles slower than v² < C g F_c / (2π T) ≈ (6 cm/s)².
+LAB_ACTUATOR_FORCE_N = 0.05
+
+
 def lab_spandex_analytic(friction_drop_m: float = 0.1, friction_path_m: float = 1.5,
+                         solve_for: str = 'tension', actuator_force_n: float | None = None,
                          **overrides) -> AnalyticMembrane:
-    """The paper's lab membrane, its central depth fixed by the friction experiment (Methods A).
+    """The paper's lab membrane, fixed by the friction experiment (Methods A).
 
     A marble released at rest on the rim rolls through the centre and stops after a path
-    ℓ = 1.5 m, i.e. at r = ℓ − R = 0.3 m on the far side, Δh = 0.1 m below the rim. The centre
-    depth is solved so that z(R) − z(ℓ − R) = Δh on this membrane.
+    ℓ = 1.5 m, i.e. at r = ℓ − R = 0.3 m on the far side, Δh = 0.1 m below the rim, so
+    z(R) − z(ℓ − R) = Δh on this membrane. `solve_for`:
+
+    * 'tension' (default, the shipped file): the actuator pulls with `actuator_force_n`
+      (default LAB_ACTUATOR_FORCE_N) and the uniform tension T is solved. The drop is then
+      carried by the sag of the membrane's own weight and the 150 g vehicle's dimple, as the
+      paper describes the shape (parabolic sag, tautness, dimple): T ≈ 16.5 N/m, 0.12 m deep;
+      circular orbits at 0.1–0.4 m/s lie at r ≈ 0.12–0.45 m, outside the 5 cm actuator;
+    * 'depth' (the model before issue 11): T given (default 150 N/m) and the centre depth
+      solved: a 0.22 m deep actuator-held cone (k_mem ≈ 4.4 m/s² at 5 cm) whose circular
+      orbits at lab speeds lie inside the actuator.
     """
-    base = AnalyticMembrane(**overrides)
+    base = AnalyticMembrane(**{'center_depth_m': 10.0, **overrides})
     r_stop = friction_path_m - base.radius_m
     if not 0.0 <= r_stop < base.radius_m:
         raise ValueError(f'friction_path_m must lie in [R, 2R), got {friction_path_m}')
+    if solve_for not in ('tension', 'depth'):
+        raise ValueError(f"solve_for must be 'tension' or 'depth', got {solve_for!r}")
 
-    def miss(depth):
-        m = AnalyticMembrane(**{**overrides, 'center_depth_m': depth})
-        return float(m.z_m(base.radius_m) - m.z_m(r_stop)) - friction_drop_m
+    def drop(m):
+        return float(m.z_m(base.radius_m) - m.z_m(r_stop))
 
-    lo = base._passive_depth_m()
-    depth = brentq(miss, lo, lo + 10.0 * base.radius_m, xtol=1e-12)
-    return AnalyticMembrane(**{**overrides, 'center_depth_m': depth})
+    if solve_for == 'depth':
+        def miss(depth):
+            return drop(AnalyticMembrane(**{**overrides, 'center_depth_m': depth})) \
+                - friction_drop_m
+
+        lo = AnalyticMembrane(**{**overrides, 'center_depth_m': 10.0})._passive_depth_m()
+        depth = brentq(miss, lo, lo + 10.0 * base.radius_m, xtol=1e-12)
+        return AnalyticMembrane(**{**overrides, 'center_depth_m': depth})
+    force = LAB_ACTUATOR_FORCE_N if actuator_force_n is None else float(actuator_force_n)
+    if not (math.isfinite(force) and force >= 0):
+        raise ValueError(f'actuator_force_n must be >= 0, got {actuator_force_n!r}')
+
+    def with_tension(t):
+        probe = AnalyticMembrane(**{**overrides, 'tension_npm': t, 'center_depth_m': 1e3})
+        depth = probe._passive_depth_m() - force * probe._actuator_shape(0.0)
+        return AnalyticMembrane(**{**overrides, 'tension_npm': t,
+                                   'center_depth_m': float(depth)})
+
+    t = brentq(lambda t: drop(with_tension(t)) - friction_drop_m, 2.0, 1e5, xtol=1e-12)
+    return with_tension(t)
 
 
 #: C in k = C g |z'|. The paper calibrates it from the vehicle's acceleration near the rim but
@@ -497,10 +530,14 @@ def shipped_membranes() -> dict[str, tuple[MembraneProfile, str, dict]]:
     return {
         'lab_spandex': (
             lab_spandex(),
-            'Paper lab membrane: 2.4 m spandex, parabolic sag + actuator depression + vehicle '
-            'dimple (core.membrane.AnalyticMembrane); centre depth from the Methods A friction '
-            'experiment (marble from the rim stops at l = 1.5 m, 0.1 m lower); C nominal 0.7',
-            {'center_depth_m': round(lab.center_depth_m, 9), 'tension_npm': lab.tension_npm,
+            'Paper lab membrane: 2.4 m spandex (paper), parabolic sag of its own weight + the '
+            '150 g vehicle dimple (paper) + a small actuator pull (assumed 0.05 N, 5 cm disc); '
+            'tension solved from the Methods A friction experiment (marble from the rim stops '
+            'at l = 1.5 m, 0.1 m lower: paper); C nominal 0.7 (assumed; measure it with '
+            'gr-calibrate k). Provenance of every number: docs/membrane.md',
+            {'center_depth_m': round(lab.center_depth_m, 9),
+             'tension_npm': round(lab.tension_npm, 9),
+             'actuator_force_n': round(lab.actuator_force_n, 9),
              'load_npm2': lab.load_npm2, 'actuator_radius_m': lab.actuator_radius_m,
              'vehicle_mass_kg': lab.vehicle_mass_kg,
              'vehicle_contact_radius_m': lab.vehicle_contact_radius_m,
