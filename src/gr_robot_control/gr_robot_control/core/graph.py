@@ -58,6 +58,7 @@ class GraphOptions:
     state: dict = field(default_factory=dict)
     natnet: dict = field(default_factory=dict)  # extra natnet_bridge parameters (hardware)
     tilt_filter: bool | None = None             # default: iff tilt is state or fallback source
+    tilt: dict = field(default_factory=dict)    # extra tilt_filter parameters (start, gate)
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -117,7 +118,7 @@ def describe(opts: GraphOptions) -> list[NodeSpec]:
     if run_tilt:
         nodes.append(NodeSpec('tilt_filter', 'gr_tracking_bridge', 'tilt_filter',
                               'gr_tracking_bridge.nodes.tilt_filter', 'TiltFilter',
-                              {**common, 'membrane': opts.membrane}))
+                              {**common, 'membrane': opts.membrane, **opts.tilt}))
     nodes.append(NodeSpec(
         'controller', 'gr_robot_control', 'controller', 'gr_robot_control.nodes.controller',
         'ControllerNode',

@@ -84,6 +84,7 @@ class TiltFilter(Node):
         self.bad_inputs = 0
         self.published = 0
         self._n_since_pub = 0
+        self._gate_opened = False
         self._imu_count_at_diag = 0
         self._last_diag_s = self._now_s()
         self.get_logger().info(
@@ -142,6 +143,7 @@ class TiltFilter(Node):
                 return
             self.speed = SpeedInput(new.speed_filter_tau_s, new.cmd_timeout_s,
                                     new.max_accel_mps2)
+            self._gate_opened = False
             self.get_logger().warn(f'tilt filter rebuilt (state reset) for {sorted(diff)}')
 
     # ---------------------------------------------------------------- callbacks
@@ -188,6 +190,17 @@ class TiltFilter(Node):
                 return
             if not est.initialized:
                 return
+            if not self._gate_opened:
+                # covariance gate: nothing reaches the controller (it stays silent, the robot
+                # still) until the estimate is trustworthy; once open it stays open
+                if not self.core.gate_open(est):
+                    return
+                self._gate_opened = True
+                self.get_logger().info(
+                    f'covariance gate open at t={t:.2f} s: r={est.r_m:.4f} m '
+                    f'(σ {math.sqrt(max(est.var_r_m2, 0.0)):.4f} m), θ='
+                    f'{math.degrees(est.theta_horizontal_rad):.1f}° (σ '
+                    f'{math.degrees(math.sqrt(max(est.var_theta_horizontal_rad2, 0.0))):.2f}°)')
             self._n_since_pub += 1
             if self._n_since_pub >= self.params.publish_every_n:
                 self._n_since_pub = 0
@@ -248,6 +261,11 @@ class TiltFilter(Node):
             st = DiagnosticStatus(name='tilt_filter', hardware_id='imu')
             if est is None or not est.initialized:
                 st.level, st.message = DiagnosticStatus.WARN, 'no estimate yet'
+            elif not self._gate_opened:
+                st.level, st.message = DiagnosticStatus.WARN, (
+                    'covariance gate closed: estimate not yet trustworthy (σ_r '
+                    f'{math.sqrt(max(est.var_r_m2, 0)):.4f} > {self.params.gate_sigma_r_m:g} m '
+                    f'or σ_θ > {self.params.gate_sigma_theta_rad:g} rad), tilt/odom withheld')
             elif rate < 0.5 * self.params.imu_rate_hz:
                 st.level, st.message = DiagnosticStatus.WARN, f'IMU rate low ({rate:.0f} Hz)'
             elif c.samples and c.ahrs_rejected > 0.1 * c.samples:
@@ -263,7 +281,10 @@ class TiltFilter(Node):
                     'gyro_bias_radps': ' '.join(f'{b:.5f}' for b in self.core.gyro_bias_radps),
                     'bad_inputs': self.bad_inputs, 'callback_errors': self.callback_errors,
                     'published': self.published, 'speed_source': self.params.speed_source,
-                    'compensate': self.params.compensate}
+                    'compensate': self.params.compensate,
+                    'gate': 'open' if self._gate_opened else 'closed',
+                    'gate_sigma_r_m': self.params.gate_sigma_r_m,
+                    'gate_sigma_theta_rad': self.params.gate_sigma_theta_rad}
             if est is not None:
                 vals.update({'r_m': f'{est.r_m:.4f}',
                              'sigma_r_m': f'{math.sqrt(max(est.var_r_m2, 0)):.4f}',

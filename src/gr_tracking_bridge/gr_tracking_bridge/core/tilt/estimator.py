@@ -165,7 +165,8 @@ class RThetaEkf:
         self.p00, self.p01, self.p11 = var_r, 0.0, var_theta
         self.initialized = True
 
-    def predict(self, dt_s: float, v_mps: float, omega_z_radps: float) -> None:
+    def predict(self, dt_s: float, v_mps: float, omega_z_radps: float,
+                moving: bool = True) -> None:
         r, th = self.r, self.th
         gam, _ = self.table.lookup(r)
         c = math.cos(gam)
@@ -181,8 +182,9 @@ class RThetaEkf:
         a, b, d = self.p00, self.p01, self.p11
         fp00, fp01 = a + f01 * b, b + f01 * d
         fp10, fp11 = f10 * a + f11 * b, f10 * b + f11 * d
-        # P⁻ = F P Fᵀ + Q,  Q = diag(q_r², q_θ²) Δt
-        self.p00 = fp00 + fp01 * f01 + self.p.q_r_mps ** 2 * dt_s
+        # P⁻ = F P Fᵀ + Q,  Q = diag(q_r², q_θ²) Δt (q_r only while the robot can move: a robot
+        # held still does not change its radius, so its estimate must not drift)
+        self.p00 = fp00 + fp01 * f01 + (self.p.q_r_mps ** 2 * dt_s if moving else 0.0)
         self.p01 = fp00 * f10 + fp01 * f11
         self.p11 = fp10 * f10 + fp11 * f11 + self.p.q_theta_radps ** 2 * dt_s
 
@@ -266,6 +268,23 @@ class TiltFilter:
             acceleration_rejection=self.p.acceleration_rejection_deg, magnetic_rejection=0.0,
             rejection_timeout=int(round(self.p.rejection_timeout_s * self.p.imu_rate_hz))))
         self.last: TiltEstimate | None = None
+
+    def initial_surface_theta(self, r_m: float) -> float:
+        """The operator's start heading (horizontal, physics.md) as the EKF's surface heading:
+        tan θ_s = tan θ_h / Ψ."""
+        th_h = self.p.initial_theta_rad
+        psi = 1.0 / math.cos(self.table.lookup(r_m)[0])
+        return math.atan2(math.sin(th_h), math.cos(th_h) * psi)
+
+    def gate_open(self, est: 'TiltEstimate | None' = None) -> bool:
+        """The covariance gate: the estimate is trustworthy (σ_r, σ_θ within the gates)."""
+        est = self.last if est is None else est
+        if est is None or not est.initialized:
+            return False
+        p = self.p
+        return ((p.gate_sigma_r_m <= 0 or est.var_r_m2 <= p.gate_sigma_r_m ** 2)
+                and (p.gate_sigma_theta_rad <= 0
+                     or est.var_theta_horizontal_rad2 <= p.gate_sigma_theta_rad ** 2))
 
     @property
     def in_startup(self) -> bool:
@@ -365,7 +384,7 @@ class TiltFilter:
         ekf = self.ekf
         updated = False
         if ekf.initialized:
-            ekf.predict(step, v_mps, omega[2])
+            ekf.predict(step, v_mps, omega[2], moving=not stationary)
             if gap:
                 gap_s = dt
                 ekf.inflate((self.p.gap_sigma_r_mps * gap_s) ** 2,
@@ -380,9 +399,11 @@ class TiltFilter:
             if not ekf.initialized:
                 r0 = self.p.initial_r_m if self.p.initial_r_m >= 0 else \
                     self.table.invert(gamma_m)
-                ekf.initialize(r0, theta_m if theta_row else 0.0,
-                               self.p.initial_sigma_r_m ** 2,
-                               var_theta if theta_row else math.pi ** 2)
+                th0, var_th0 = (theta_m, var_theta) if theta_row else (0.0, math.pi ** 2)
+                if abs(self.p.initial_theta_rad) <= math.pi:      # the operator's known start
+                    th0 = self.initial_surface_theta(r0)
+                    var_th0 = self.p.initial_sigma_theta_rad ** 2
+                ekf.initialize(r0, th0, self.p.initial_sigma_r_m ** 2, var_th0)
             else:
                 if not theta_row:
                     c.theta_row_dropped += 1

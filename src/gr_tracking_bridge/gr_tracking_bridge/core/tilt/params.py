@@ -37,6 +37,15 @@ _BOUNDS: dict[str, tuple[float | None, float | None, str]] = {
     'r_min_m': (1e-4, 1.0, 'floor on r [m] in θ̇ = ω − v sin θ cos γ / r'),
     'initial_r_m': (-1.0, 10.0, 'start radius [m]; < 0 = from the first tilt reading'),
     'initial_sigma_r_m': (1e-4, 10.0, 'start σ of r [m]'),
+    'initial_theta_rad': (-10.0, 10.0, 'start heading θ [rad] from the outward radial (the '
+                          "operator's known start); outside [-π, π] = from the first tilt "
+                          'reading (unobservable where γ < gamma_min_rad)'),
+    'initial_sigma_theta_rad': (1e-4, 10.0, 'start σ of θ [rad] when initial_theta_rad is '
+                                'given'),
+    'gate_sigma_r_m': (0.0, 10.0, 'covariance gate: tilt/odom is published (the controller '
+                       'drives) only once σ_r ≤ this [m]; 0 = no gate'),
+    'gate_sigma_theta_rad': (0.0, 10.0, 'covariance gate on σ_θ [rad] (horizontal heading), '
+                             'with gate_sigma_r_m; 0 = no gate on θ'),
     'gap_factor': (1.0, 100.0, 'dt is clamped to gap_factor / imu_rate_hz; a longer gap '
                    'inflates P instead of being integrated'),
     'gap_sigma_r_mps': (0.0, 10.0, 'r σ growth per second of dropout [m/s] (≈ top speed)'),
@@ -78,6 +87,10 @@ class TiltFilterParams:
     r_min_m: float = 0.05
     initial_r_m: float = -1.0
     initial_sigma_r_m: float = 0.3
+    initial_theta_rad: float = -10.0
+    initial_sigma_theta_rad: float = 0.05
+    gate_sigma_r_m: float = 0.0
+    gate_sigma_theta_rad: float = 0.0
     gap_factor: float = 3.0
     gap_sigma_r_mps: float = 0.7
     gap_sigma_theta_radps: float = 2.0
