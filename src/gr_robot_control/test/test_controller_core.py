@@ -61,11 +61,26 @@ def test_membrane_turning_is_subtracted():
 
 
 def test_v_min_floors_the_speed_in_the_turn_law():
+    c = _controller(k=0.05, v=0.01)                # a law slower than v_min, on its speed
+    c.update_state(0.0, 0.5, math.pi / 2, 0.01)
+    cmd = c.step(0.01)
+    assert cmd.v_mps == pytest.approx(0.01)
+    assert cmd.omega_radps == pytest.approx(0.05 / ROBOT.v_min_mps)
+
+
+def test_a_start_from_rest_turns_along_the_path_of_the_law():
+    """Below v(r) after a standing start: ω = κ v with the law's curvature κ = k sin θ / v(r)²
+    (no blow-up at rest, and the path is the programmed orbit's while the robot speeds up)."""
     c = _controller(k=0.05, v=0.2)
     c.update_state(0.0, 0.5, math.pi / 2, 0.0)     # starting from rest: v ramps up
     cmd = c.step(0.01)
-    assert cmd.v_mps < ROBOT.v_min_mps
-    assert cmd.omega_radps == pytest.approx(0.05 / ROBOT.v_min_mps)
+    assert 0.0 < cmd.v_mps < ROBOT.v_min_mps
+    assert cmd.omega_radps == pytest.approx(0.05 * cmd.v_mps / 0.2 ** 2)
+    for i in range(2, 200):                         # once on the law's speed: k sin θ / v
+        c.update_state(0.01 * i, 0.5, math.pi / 2, cmd.v_mps)
+        cmd = c.step(0.01 * i)
+    assert cmd.v_mps == pytest.approx(0.2)
+    assert cmd.omega_radps == pytest.approx(0.05 / 0.2)
 
 
 def test_rate_limiter_respects_accel_and_jerk_and_does_not_overshoot():

@@ -123,9 +123,9 @@ def membrane_turn_rate_radps(a_mps2: float, v_mps: float, max_rate_radps: float)
     v = abs(v_mps)
     v_t = abs(a_mps2) / max_rate_radps if max_rate_radps > 0 else math.inf
     m = max(v, v_t)
-    if m <= 0.0 or not math.isfinite(m):
+    if not (m > 0.0 and math.isfinite(m) and math.isfinite(a_mps2)):
         return 0.0
-    return a_mps2 * v / (m * m)
+    return (a_mps2 / m) * (v / m)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

@@ -73,8 +73,14 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
              mocap_rate_hz: float = 50.0, control_rate_hz: float = 50.0,
              record: bool = False, namespace: str = 'gr', domain_id: int | None = None,
              quiet: bool = False, timeout_s: float = 600.0,
-             handle_signals: bool = False, lead_s: float = 0.04) -> dict:
-    """Run, record, analyse and plot; returns the summary dict."""
+             handle_signals: bool = False, lead_s: float = 0.04,
+             membrane: str = 'flat_floor', state_source: str = 'mocap', design: bool = False,
+             standing_start: bool | None = None) -> dict:
+    """Run, record, analyse and plot; returns the summary dict.
+
+    membrane / state_source / design (issue 11, cli/demo_membrane.py): the run on a membrane
+    (designed for the spacetime first with `design`), from rest (`standing_start`, default on
+    a membrane), on mocap or on the tilt estimate alone."""
     import numpy as np
 
     from gr_membrane_model.core.orbits import analyze_orbit, predict_orbit
@@ -89,6 +95,13 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
     if start_before_periapsis:
         r0_m, heading_deg = pre_periapsis_start(tables, r0_m, heading_deg, start_before_periapsis)
     heading = math.radians(heading_deg)
+    from gr_membrane_model.core.membrane_profile import load_membrane
+    from gr_robot_control.cli import demo_membrane as dm
+    if design:
+        membrane = str(dm.design_membrane(tables, out))
+    on_membrane = membrane != 'flat_floor'
+    standing = on_membrane if standing_start is None else bool(standing_start)
+    tilt = state_source == 'tilt'
     # the offline orbit fixes how long to run: up to the (orbits + 1)-th periapsis, plus a bit,
     # so `orbits` full radial periods lie between detected periapses
     probe = predict_orbit(tables, r0_m, heading_rad=heading, t_end_s=400.0, n_samples=8000)
@@ -100,8 +113,14 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
         mode='sim', spacetime=str(path), namespace=namespace, record=record,
         record_dir=str(out), real_time_factor=real_time_factor,
         plant={'initial_x_m': r0_m, 'initial_y_m': 0.0, 'initial_yaw_rad': heading,
-               'initial_v_mps': float(tables.v_mps(r0_m)), 'mocap_rate_hz': mocap_rate_hz,
-               'imu_rate_hz': 0.0, 'ground_truth_rate_hz': 50.0, 'substeps': 2},
+               'initial_v_mps': 0.0 if standing else float(tables.v_mps(r0_m)),
+               'mocap_rate_hz': mocap_rate_hz,
+               'imu_rate_hz': 0.0, 'ground_truth_rate_hz': 50.0, 'substeps': 2,
+               **(dm.PLANT_IMU if tilt else {})},
+        membrane=str(resolve_config('membranes', membrane)) if on_membrane else membrane,
+        state_source=state_source,
+        tilt=dm.tilt_parameters(r0_m, heading, load_membrane(resolve_config(
+            'membranes', membrane))) if tilt else {},
         # lead_s: the law is evaluated at the state predicted ahead by the loop's delay (motor
         # lag 0.03 s + half of the 50 Hz control period). Without it the delayed turning slowly
         # circularises the orbit: e drifted -7.6e-4 per orbit over 8 orbits, +6e-5 with it.
@@ -113,6 +132,7 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
     try:
         nodes = bringup.start()
         collector = TruthCollector(bringup.context, namespace)
+        tilt_rows = dm.TiltCollector(collector.node).rows if tilt else []
         bringup.add_node(collector.node)
         plant = nodes['plant']
         last_print = [time.monotonic()]
@@ -161,7 +181,10 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
     # the experiment starts when the controller has taken over (its first command) and the
     # motor lag has settled (settle_s); the offline prediction starts from the ground-truth
     # state at that instant, rotated to φ = 0
-    if t_engaged is not None:
+    truth = data
+    if standing:
+        data = data[data[:, 0] >= dm.experiment_start(data, tables, t_engaged, settle_s) - 1e-9]
+    elif t_engaged is not None:
         data = data[data[:, 0] >= t_engaged + settle_s - 1e-9]
     t, x, y = data[:, 0], data[:, 1], data[:, 2]
     phi0 = math.atan2(y[0], x[0])
@@ -177,12 +200,21 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
     summary = {'spacetime': tables.name,
                'initial': {'r0_m': float(r0_m), 'heading_deg': float(heading_deg)},
                'measured': _figures(measured), 'predicted': _figures(predicted)}
+    summary['membrane'] = Path(membrane).stem if on_membrane else membrane
+    summary['state_source'] = state_source
+    for key, st in (('measured', measured), ('predicted', predicted)):
+        summary[key]['periapsis_m'] = float(st.r_min_m)
+        summary[key]['apoapsis_m'] = float(st.r_max_m)
+    if tilt:
+        summary['tilt_error'] = dm.tilt_error(tilt_rows, truth, float(t[0]))
+        dm.write_tilt_csv(out / 'tilt.csv', tilt_rows)
     (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     run = {'wall_time_s': wall, 'sim_time_s': float(t[-1]), 'real_time_factor': t[-1] / wall,
            'requested_real_time_factor': real_time_factor, 'orbits': measured.n_orbits,
            'mocap_rate_hz': mocap_rate_hz, 'control_rate_hz': control_rate_hz,
            'controller_mode_at_end': ctrl_mode, 'spacetime_file': str(path),
-           'content_hash': tables.content_hash(), 'samples': len(rows)}
+           'content_hash': tables.content_hash(), 'samples': len(rows),
+           'membrane_file': str(membrane), 'standing_start': standing}
     run['controller_engaged_at_s'] = t_engaged
     if bag_dir is not None:
         # the recorded run, analysed from the bag alone as a lab run would be (gr-analyze)
@@ -257,12 +289,24 @@ def main(argv=None) -> int:
                          'period; 0 = none)')
     ap.add_argument('--record', action=argparse.BooleanOptionalAction, default=True,
                     help='also record an MCAP bag of every topic (gr_robot_control recorder)')
+    ap.add_argument('--membrane', default='flat_floor',
+                    help='membrane file (bare name in config/membranes/ or a path) the robot '
+                         'drives on; with --design the designed one')
+    ap.add_argument('--state-source', choices=('mocap', 'tilt'), default='mocap',
+                    help='controller state: mocap, or the tilt estimate alone (the IMU runs, '
+                         'the filter starts from the known start and gates the controller)')
+    ap.add_argument('--design', action='store_true',
+                    help='first design a membrane whose own turning is the spacetime k(r) '
+                         '(E(r), written into --out) and drive on it')
+    ap.add_argument('--standing-start', action=argparse.BooleanOptionalAction, default=None,
+                    help='start from rest (default: on a membrane) instead of released moving')
     a = ap.parse_args(argv)
     try:
         run_demo(a.out, a.spacetime, a.r0, a.heading_deg, a.orbits, a.real_time_factor,
                  start_before_periapsis=a.start_before_periapsis, record=a.record,
                  lead_s=a.lead_s,
-                 handle_signals=True)
+                 handle_signals=True, membrane=a.membrane, state_source=a.state_source,
+                 design=a.design, standing_start=a.standing_start)
     except (ValueError, OSError, RuntimeError) as exc:
         print(f'gr-demo: {exc}', file=sys.stderr)
         return 1

@@ -122,13 +122,21 @@ class ControlLaw:
         return k * math.sin(theta_rad)
 
     def turn_rate_radps(self, r_m: float, theta_rad: float, v_mps: float,
-                        robot: RobotParams) -> float:
+                        robot: RobotParams, v_law_mps: float | None = None) -> float:
         """ω the wheels must add: k sin θ / max(v, v_min) minus the membrane's own turning
         at this speed (`plant.membrane_turn_rate_radps`: k_mem sin θ / v at cruise, falling to
         0 at rest), so a starting robot is not over-compensated. Equals
-        (k − k_mem) sin θ / v wherever v ≥ v_min and the slope's rate is within its limit."""
+        (k − k_mem) sin θ / v wherever v ≥ v_min and the slope's rate is within its limit.
+
+        With v_law_mps (a start from rest, still below the law's speed v(r)): the path
+        curvature of the law, κ = k sin θ / v(r)², at the present speed, ω = κ v − ω_mem: the
+        robot traces the programmed orbit's path while it speeds up and reaches v(r₀) on it
+        (the slope alone would swing a slow robot downhill, κ_mem = k_mem sin θ / v²)."""
         sn = math.sin(theta_rad)
-        omega = self.tables.k_mps2(r_m) * sn / max(v_mps, robot.v_min_mps)
+        if v_law_mps is not None and v_mps < v_law_mps:
+            omega = self.tables.k_mps2(r_m) * sn * v_mps / max(v_law_mps, robot.v_min_mps) ** 2
+        else:
+            omega = self.tables.k_mps2(r_m) * sn / max(v_mps, robot.v_min_mps)
         if not self._flat:
             omega -= membrane_turn_rate_radps(self.membrane.k_mps2(r_m) * sn, v_mps,
                                               robot.slope_turn_max_radps)
@@ -347,6 +355,7 @@ class Controller:
         self._last_t: float | None = None
         self._rates = (0.0, 0.0, 0.0)
         self._ramp_from: tuple[float, float, float] | None = None  # (t0, v0, ω0)
+        self._on_law = False       # the speed has reached v(r) since the last start from rest
         self._last = Command(0.0, 0.0, 0.0, 0.0, Mode.WAITING)
 
     def set_law(self, law: ControlLaw) -> None:
@@ -404,6 +413,7 @@ class Controller:
             ramp = self.config.stop_ramp_s
             f = 0.0 if ramp <= 0 else max(0.0, 1.0 - (t_s - t0) / ramp)
             self.limiter.reset(v0 * f)
+            self._on_law = False
             return self._out(v0 * f, w0 * f, mode, reason)
         self._ramp_from = None
         r, theta = self._predicted(t_s)
@@ -414,7 +424,10 @@ class Controller:
         if mode is Mode.SOFT:
             omega = self.config.soft_steer_gain_per_s * wrap_rad(math.pi - theta)
         else:
-            omega = self.law.turn_rate_radps(r, theta, v, self.robot)
+            if not self._on_law and v >= (1.0 - 1e-3) * v_target:
+                self._on_law = True
+            omega = self.law.turn_rate_radps(r, theta, v, self.robot,
+                                             None if self._on_law else v_target)
         return self._out(v, omega, mode, reason)
 
     def _predicted(self, t_s: float) -> tuple[float, float]:
@@ -435,6 +448,7 @@ class Controller:
 
     def _zero(self, mode: Mode, reason: str) -> Command:
         self.limiter.reset(0.0)
+        self._on_law = False
         self._ramp_from = None
         return self._out(0.0, 0.0, mode, reason)
 
