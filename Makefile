@@ -19,7 +19,9 @@ setup:
 	@bash tools/setup.sh
 
 demo: setup
-	@$(RUN) ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-77} gr-demo --out runs/demo
+	@$(RUN) ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-77} gr-demo --out runs/demo && \
+	    ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-77} gr-demo --out runs/demo/membrane --design \
+	    --state-source tilt --orbits 3 --no-record
 
 test: setup
 	@$(RUN) python -m pytest $(PYTEST_ARGS)

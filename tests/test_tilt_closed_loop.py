@@ -2,10 +2,10 @@
 
 The in-process bringup (gr_robot_control.cli.bringup) runs plant → imu/data → tilt_filter →
 tilt/odom → controller → cmd_vel → plant over real DDS on loopback, on the plant's sim clock.
-Membrane: the lab_spandex shape (the tilt filter needs its slope) with k_coefficient = 0, i.e.
-a vehicle that the slope does not steer: with the shipped C = 0.7 the mocap-state run itself
-spirals into the centre on this spacetime (the controller cannot cancel k_mem ≈ 2.7 m/s² near
-r = 0.15 m), which is the closed-loop engineer's to resolve, not the estimator's.
+Membrane: the shipped lab_spandex with its C = 0.7, i.e. a membrane that steers the robot
+(k_mem ≈ 0.2 m/s² at 0.3 m, against k ≈ 0.2 of the program: the controller adds the
+difference; issue 11 — before it, this test ran on a C = 0 copy because the old 0.22 m deep
+lab model could not be cancelled).
 IMU noise on the plant: the ImuNoise white-noise defaults and a 0.004 rad/s gyro bias per axis
 (estimated by the filter while the controller waits for the first estimate).
 """
@@ -24,15 +24,11 @@ R0_M, HEADING_RAD = 0.3, math.radians(70.0)
 
 
 def _membrane_file(tmp_path: Path) -> Path:
-    from gr_membrane_model.core.membrane import membrane_file_text
-    from gr_membrane_model.core.membrane_profile import MembraneProfile, load_membrane
+    from gr_membrane_model.core.membrane_profile import load_membrane
     from gr_membrane_model.core.paths import resolve_config
-    lab = load_membrane(resolve_config('membranes', 'lab_spandex'))
-    prof = MembraneProfile(name='lab_spandex_unsteered', r_table_m=lab.r_table_m,
-                           z_table_m=lab.z_table_m, radius_m=lab.radius_m, k_coefficient=0.0)
-    path = tmp_path / 'lab_spandex_unsteered.yaml'
-    path.write_text(membrane_file_text(prof, 'lab_spandex shape, C = 0 (test)'))
-    return path
+    path = resolve_config('membranes', 'lab_spandex')
+    assert load_membrane(path).k_coefficient > 0          # the slope steers the robot
+    return Path(path)
 
 
 def _run(tmp_path, domain_id, state_source: str, t_end_s: float) -> dict:
@@ -45,12 +41,19 @@ def _run(tmp_path, domain_id, state_source: str, t_end_s: float) -> dict:
 
     plant = {'initial_x_m': R0_M, 'initial_y_m': 0.0, 'initial_yaw_rad': HEADING_RAD,
              'initial_v_mps': 0.0, 'mocap_rate_hz': 100.0, 'ground_truth_rate_hz': 50.0,
-             'imu_rate_hz': 200.0 if state_source == 'tilt' else 0.0,
+             'imu_rate_hz': 100.0 if state_source == 'tilt' else 0.0,
              'imu_accel_noise_mps2': 0.02, 'imu_gyro_noise_radps': 0.0025,
              'imu_gyro_bias_radps': 0.004}
     opts = GraphOptions(spacetime=str(write_spacetime(tmp_path / 'st.yaml')),
                         membrane=str(_membrane_file(tmp_path)), state_source=state_source,
-                        real_time_factor=4.0, plant=plant, controller={'control_rate_hz': 50.0})
+                        real_time_factor=4.0, plant=plant, controller={'control_rate_hz': 50.0},
+                        # the operator's known start and the covariance gate (issue 11): on
+                        # lab_spandex the slope at 0.3 m (1.7°) is below gamma_min_rad, so θ
+                        # cannot come from the tilt; one IMU sample per 100 Hz plant tick
+                        tilt={'initial_r_m': R0_M, 'initial_theta_rad': HEADING_RAD,
+                              'initial_sigma_r_m': 0.003, 'initial_sigma_theta_rad': 0.02,
+                              'gate_sigma_r_m': 0.02, 'gate_sigma_theta_rad': 0.1,
+                              'imu_rate_hz': 100.0})
     b = Bringup(opts, domain_id=domain_id, parameter_services=False)
     tilt_rows: list[tuple] = []
     wall0 = time.monotonic()

@@ -29,6 +29,10 @@
     r_min_m: 0.05
     initial_r_m: -1.0
     initial_sigma_r_m: 0.3
+    initial_theta_rad: -10.0        # outside [-pi, pi]: from the tilt; give the known start
+    initial_sigma_theta_rad: 0.05
+    gate_sigma_r_m: 0.0             # covariance gate (0 = none): no tilt/odom until sigma_r <=
+    gate_sigma_theta_rad: 0.0
     gap_factor: 3.0
     gap_sigma_r_mps: 0.7
     gap_sigma_theta_radps: 2.0

@@ -595,7 +595,8 @@ def _design_command(args) -> int:
         prof, out / f'{name}.yaml',
         f'Membrane designed for the k(r) of spacetime {tables.name} by varying {args.vary} '
         f'(core.membrane.design_{args.vary}); depth {design.depth_m:.4g} m',
-        {'center_force_n': float(design.center_force_n)},
+        {'center_force_n': float(design.center_force_n),
+         'actuator_radius_m': float(args.inner_radius)},
         command='python -m gr_membrane_model.core.membrane ' + ' '.join(sys.argv[1:]))
     print(f'{name}: depth {design.depth_m:.4g} m, central force {design.center_force_n:.4g} N, '
           f'E {np.min(design.modulus_npm):.4g}..{np.max(design.modulus_npm):.4g} N/m, '

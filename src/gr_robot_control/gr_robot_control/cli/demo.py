@@ -75,7 +75,7 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
              quiet: bool = False, timeout_s: float = 600.0,
              handle_signals: bool = False, lead_s: float = 0.04,
              membrane: str = 'flat_floor', state_source: str = 'mocap', design: bool = False,
-             standing_start: bool | None = None) -> dict:
+             standing_start: bool | None = None, imu_rate_hz: float = 50.0) -> dict:
     """Run, record, analyse and plot; returns the summary dict.
 
     membrane / state_source / design (issue 11, cli/demo_membrane.py): the run on a membrane
@@ -116,11 +116,11 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
                'initial_v_mps': 0.0 if standing else float(tables.v_mps(r0_m)),
                'mocap_rate_hz': mocap_rate_hz,
                'imu_rate_hz': 0.0, 'ground_truth_rate_hz': 50.0, 'substeps': 2,
-               **(dm.PLANT_IMU if tilt else {})},
+               **(dm.plant_imu(imu_rate_hz) if tilt else {})},
         membrane=str(resolve_config('membranes', membrane)) if on_membrane else membrane,
         state_source=state_source,
         tilt=dm.tilt_parameters(r0_m, heading, load_membrane(resolve_config(
-            'membranes', membrane))) if tilt else {},
+            'membranes', membrane)), imu_rate_hz=imu_rate_hz) if tilt else {},
         # lead_s: the law is evaluated at the state predicted ahead by the loop's delay (motor
         # lag 0.03 s + half of the 50 Hz control period). Without it the delayed turning slowly
         # circularises the orbit: e drifted -7.6e-4 per orbit over 8 orbits, +6e-5 with it.
@@ -300,13 +300,15 @@ def main(argv=None) -> int:
                          '(E(r), written into --out) and drive on it')
     ap.add_argument('--standing-start', action=argparse.BooleanOptionalAction, default=None,
                     help='start from rest (default: on a membrane) instead of released moving')
+    ap.add_argument('--imu-rate-hz', type=float, default=50.0,
+                    help='with --state-source tilt: IMU rate (the plant ticks at it) [Hz]')
     a = ap.parse_args(argv)
     try:
         run_demo(a.out, a.spacetime, a.r0, a.heading_deg, a.orbits, a.real_time_factor,
                  start_before_periapsis=a.start_before_periapsis, record=a.record,
                  lead_s=a.lead_s,
                  handle_signals=True, membrane=a.membrane, state_source=a.state_source,
-                 design=a.design, standing_start=a.standing_start)
+                 design=a.design, standing_start=a.standing_start, imu_rate_hz=a.imu_rate_hz)
     except (ValueError, OSError, RuntimeError) as exc:
         print(f'gr-demo: {exc}', file=sys.stderr)
         return 1

@@ -12,7 +12,7 @@ one collector node imports rclpy lazily.
 * `tilt_parameters(r0, heading)`: the tilt filter for a standing start at the operator's known
   (r₀, θ₀) with a covariance gate: the controller gets no estimate (and the robot stays still)
   until σ_r, σ_θ are within the gates; the start-up window learns the gyro bias meanwhile;
-* `PLANT_IMU`: the plant's IMU noise (the `ImuNoise` white-noise defaults and a 0.004 rad/s gyro
+* `plant_imu()`: the plant's IMU noise (the `ImuNoise` white-noise defaults and a 0.004 rad/s gyro
   bias per axis; accelerometer bias 0, i.e. after `gr-calibrate imu-mount`);
 * `experiment_start`: the first instant the vehicle runs on its law (|v − v(r)| ≤ 1 %) after
   the controller engaged, plus the motor-lag settling;
@@ -26,15 +26,19 @@ from pathlib import Path
 
 import numpy as np
 
-IMU_RATE_HZ = 50.0
-# the plant ticks at the IMU rate (it publishes at most one IMU sample per tick)
-PLANT_IMU = {'mocap_rate_hz': IMU_RATE_HZ, 'imu_rate_hz': IMU_RATE_HZ,
-             'imu_accel_noise_mps2': 0.02, 'imu_gyro_noise_radps': 0.0025,
-             'imu_gyro_bias_radps': 0.004}
+IMU_RATE_HZ = 50.0     # gr-demo's default: the demo orbit's radial period is 59 s
+
+
+def plant_imu(imu_rate_hz: float = IMU_RATE_HZ) -> dict:
+    """Plant parameters of the IMU run; the plant ticks at the IMU rate (it publishes at most
+    one IMU sample per tick, so a faster IMU than the tick would read as gaps)."""
+    return {'mocap_rate_hz': float(imu_rate_hz), 'imu_rate_hz': float(imu_rate_hz),
+            'imu_accel_noise_mps2': 0.02, 'imu_gyro_noise_radps': 0.0025,
+            'imu_gyro_bias_radps': 0.004}
 
 
 def tilt_parameters(r0_m: float, heading_rad: float, membrane=None, sigma_r_m: float = 0.003,
-                    sigma_theta_rad: float = 0.02) -> dict:
+                    sigma_theta_rad: float = 0.02, imu_rate_hz: float = IMU_RATE_HZ) -> dict:
     """Tilt filter parameters for a standing start at a known (r₀, θ₀) (placed by the operator,
     as in the paper's experiments: σ of a few mm and ~1°), gated at 2 cm / 6°.
 
@@ -47,7 +51,7 @@ def tilt_parameters(r0_m: float, heading_rad: float, membrane=None, sigma_r_m: f
     """
     p = {'initial_r_m': float(r0_m), 'initial_theta_rad': float(heading_rad),
          'initial_sigma_r_m': float(sigma_r_m), 'initial_sigma_theta_rad': float(sigma_theta_rad),
-         'gate_sigma_r_m': 0.02, 'gate_sigma_theta_rad': 0.1, 'imu_rate_hz': IMU_RATE_HZ,
+         'gate_sigma_r_m': 0.02, 'gate_sigma_theta_rad': 0.1, 'imu_rate_hz': float(imu_rate_hz),
          # the speed input's lag = the drive's (robot file motor_time_constant_s)
          'speed_filter_tau_s': 0.03,
          # the robot holds still while the filter learns the gyro bias (σ/√N: 3.5e-4 → 1.6e-4
@@ -77,7 +81,7 @@ def design_membrane(tables, out: Path) -> Path:
         design.profile(name), out / f'{name}.yaml',
         f'Membrane designed for the k(r) of spacetime {tables.name} by varying modulus '
         f'(core.membrane.design_modulus, via gr-demo --design); depth {design.depth_m:.4g} m',
-        {'center_force_n': float(design.center_force_n)},
+        {'center_force_n': float(design.center_force_n), 'actuator_radius_m': 0.05},
         command=f'python -m gr_membrane_model.core.membrane --design {tables.name} --out {out}')
 
 
