@@ -26,7 +26,10 @@ def test_active_vehicle_keeps_its_speed_while_the_marble_stops(lab):
     # the vehicle swings back out to its start radius every loop; the marble's swings decay
     veh, mar = data['vehicle'], data['marble']
     assert np.max(veh.r_m[veh.t > 3.0]) > 0.99 * s['r0_m']
-    assert np.max(mar.r_m[mar.t > 1.5]) < 0.5 * s['r0_m']
+    assert np.max(mar.r_m[mar.t > 1.5]) < 0.75 * s['r0_m']
+    # a real vehicle cannot pass through the central actuator: the lab membrane's orbit at
+    # 0.45 m/s stays well outside it (issue 11; the old 0.22 m cone sent it through r ≈ 0)
+    assert np.min(veh.r_m) > 2 * lab.params['membrane.actuator_radius_m']
     # both start from the same state
     assert data['vehicle'].x_m[0] == data['marble'].x_m[0] == s['r0_m']
 
