@@ -33,8 +33,10 @@ def _membrane_file(tmp_path: Path) -> Path:
 
 def _run(tmp_path, domain_id, state_source: str, t_end_s: float) -> dict:
     from gr_membrane_model.core.orbits import analyze_orbit
+    from gr_membrane_model.core.membrane_profile import load_membrane
     from gr_robot_control.cli.bringup import Bringup
     from gr_robot_control.cli.demo import TruthCollector
+    from gr_robot_control.cli.demo_membrane import tilt_parameters
     from gr_robot_control.core.graph import GraphOptions
     from nav_msgs.msg import Odometry
     from rclpy.qos import qos_profile_sensor_data
@@ -50,10 +52,9 @@ def _run(tmp_path, domain_id, state_source: str, t_end_s: float) -> dict:
                         # the operator's known start and the covariance gate (issue 11): on
                         # lab_spandex the slope at 0.3 m (1.7°) is below gamma_min_rad, so θ
                         # cannot come from the tilt; one IMU sample per 100 Hz plant tick
-                        tilt={'initial_r_m': R0_M, 'initial_theta_rad': HEADING_RAD,
-                              'initial_sigma_r_m': 0.003, 'initial_sigma_theta_rad': 0.02,
-                              'gate_sigma_r_m': 0.02, 'gate_sigma_theta_rad': 0.1,
-                              'imu_rate_hz': 100.0})
+                        # (gr-demo's settings: below 3° of slope r is dead-reckoned)
+                        tilt=tilt_parameters(R0_M, HEADING_RAD, load_membrane(
+                            _membrane_file(tmp_path)), imu_rate_hz=100.0))
     b = Bringup(opts, domain_id=domain_id, parameter_services=False)
     tilt_rows: list[tuple] = []
     wall0 = time.monotonic()
@@ -109,8 +110,8 @@ def test_closed_loop_on_the_tilt_estimate_completes_3_orbits_near_the_mocap_prec
     tables = load_spacetime(write_spacetime(tmp_path / 'st.yaml'))
     pred = predict_orbit(tables, R0_M, heading_rad=HEADING_RAD, t_end_s=60.0, n_samples=6000)
     p = analyze_orbit(pred.t, pred.x_m, pred.y_m, smooth=False)
-    tilt = _run(tmp_path, ros_domain_id, 'tilt', 39.0)
-    mocap = _run(tmp_path, ros_domain_id, 'mocap', 27.0)
+    tilt = _run(tmp_path, ros_domain_id, 'tilt', 45.0)     # 5 s still, then ≥ 3 orbits
+    mocap = _run(tmp_path, ros_domain_id, 'mocap', 33.0)
     err_tilt = tilt['precession_rad_per_orbit'] - p.precession_rad_per_orbit
     err_mocap = mocap['precession_rad_per_orbit'] - p.precession_rad_per_orbit
     report = {'predicted_precession_rad_per_orbit': p.precession_rad_per_orbit,
