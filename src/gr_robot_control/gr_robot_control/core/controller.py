@@ -30,9 +30,9 @@ from typing import Any, Mapping
 
 from gr_membrane_model.core.membrane_profile import MembraneProfile
 from gr_membrane_model.core.param_schema import from_mapping, param, validate_fields
+from gr_membrane_model.core.plant import membrane_turn_rate_radps
 from gr_membrane_model.core.spacetime_file import OutOfTableError, SpacetimeTables
 from gr_robot_control.core.robot import RobotParams, saturate, wheel_speeds_radps
-import numpy as np
 
 
 LEAD_AUTO = -1.0   # lead_s: the measured loop delay (motor lag + half the command interval)
@@ -142,6 +142,27 @@ class ControlLaw:
             k -= self.membrane.k_mps2(r_m)
         return k * math.sin(theta_rad)
 
+    def turn_rate_radps(self, r_m: float, theta_rad: float, v_mps: float,
+                        robot: RobotParams, v_law_mps: float | None = None) -> float:
+        """ω the wheels must add: k sin θ / max(v, v_min) minus the membrane's own turning
+        at this speed (`plant.membrane_turn_rate_radps`: k_mem sin θ / v at cruise, falling to
+        0 at rest), so a starting robot is not over-compensated. Equals
+        (k − k_mem) sin θ / v wherever v ≥ v_min and the slope's rate is within its limit.
+
+        With v_law_mps (a start from rest, still below the law's speed v(r)): the path
+        curvature of the law, κ = k sin θ / v(r)², at the present speed, ω = κ v − ω_mem: the
+        robot traces the programmed orbit's path while it speeds up and reaches v(r₀) on it
+        (the slope alone would swing a slow robot downhill, κ_mem = k_mem sin θ / v²)."""
+        sn = math.sin(theta_rad)
+        if v_law_mps is not None and v_mps < v_law_mps:
+            omega = self.tables.k_mps2(r_m) * sn * v_mps / max(v_law_mps, robot.v_min_mps) ** 2
+        else:
+            omega = self.tables.k_mps2(r_m) * sn / max(v_mps, robot.v_min_mps)
+        if not self._flat:
+            omega -= membrane_turn_rate_radps(self.membrane.k_mps2(r_m) * sn, v_mps,
+                                              robot.slope_turn_max_radps)
+        return omega
+
 
 @dataclass(frozen=True)
 class TurningReach:
@@ -168,23 +189,12 @@ class TurningReach:
 
 
 def turning_reach(law: ControlLaw, robot: RobotParams, n: int = 600) -> TurningReach:
-    """Check `law` against the robot's yaw-rate and wheel-speed limits over the whole table."""
-    r = np.linspace(law.tables.r_min_m, law.tables.r_max_m, n)
-    v = np.asarray(law.tables.v_mps(r))
-    k = np.asarray(law.tables.k_mps2(r))
-    if not law.membrane.is_flat:
-        k = k - np.asarray(law.membrane.k_mps2(r))
-    omega = np.abs(k) / np.maximum(v, robot.v_min_mps)           # sin θ = 1
-    wheel = (v + omega * robot.wheel_separation_m / 2.0) / robot.wheel_radius_m
-    short = (omega > robot.max_omega_radps) | (wheel > robot.max_wheel_speed_radps)
-    spans, start = [], None
-    for i, bad in enumerate(short):
-        if bad and start is None:
-            start = r[i]
-        if start is not None and (not bad or i == n - 1):
-            spans.append((float(start), float(r[i] if bad else r[i - 1])))
-            start = None
-    return TurningReach(float(omega.max()), float(wheel.max()), tuple(spans))
+    """Check `law` against the robot's yaw-rate and wheel-speed limits over the whole table
+    (`gr_membrane_model.core.reach.reach_map`, the same function as `gr-spacetime reach`)."""
+    from gr_membrane_model.core.reach import reach_map
+    m = reach_map(law.tables, law.membrane, robot, n)
+    return TurningReach(float(m.omega_required_radps.max()),
+                        float(m.wheel_required_radps.max()), m.short_intervals_m)
 
 
 class RateLimiter:
@@ -366,6 +376,7 @@ class Controller:
         self._last_t: float | None = None
         self._rates = (0.0, 0.0, 0.0)
         self._ramp_from: tuple[float, float, float] | None = None  # (t0, v0, ω0)
+        self._on_law = False       # the speed has reached v(r) since the last start from rest
         self._last = Command(0.0, 0.0, 0.0, 0.0, Mode.WAITING)
         self.command_interval_s: float | None = None   # EMA of the measured step interval
 
@@ -427,6 +438,7 @@ class Controller:
             ramp = self.config.stop_ramp_s
             f = 0.0 if ramp <= 0 else max(0.0, 1.0 - (t_s - t0) / ramp)
             self.limiter.reset(v0 * f)
+            self._on_law = False
             return self._out(v0 * f, w0 * f, mode, reason)
         self._ramp_from = None
         r, theta = self._predicted(t_s)
@@ -437,7 +449,10 @@ class Controller:
         if mode is Mode.SOFT:
             omega = self.config.soft_steer_gain_per_s * wrap_rad(math.pi - theta)
         else:
-            omega = self.law.turn_accel_mps2(r, theta) / max(v, self.robot.v_min_mps)
+            if not self._on_law and v >= (1.0 - 1e-3) * v_target:
+                self._on_law = True
+            omega = self.law.turn_rate_radps(r, theta, v, self.robot,
+                                             None if self._on_law else v_target)
         return self._out(v, omega, mode, reason)
 
     def _predicted(self, t_s: float) -> tuple[float, float]:
@@ -467,6 +482,7 @@ class Controller:
 
     def _zero(self, mode: Mode, reason: str) -> Command:
         self.limiter.reset(0.0)
+        self._on_law = False
         self._ramp_from = None
         return self._out(0.0, 0.0, mode, reason)
 

@@ -165,15 +165,20 @@ class RThetaEkf:
         self.p00, self.p01, self.p11 = var_r, 0.0, var_theta
         self.initialized = True
 
-    def predict(self, dt_s: float, v_mps: float, omega_z_radps: float) -> None:
+    def predict(self, dt_s: float, v_mps: float, omega_z_radps: float,
+                moving: bool = True) -> None:
         r, th = self.r, self.th
         gam, _ = self.table.lookup(r)
         c = math.cos(gam)
         s_th, c_th = math.sin(th), math.cos(th)
         r_eff = max(r, self.p.r_min_m)
-        # x⁻ = x + Δt [v cos θ cos γ, ω_z − v sin θ cos γ / r]
-        self.r = min(max(r + dt_s * v_mps * c_th * c, 0.0), self.table.r_max_m)
-        self.th = wrap_pi(th + dt_s * (omega_z_radps - v_mps * s_th * c / r_eff))
+        # x⁻ = x + Δt f(x + Δt/2 f(x)),  f = [v cos θ cos γ, ω_z − v sin θ cos γ / r]
+        r_m = r + 0.5 * dt_s * v_mps * c_th * c
+        th_m = th + 0.5 * dt_s * (omega_z_radps - v_mps * s_th * c / r_eff)
+        c_m = math.cos(self.table.lookup(r_m)[0])
+        self.r = min(max(r + dt_s * v_mps * math.cos(th_m) * c_m, 0.0), self.table.r_max_m)
+        self.th = wrap_pi(th + dt_s * (omega_z_radps - v_mps * math.sin(th_m) * c_m
+                                       / max(r_m, self.p.r_min_m)))
         # F = I + Δt [[0, −v c sin θ], [v c sin θ / r², −v c cos θ / r]]
         f01 = -dt_s * v_mps * c * s_th
         f10 = dt_s * v_mps * c * s_th / (r_eff * r_eff) if r > self.p.r_min_m else 0.0
@@ -181,8 +186,9 @@ class RThetaEkf:
         a, b, d = self.p00, self.p01, self.p11
         fp00, fp01 = a + f01 * b, b + f01 * d
         fp10, fp11 = f10 * a + f11 * b, f10 * b + f11 * d
-        # P⁻ = F P Fᵀ + Q,  Q = diag(q_r², q_θ²) Δt
-        self.p00 = fp00 + fp01 * f01 + self.p.q_r_mps ** 2 * dt_s
+        # P⁻ = F P Fᵀ + Q,  Q = diag(q_r², q_θ²) Δt (q_r only while the robot can move: a robot
+        # held still does not change its radius, so its estimate must not drift)
+        self.p00 = fp00 + fp01 * f01 + (self.p.q_r_mps ** 2 * dt_s if moving else 0.0)
         self.p01 = fp00 * f10 + fp01 * f11
         self.p11 = fp10 * f10 + fp11 * f11 + self.p.q_theta_radps ** 2 * dt_s
 
@@ -259,6 +265,7 @@ class TiltFilter:
         self._dt_nominal = 1.0 / self.p.imu_rate_hz
         self._dt_max = self.p.gap_factor / self.p.imu_rate_hz
         self._consecutive_gated = 0
+        self._prev_input: tuple[float, float] | None = None
         self.ahrs = imufusion.Ahrs()
         self.ahrs.set_settings(imufusion.AhrsSettings(
             sample_rate=int(round(self.p.imu_rate_hz)), convention=imufusion.CONVENTION_NWU,
@@ -266,6 +273,23 @@ class TiltFilter:
             acceleration_rejection=self.p.acceleration_rejection_deg, magnetic_rejection=0.0,
             rejection_timeout=int(round(self.p.rejection_timeout_s * self.p.imu_rate_hz))))
         self.last: TiltEstimate | None = None
+
+    def initial_surface_theta(self, r_m: float) -> float:
+        """The operator's start heading (horizontal, physics.md) as the EKF's surface heading:
+        tan θ_s = tan θ_h / Ψ."""
+        th_h = self.p.initial_theta_rad
+        psi = 1.0 / math.cos(self.table.lookup(r_m)[0])
+        return math.atan2(math.sin(th_h), math.cos(th_h) * psi)
+
+    def gate_open(self, est: 'TiltEstimate | None' = None) -> bool:
+        """The covariance gate: the estimate is trustworthy (σ_r, σ_θ within the gates)."""
+        est = self.last if est is None else est
+        if est is None or not est.initialized:
+            return False
+        p = self.p
+        return ((p.gate_sigma_r_m <= 0 or est.var_r_m2 <= p.gate_sigma_r_m ** 2)
+                and (p.gate_sigma_theta_rad <= 0
+                     or est.var_theta_horizontal_rad2 <= p.gate_sigma_theta_rad ** 2))
 
     @property
     def in_startup(self) -> bool:
@@ -365,7 +389,12 @@ class TiltFilter:
         ekf = self.ekf
         updated = False
         if ekf.initialized:
-            ekf.predict(step, v_mps, omega[2])
+            # inputs at the interval's midpoint (mean of this and the previous sample) and a
+            # midpoint state step: the Euler step at the new sample's rates ran dt/2 ahead
+            # (at 50 Hz on a 10 s orbit: r RMS 7.5 → 4 mm, θ 1.7° → 0.8°)
+            pv, pw = self._prev_input if self._prev_input is not None else (v_mps, omega[2])
+            ekf.predict(step, 0.5 * (v_mps + pv), 0.5 * (omega[2] + pw),
+                        moving=not stationary)
             if gap:
                 gap_s = dt
                 ekf.inflate((self.p.gap_sigma_r_mps * gap_s) ** 2,
@@ -380,9 +409,11 @@ class TiltFilter:
             if not ekf.initialized:
                 r0 = self.p.initial_r_m if self.p.initial_r_m >= 0 else \
                     self.table.invert(gamma_m)
-                ekf.initialize(r0, theta_m if theta_row else 0.0,
-                               self.p.initial_sigma_r_m ** 2,
-                               var_theta if theta_row else math.pi ** 2)
+                th0, var_th0 = (theta_m, var_theta) if theta_row else (0.0, math.pi ** 2)
+                if abs(self.p.initial_theta_rad) <= math.pi:      # the operator's known start
+                    th0 = self.initial_surface_theta(r0)
+                    var_th0 = self.p.initial_sigma_theta_rad ** 2
+                ekf.initialize(r0, th0, self.p.initial_sigma_r_m ** 2, var_th0)
             else:
                 if not theta_row:
                     c.theta_row_dropped += 1
@@ -406,6 +437,7 @@ class TiltFilter:
                                        theta_m if theta_row else ekf.th,
                                        self.p.initial_sigma_r_m ** 2,
                                        var_theta if theta_row else math.pi ** 2)
+        self._prev_input = (v_mps, omega[2])
         r, th = ekf.r, ekf.th
         th_h, dth = surface_to_horizontal_heading(th, self.table.lookup(r)[0])
         est = TiltEstimate(
