@@ -1,0 +1,446 @@
+"""The emulated vehicle: the real firmware modules (firmware/vehicle/grfw) on a simulated HAL.
+
+`SimHal` implements the firmware's HAL (grfw/hal.py) on the plant's physics
+(gr_membrane_model.core.plant.PlantSim, public API only) and an MPU-6050 register model fed by
+gr_membrane_model.core.imu_model; `EmulatedVehicle` runs plant and firmware in one thread at
+wall time and speaks the real protocol on loopback UDP or on a pty pair (serial). Optionally it
+is the OptiTrack too (a NatNet emulator streaming the plant's pose), so the hardware graph
+closes its loop with no plant node:
+
+    NatNet emulator → bridge → state → controller → vehicle_link → link → emulated vehicle
+
+Motors: a DC motor at duty d drives its wheel toward d · no_load_radps with the robot file's
+first-order lag (the plant's motor model); the firmware's PI closes the speed loop on encoder
+counts quantised at counts_per_rev. The vehicle clock runs at (1 + drift_ppm·1e-6) × wall rate
+from 0 at each boot; `host_ns_of(t_us)` is the true host time of a vehicle instant (the tests'
+reference for the clock sync). `jitter_s` and `drop_prob` impair both directions of the link.
+"""
+from __future__ import annotations
+
+import heapq
+import json
+import math
+import os
+from pathlib import Path
+import random
+import select
+import socket
+import struct
+import sys
+import threading
+import time
+
+FIRMWARE_ENV = 'GR_FIRMWARE_DIR'
+
+
+def firmware_dir() -> Path:
+    """firmware/vehicle of this checkout ($GR_FIRMWARE_DIR overrides)."""
+    env = os.environ.get(FIRMWARE_ENV)
+    if env:
+        return Path(env)
+    for parent in Path(__file__).resolve().parents:
+        cand = parent / 'firmware' / 'vehicle'
+        if (cand / 'grfw' / 'vehicle.py').is_file():
+            return cand
+    for prefix in filter(None, os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep)):
+        cand = Path(prefix) / 'share' / 'gr_robot_control' / 'firmware' / 'vehicle'
+        if (cand / 'grfw' / 'vehicle.py').is_file():
+            return cand
+    raise FileNotFoundError('firmware/vehicle/grfw not found: set GR_FIRMWARE_DIR')
+
+
+def import_firmware():
+    """The firmware package `grfw` (CPython runs the same modules the ESP32 runs)."""
+    d = str(firmware_dir())
+    if d not in sys.path:
+        sys.path.insert(0, d)
+    import grfw.config
+    import grfw.protocol
+    import grfw.vehicle
+    return grfw
+
+
+class SimMpu6050:
+    """MPU-6050 register model: WHO_AM_I, the config registers, ACCEL/TEMP/GYRO out."""
+
+    def __init__(self, sample):
+        self.sample = sample            # () -> (accel body m/s² ×3, gyro body rad/s ×3)
+        self.regs = {0x75: 0x68, 0x1B: 0x00, 0x1C: 0x00}
+
+    def write(self, reg: int, data: bytes) -> None:
+        for i, b in enumerate(data):
+            self.regs[reg + i] = b
+
+    def read(self, reg: int, n: int) -> bytes:
+        if reg == 0x3B and n == 14:
+            a, g = self.sample()
+            a_lsb = 16384.0 / 2 ** ((self.regs[0x1C] >> 3) & 3) / 9.80665
+            g_lsb = 131.0 / 2 ** ((self.regs[0x1B] >> 3) & 3) / (math.pi / 180.0)
+
+            def q(x, k):
+                return max(-32768, min(32767, int(round(x * k))))
+            return struct.pack('>hhhhhhh', q(a[0], a_lsb), q(a[1], a_lsb), q(a[2], a_lsb), 0,
+                               q(g[0], g_lsb), q(g[1], g_lsb), q(g[2], g_lsb))
+        return bytes(self.regs.get(reg + i, 0) for i in range(n))
+
+
+class _DelayLine:
+    """Datagrams released after delay + U(0, jitter), or dropped with drop_prob."""
+
+    def __init__(self, rng: random.Random):
+        self.rng = rng
+        self.delay_s = 0.0
+        self.jitter_s = 0.0
+        self.drop_prob = 0.0
+        self.blocked = False
+        self._q: list = []
+        self._n = 0
+
+    def put(self, item, now: float) -> None:
+        if self.blocked or (self.drop_prob > 0 and self.rng.random() < self.drop_prob):
+            return
+        due = now + self.delay_s + (self.rng.random() * self.jitter_s if self.jitter_s else 0.0)
+        self._n += 1
+        heapq.heappush(self._q, (due, self._n, item))
+
+    def due(self, now: float) -> list:
+        out = []
+        while self._q and self._q[0][0] <= now:
+            out.append(heapq.heappop(self._q)[2])
+        return out
+
+
+class SimHal:
+    """The firmware HAL on the emulated world (see grfw/hal.py for the interface)."""
+
+    def __init__(self, world: 'EmulatedVehicle', boot_mono_ns: int):
+        self.world = world
+        self.link = world.transport
+        self.boot_mono_ns = boot_mono_ns
+
+    # clock: µs since boot at the vehicle's crystal rate
+    def ticks_us(self) -> int:
+        return self.world.vehicle_us_at(time.monotonic_ns())
+
+    def ticks_diff(self, a: int, b: int) -> int:
+        return a - b
+
+    def motor(self, side: int, duty: float) -> None:
+        self.world.duty[side] = max(-1.0, min(1.0, float(duty)))
+
+    def encoder(self, side: int) -> int:
+        return int(math.floor(self.world.wheel_angle_rad[side] * self.world.counts_per_rad))
+
+    def i2c_read(self, addr: int, reg: int, n: int) -> bytes:
+        w = self.world
+        if not w.imu_present or addr != 0x68:
+            raise OSError(19, 'ENODEV')
+        if reg == 0x3B:
+            w.note_capture()
+        return w.imu_device.read(reg, n)
+
+    def i2c_write(self, addr: int, reg: int, data: bytes) -> None:
+        if not self.world.imu_present or addr != 0x68:
+            raise OSError(19, 'ENODEV')
+        self.world.imu_device.write(reg, bytes(data))
+
+    def battery_v(self) -> float:
+        return self.world.battery_v
+
+    def random_u32(self) -> int:
+        return self.world.rng.getrandbits(32)
+
+    def udp_recv(self):
+        q = self.world.inbox
+        return q.pop(0) if q else None
+
+    def udp_send(self, data: bytes, addr) -> None:
+        self.world.outbound.put((bytes(data), addr), time.monotonic())
+
+    def uart_read(self):
+        q = self.world.inbox
+        if not q:
+            return None
+        data = b''.join(d for d, _ in q)
+        q.clear()
+        return data
+
+    def uart_write(self, data: bytes) -> None:
+        self.world.outbound.put((bytes(data), None), time.monotonic())
+
+    def log(self, text: str) -> None:
+        self.world.log.append(text)
+        if self.world.verbose:
+            print(f'[vehicle] {text}', flush=True)
+
+
+class EmulatedVehicle:
+    """Plant + firmware in one thread at wall time, on UDP (bind_address:port) or a pty."""
+
+    def __init__(self, transport: str = 'udp', bind_address: str = '127.0.0.1', port: int = 0,
+                 host_address: str = '127.0.0.1', host_port: int = 8871,
+                 robot: str = 'lab_vehicle', membrane: str = 'flat_floor',
+                 initial_x_m: float = 0.3, initial_y_m: float = 0.0,
+                 initial_yaw_rad: float = math.pi / 2, firmware_config: dict | None = None,
+                 battery_v: float = 4.0, drift_ppm: float = 30.0, no_load_radps: float = 40.0,
+                 imu_noise: dict | None = None, seed: int = 0, natnet_port: int | None = None,
+                 natnet_rate_hz: float = 120.0, truth_rate_hz: float = 50.0,
+                 verbose: bool = False):
+        from gr_membrane_model.core.imu_model import ImuNoise, ImuSimulator
+        from gr_membrane_model.core.paths import resolve_config
+        from gr_membrane_model.core.plant import PlantConfig, PlantSim, read_wheel_geometry
+        from gr_membrane_model.nodes.plant import load_membrane_named
+        if transport not in ('udp', 'serial'):
+            raise ValueError(f'transport must be udp or serial, got {transport!r}')
+        self.grfw = import_firmware()
+        self.transport = transport
+        self.verbose = verbose
+        self.rng = random.Random(seed)
+        self.log: list[str] = []
+        self.membrane = load_membrane_named(membrane)
+        self.wheels = read_wheel_geometry(resolve_config('robots', robot))
+        self._plant_cfg = PlantConfig(mocap_rate_hz=1000.0, substeps=1, cmd_timeout_s=1e6,
+                                      initial_x_m=initial_x_m, initial_y_m=initial_y_m,
+                                      initial_yaw_rad=initial_yaw_rad, imu_rate_hz=0.0)
+        self.plant = PlantSim(self._plant_cfg, self.membrane, self.wheels)
+        noise = {'accel_noise_mps2': 0.0, 'gyro_noise_radps': 0.0,
+                 'accel_bias_mps2': (0.0,) * 3, 'gyro_bias_radps': (0.0,) * 3,
+                 'accel_range_mps2': math.inf, 'gyro_range_radps': math.inf, 'seed': seed}
+        noise.update(imu_noise or {})
+        self.imu_sim = ImuSimulator(self.membrane, ImuNoise(**noise))
+        self.imu_device = SimMpu6050(self._imu_sample)
+        self.imu_present = True
+        self.no_load_radps = no_load_radps
+        self.drift = drift_ppm * 1e-6
+        self.battery_v = battery_v
+        self.duty = [0.0, 0.0]
+        self.wheel_angle_rad = [0.0, 0.0]
+        cfg, problems = self.grfw.config.load(None)
+        problems = [p for p in problems if not p.startswith('no config.json')]
+        cfg['link'].update({'transport': transport, 'host': host_address,
+                            'host_port': host_port})
+        if firmware_config:
+            over, more = self.grfw.config.load(json.dumps(firmware_config))
+            problems += more
+            cfg = _deep_update(cfg, firmware_config)
+        if problems:
+            raise ValueError('firmware config: ' + '; '.join(problems))
+        cfg['geometry'] = {'wheel_radius_m': self.wheels.wheel_radius_m,
+                           'wheel_separation_m': self.wheels.wheel_separation_m}
+        self.fw_config = cfg
+        self.counts_per_rad = cfg['encoders']['counts_per_rev'] / (2 * math.pi)
+        self.inbox: list = []
+        self.inbound = _DelayLine(self.rng)
+        self.outbound = _DelayLine(self.rng)
+        self.sock = None
+        self.pty_path = None
+        if transport == 'udp':
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.sock.bind((bind_address, port))
+            self.sock.setblocking(False)
+        else:
+            import tty
+            self._master, self._slave = os.openpty()
+            tty.setraw(self._slave)
+            os.set_blocking(self._master, False)
+            self.pty_path = os.ttyname(self._slave)
+        self.lock = threading.Lock()
+        self.capture_log: list[tuple[int, int]] = []     # (vehicle µs stamp, host ns)
+        self.setpoint_log: list[tuple[int, int, int]] = []   # (seq, cmd_stamp_ns, host rx ns)
+        self.truth_rows: list[tuple] = []
+        self.truth_period_s = 1.0 / truth_rate_hz
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._wall_minus_mono = time.time_ns() - time.monotonic_ns()
+        self._prev_v = 0.0
+        self._dv_dt = 0.0
+        self.t0_mono = time.monotonic()
+        self.natnet = None
+        if natnet_port is not None:
+            from gr_tracking_bridge.core.natnet.emulator import NatNetEmulator
+            from gr_tracking_bridge.core.natnet.encoder import BodyDef
+            self.natnet = NatNetEmulator((4, 1), bind_address=bind_address,
+                                         command_port=natnet_port,
+                                         bodies=[BodyDef('gr_robot', 1)],
+                                         trajectory=self._natnet_bodies, rate_hz=natnet_rate_hz,
+                                         latency_s=0.004)
+        self.boots = 0
+        self._boot()
+
+    # --- time -----------------------------------------------------------------------------
+    def vehicle_us_at(self, mono_ns: int) -> int:
+        return int((mono_ns - self.boot_mono_ns) * (1.0 + self.drift)) // 1000
+
+    def host_ns_of(self, vehicle_us: int) -> int:
+        """True host (time.time_ns) instant of a vehicle time stamp of the current boot."""
+        ticks = vehicle_us + self.vehicle.boot_ticks   # the firmware's t_us counts from init
+        mono = self.boot_mono_ns + ticks * 1000 / (1.0 + self.drift)
+        return int(round(mono + self._wall_minus_mono))
+
+    def note_capture(self) -> None:
+        self.capture_log.append((self.vehicle.t_us, time.time_ns()))
+        if len(self.capture_log) > 20000:
+            del self.capture_log[:10000]
+
+    # --- world ----------------------------------------------------------------------------
+    def _boot(self) -> None:
+        self.boot_mono_ns = time.monotonic_ns() - self.rng.randrange(0, 10**9)  # boot phase
+        self.duty = [0.0, 0.0]
+        self.hal = SimHal(self, self.boot_mono_ns)
+        self.vehicle = self.grfw.vehicle.Vehicle(self.hal, self.fw_config)
+        self.boots += 1
+
+    def reboot(self) -> None:
+        """Power-cycle the microcontroller: new boot id, clock from 0, motors off."""
+        with self.lock:
+            self.inbox.clear()
+            self._boot()
+
+    def _imu_sample(self):
+        x, y, yaw, v, _w = (float(a) for a in self.plant.y)
+        omega = self.plant.truth().omega_radps
+        s = self.imu_sim.sample(x, y, yaw, v, self._dv_dt, omega)
+        return tuple(s.linear_acceleration_mps2), tuple(s.angular_velocity_radps)
+
+    def _advance_plant(self, now_mono: float) -> None:
+        target_ns = int((now_mono - self.t0_mono) * 1e9)
+        b, r = self.wheels.wheel_separation_m, self.wheels.wheel_radius_m
+        steps = 0
+        while self.plant.t_ns < target_ns and steps < 100:
+            left, right = (d * self.no_load_radps for d in self.duty)
+            self.plant.set_wheel_command(left, right, self.plant.t_s)
+            v0 = float(self.plant.y[3])
+            self.plant.tick()
+            dt = self.plant.dt_s
+            v, w = float(self.plant.y[3]), float(self.plant.y[4])
+            self._dv_dt = (v - v0) / dt
+            self.wheel_angle_rad[0] += (v - w * b / 2) / r * dt
+            self.wheel_angle_rad[1] += (v + w * b / 2) / r * dt
+            steps += 1
+        if self.plant.t_ns < target_ns:       # starved: skip ahead rather than fall behind
+            self.plant.t_ns = target_ns
+        t = self.plant.t_s
+        if not self.truth_rows or t - self.truth_rows[-1][0] >= self.truth_period_s - 1e-9:
+            tr = self.plant.truth()
+            self.truth_rows.append((t, tr.x_m, tr.y_m, tr.z_m, tr.yaw_rad, tr.v_mps))
+
+    def _natnet_bodies(self, _t_s: float):
+        from gr_tracking_bridge.core.natnet.encoder import rigid_body
+        with self.lock:
+            tr = self.plant.truth()
+        return [rigid_body(1, (tr.x_m, tr.y_m, tr.z_m), tr.quat_xyzw, 0.0002)]
+
+    def _pump_io(self, now: float) -> None:
+        if self.sock is not None:
+            while True:
+                try:
+                    data, addr = self.sock.recvfrom(4096)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    break
+                self._note_setpoint(data)
+                self.inbound.put((data, addr), now)
+            for data, addr in self.outbound.due(now):
+                try:
+                    self.sock.sendto(data, addr)
+                except OSError:
+                    pass
+        else:
+            try:
+                data = os.read(self._master, 65536)
+            except (BlockingIOError, InterruptedError):
+                data = b''
+            except OSError:
+                data = b''
+            if data:
+                self.inbound.put((data, None), now)
+            for data, _ in self.outbound.due(now):
+                try:
+                    os.write(self._master, data)
+                except (BlockingIOError, OSError):
+                    pass
+        self.inbox.extend(self.inbound.due(now))
+
+    def _note_setpoint(self, data: bytes) -> None:
+        # benchmark / test probe: when did a SETPOINT reach the vehicle's socket (host ns)
+        if len(data) == 35 and data[3] == 0x10:
+            seq, = struct.unpack_from('<I', data, 4)
+            stamp, = struct.unpack_from('<Q', data, 18)
+            self.setpoint_log.append((seq, stamp, time.time_ns()))
+            if len(self.setpoint_log) > 20000:
+                del self.setpoint_log[:10000]
+
+    def run_once(self) -> None:
+        now = time.monotonic()
+        with self.lock:
+            self._advance_plant(now)
+            self._pump_io(now)
+            self.vehicle.step()
+            self._pump_io(time.monotonic())
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.run_once()
+            except Exception as exc:  # noqa: B902 - the emulator thread reports, keeps going
+                self.log.append(f'emulator step failed: {exc!r}')
+                if self.verbose:
+                    print(f'[emulator] step failed: {exc!r}', file=sys.stderr, flush=True)
+            time.sleep(0.0003)
+
+    def start(self) -> 'EmulatedVehicle':
+        self.t0_mono = time.monotonic() - self.plant.t_s
+        if self.natnet is not None:
+            self.natnet.start()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name='vehicle-emulator', daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        if self.natnet is not None:
+            self.natnet.stop()
+        if self.sock is not None:
+            self.sock.close()
+        else:
+            for fd in (self._master, self._slave):
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.stop()
+
+    @property
+    def address(self) -> tuple[str, int] | None:
+        return self.sock.getsockname() if self.sock is not None else None
+
+    @property
+    def natnet_port(self) -> int | None:
+        return self.natnet.command_port if self.natnet is not None else None
+
+    def wheel_speeds_radps(self) -> tuple[float, float]:
+        b, r = self.wheels.wheel_separation_m, self.wheels.wheel_radius_m
+        v, w = float(self.plant.y[3]), float(self.plant.y[4])
+        return (v - w * b / 2) / r, (v + w * b / 2) / r
+
+    def wait_readable(self, timeout_s: float) -> None:
+        fds = [self.sock] if self.sock is not None else [self._master]
+        select.select(fds, [], [], timeout_s)
+
+
+def _deep_update(base: dict, over: dict) -> dict:
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(base.get(k), dict):
+            _deep_update(base[k], v)
+        else:
+            base[k] = v
+    return base
