@@ -47,6 +47,8 @@ setup(
             'gr-bag = gr_robot_control.cli.bag:main',
             'gr-analyze = gr_robot_control.cli.analyze:main',
             'gr-demo = gr_robot_control.cli.demo:main',
+            'vehicle_link = gr_robot_control.nodes.vehicle_link:main',
+            'gr-vehicle-emulator = gr_robot_control.cli.vehicle_emulator:main',
         ],
     },
 )

@@ -1,0 +1,88 @@
+"""gr-vehicle-emulator: the vehicle's firmware on the plant's physics, speaking the real protocol.
+
+    gr-vehicle-emulator [--transport udp|serial] [--port 8870] [--host 127.0.0.1:8871]
+        [--natnet-port 1510] [--membrane flat_floor] [--x 0.3 --y 0 --yaw 1.5708]
+        [--battery-v 4.0] [--drift-ppm 30] [--jitter-ms 0] [--truth-csv FILE]
+
+udp: listens on 127.0.0.1:--port and sends to --host (the vehicle_link node's local_port).
+serial: opens a pty pair and prints the device path for vehicle_link's serial_port.
+--natnet-port also serves the emulated vehicle's pose as NatNet 4.1 (a fake Motive on
+127.0.0.1), so the hardware graph runs with no plant node. One JSON line on stdout says where
+everything listens; Ctrl-C stops (and writes --truth-csv: t_s, x_m, y_m, z_m, yaw_rad, v_mps).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import signal
+import sys
+import time
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog='gr-vehicle-emulator', description=__doc__.splitlines()[0])
+    ap.add_argument('--transport', choices=('udp', 'serial'), default='udp')
+    ap.add_argument('--bind', default='127.0.0.1', help='local address (loopback)')
+    ap.add_argument('--port', type=int, default=8870, help='vehicle UDP port (0 = any)')
+    ap.add_argument('--host', default='127.0.0.1:8871', help='host ADDRESS:PORT (udp)')
+    ap.add_argument('--natnet-port', type=int, default=None,
+                    help='also serve NatNet on this command port (0 = any)')
+    ap.add_argument('--robot', default='lab_vehicle')
+    ap.add_argument('--membrane', default='flat_floor')
+    ap.add_argument('--x', type=float, default=0.3, help='start x [m]')
+    ap.add_argument('--y', type=float, default=0.0, help='start y [m]')
+    ap.add_argument('--yaw', type=float, default=math.pi / 2, help='start heading [rad]')
+    ap.add_argument('--battery-v', type=float, default=4.0)
+    ap.add_argument('--drift-ppm', type=float, default=30.0, help='vehicle crystal error')
+    ap.add_argument('--jitter-ms', type=float, default=0.0, help='one-way link jitter U(0, J)')
+    ap.add_argument('--imu-noise', action='store_true', help='MEMS noise and bias (imu_model)')
+    ap.add_argument('--truth-csv', default=None, help='write the ground truth here at exit')
+    ap.add_argument('--duration-s', type=float, default=None)
+    ap.add_argument('--verbose', action='store_true', help='print the firmware log')
+    return ap
+
+
+def main(argv=None) -> int:
+    a = build_parser().parse_args(argv)
+    from gr_robot_control.core.vehicle_emulator import EmulatedVehicle
+    host, _, port = a.host.rpartition(':')
+    try:
+        emu = EmulatedVehicle(
+            a.transport, a.bind, a.port, host or '127.0.0.1', int(port), robot=a.robot,
+            membrane=a.membrane, initial_x_m=a.x, initial_y_m=a.y, initial_yaw_rad=a.yaw,
+            battery_v=a.battery_v, drift_ppm=a.drift_ppm, natnet_port=a.natnet_port,
+            imu_noise=None if a.imu_noise else {}, verbose=a.verbose)
+    except (ValueError, OSError) as exc:
+        print(f'gr-vehicle-emulator: {exc}', file=sys.stderr)
+        return 1
+    emu.inbound.jitter_s = emu.outbound.jitter_s = a.jitter_ms * 1e-3
+    stop = []
+    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    emu.start()
+    where = {'transport': a.transport, 'boot_id': f'{emu.vehicle.boot_id:08x}'}
+    if emu.address:
+        where['udp'] = list(emu.address)
+    if emu.pty_path:
+        where['serial_port'] = emu.pty_path
+    if emu.natnet_port:
+        where['natnet_command_port'] = emu.natnet_port
+    print(json.dumps(where), flush=True)
+    t_end = None if a.duration_s is None else time.monotonic() + a.duration_s
+    try:
+        while not stop and (t_end is None or time.monotonic() < t_end):
+            time.sleep(0.05)
+    finally:
+        emu.stop()
+        if a.truth_csv:
+            with open(a.truth_csv, 'w', newline='') as f:
+                w = csv.writer(f)
+                w.writerow(['t_s', 'x_m', 'y_m', 'z_m', 'yaw_rad', 'v_mps'])
+                w.writerows(emu.truth_rows)
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
