@@ -1,6 +1,7 @@
 """Wheel-speed PI loop on the encoder counts, with feed-forward and anti-windup.
 
-    duty = ff · ω_sp + kp · e + i,   e = ω_sp − ω_meas,   i += ki · e · dt (held while saturated)
+    duty = ff · ω_sp + kp · e + i,   e = ω_sp − ω_meas,   i += ki · e · dt
+(i held while saturated or while |e| > 0.2 |ω_sp| + 1 rad/s: no windup during a step)
 
 ω_meas is the count difference over the loop period, low-passed (speed_filter = weight of the
 new sample). A zero setpoint with the wheel at rest gives duty 0 exactly (no creep).
@@ -39,7 +40,10 @@ class WheelPI:
             return 0.0
         e = setpoint - speed
         u = self.ff * setpoint + self.kp * e + self.i
-        if -1.0 < u < 1.0 or (u >= 1.0 and e < 0) or (u <= -1.0 and e > 0):
+        # integrate only near the setpoint (the feed-forward does the rise; an integral wound
+        # up during it would overshoot) and not into saturation
+        near = abs(e) <= 0.2 * abs(setpoint) + 1.0
+        if near and (-1.0 < u < 1.0 or (u >= 1.0 and e < 0) or (u <= -1.0 and e > 0)):
             self.i += self.ki * e * dt_s
             self.i = max(-self.i_limit, min(self.i_limit, self.i))
         self.duty = max(-1.0, min(1.0, u))

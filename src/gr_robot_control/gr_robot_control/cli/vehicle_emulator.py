@@ -39,6 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--jitter-ms', type=float, default=0.0, help='one-way link jitter U(0, J)')
     ap.add_argument('--imu-noise', action='store_true', help='MEMS noise and bias (imu_model)')
     ap.add_argument('--truth-csv', default=None, help='write the ground truth here at exit')
+    ap.add_argument('--capture-log', default=None,
+                    help='write (vehicle t_us, host ns of the IMU read) CSV here at exit')
     ap.add_argument('--duration-s', type=float, default=None)
     ap.add_argument('--verbose', action='store_true', help='print the firmware log')
     return ap
@@ -62,7 +64,11 @@ def main(argv=None) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.append(1))
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     emu.start()
-    where = {'transport': a.transport, 'boot_id': f'{emu.vehicle.boot_id:08x}'}
+    where = {'transport': a.transport, 'boot_id': f'{emu.vehicle.boot_id:08x}',
+             # the vehicle clock's truth: host_ns(t_us) = boot_mono_ns + wall_minus_mono_ns
+             #   + (t_us + boot_ticks_us) · 1000 / (1 + drift)
+             'clock': {'boot_mono_ns': emu.boot_mono_ns, 'boot_ticks_us': emu.vehicle.boot_ticks,
+                       'drift': emu.drift, 'wall_minus_mono_ns': emu._wall_minus_mono}}
     if emu.address:
         where['udp'] = list(emu.address)
     if emu.pty_path:
@@ -81,6 +87,11 @@ def main(argv=None) -> int:
                 w = csv.writer(f)
                 w.writerow(['t_s', 'x_m', 'y_m', 'z_m', 'yaw_rad', 'v_mps'])
                 w.writerows(emu.truth_rows)
+        if a.capture_log:
+            with open(a.capture_log, 'w', newline='') as f:
+                w = csv.writer(f)
+                w.writerow(['t_us', 'host_ns'])
+                w.writerows(emu.capture_log)
     return 0
 
 

@@ -129,6 +129,7 @@ class SimHal:
         self.world.duty[side] = max(-1.0, min(1.0, float(duty)))
 
     def encoder(self, side: int) -> int:
+        self.world._advance_plant(time.monotonic())     # the wheels as they are at this read
         return int(math.floor(self.world.wheel_angle_rad[side] * self.world.counts_per_rad))
 
     def i2c_read(self, addr: int, reg: int, n: int) -> bytes:
@@ -136,7 +137,9 @@ class SimHal:
         if not w.imu_present or addr != 0x68:
             raise OSError(19, 'ENODEV')
         if reg == 0x3B:
-            w.note_capture()
+            mono_ns = time.monotonic_ns()      # the read instant; the physics is brought to it
+            w.note_capture(mono_ns)
+            w._advance_plant(mono_ns * 1e-9)
         return w.imu_device.read(reg, n)
 
     def i2c_write(self, addr: int, reg: int, data: bytes) -> None:
@@ -277,10 +280,10 @@ class EmulatedVehicle:
         mono = self.boot_mono_ns + ticks * 1000 / (1.0 + self.drift)
         return int(round(mono + self._wall_minus_mono))
 
-    def note_capture(self) -> None:
-        self.capture_log.append((self.vehicle.t_us, time.time_ns()))
-        if len(self.capture_log) > 20000:
-            del self.capture_log[:10000]
+    def note_capture(self, mono_ns: int) -> None:
+        self.capture_log.append((self.vehicle.t_us, mono_ns + self._wall_minus_mono))
+        if len(self.capture_log) > 200000:
+            del self.capture_log[:100000]
 
     # --- world ----------------------------------------------------------------------------
     def _boot(self) -> None:

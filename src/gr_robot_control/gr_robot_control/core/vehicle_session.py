@@ -5,8 +5,9 @@
   "Clock sync"). Each ECHO_REQUEST/REPLY pair bounds the offset θ = vehicle − host:
   T2 − t3 ≤ θ ≤ T1 − t0 (t0, t3 host send/receive, T1, T2 vehicle receive/send). The upper
   bounds' minimum and the lower bounds' maximum over a window converge on θ from both sides
-  however large the one-way jitter is, as long as some requests and some replies travel fast;
-  the skew is the slope of those envelopes between the window's two halves.
+  however large the one-way jitter is, as long as some requests and some replies travel fast.
+  The skew is the slope of those envelopes over the whole window (convex-hull edge at the mean
+  time); the offset comes from the last few seconds of bounds, detrended by that skew.
 - `CommandGate`: cmd_vel / wheel_speeds → wheel setpoints with the robot's limits; stale
   commands ramp to zero, e-stop and low battery latch a stop until reset().
 - `WheelOdometry`: encoder counts → planar odometry.
@@ -87,10 +88,12 @@ class VehicleLinkConfig:
 class VehicleClock:
     """Vehicle µs → host ns, from echo bounds (module docstring)."""
 
-    def __init__(self, window_s: float = 20.0, skew_span_s: float = 2.0,
-                 max_rtt_ns: int = 500_000_000, max_skew: float = 2e-3):
+    def __init__(self, window_s: float = 20.0, skew_span_s: float = 8.0,
+                 max_rtt_ns: int = 500_000_000, max_skew: float = 200e-6,
+                 offset_window_s: float = 4.0):
         self.window_ns = int(window_s * 1e9)
-        self.skew_span_ns = int(skew_span_s * 1e9)
+        self.skew_span_ns = int(min(skew_span_s, 0.8 * window_s) * 1e9)
+        self.offset_window_ns = int(min(offset_window_s, window_s) * 1e9)
         self.max_rtt_ns = max_rtt_ns
         self.max_skew = max_skew
         self.samples: deque = deque(maxlen=4096)   # (host mid ns, upper ns, lower ns)
@@ -104,7 +107,7 @@ class VehicleClock:
 
     def reset(self) -> None:
         self.__init__(self.window_ns * 1e-9, self.skew_span_ns * 1e-9, self.max_rtt_ns,
-                      self.max_skew)
+                      self.max_skew, self.offset_window_ns * 1e-9)
 
     @property
     def synced(self) -> bool:
@@ -126,23 +129,31 @@ class VehicleClock:
         return True
 
     def _fit(self, ref_ns: int) -> None:
-        s = list(self.samples)
+        # times relative to ref_ns: host stamps ~1.8e18 ns would lose 256 ns in a float
+        s = [(h - ref_ns, u, lo) for h, u, lo in self.samples]
         if s[-1][0] - s[0][0] >= self.skew_span_ns and len(s) >= 8:
-            split = s[0][0] + (s[-1][0] - s[0][0]) // 2
-            a = [x for x in s if x[0] < split]
-            b = [x for x in s if x[0] >= split]
-            slopes = []
-            for pick in (min, max):
-                idx = 1 if pick is min else 2
-                pa = pick(a, key=lambda x: x[idx])
-                pb = pick(b, key=lambda x: x[idx])
-                if pb[0] != pa[0]:
-                    slopes.append((pb[idx] - pa[idx]) / (pb[0] - pa[0]))
-            if slopes:
-                self.skew = max(-self.max_skew, min(self.max_skew, sum(slopes) / len(slopes)))
+            # skew: the line under all upper bounds (over all lower bounds) that is highest
+            # (lowest) at the mean sample time, i.e. the convex-hull edge there (the linear-
+            # programming estimate of Moon, Skelly & Towsley 1999); mean of both
+            x_mean = sum(x for x, _, _ in s) / len(s)
+            k_up = _hull_slope([(x, u) for x, u, _ in s], x_mean)
+            k_lo = -_hull_slope([(x, -lo) for x, _, lo in s], x_mean)
+            ks = [k for k in (k_up, k_lo) if k is not None]
+            if ks:
+                self.skew = max(-self.max_skew, min(self.max_skew, sum(ks) / len(ks)))
+        # offset: the bounds of the last offset_window_s only, detrended by the skew, so a
+        # skew error δ costs at most δ · offset_window_s / 2 (40 µs for 20 ppm over 4 s)
+        # ... unless no fast echo came back in that span (a loaded host): then the window
+        # whose bounds are tighter
         k = self.skew
-        upper = min(u - k * (h - ref_ns) for h, u, _ in s)
-        lower = max(lo - k * (h - ref_ns) for h, _, lo in s)
+        best = None
+        for span in (self.offset_window_ns, self.window_ns):
+            part = [x for x in s if x[0] >= -span] or s[-1:]
+            upper = min(u - k * x for x, u, _ in part)
+            lower = max(lo - k * x for x, _, lo in part)
+            if best is None or abs(upper - lower) < abs(best[0] - best[1]):
+                best = (upper, lower)
+        upper, lower = best
         self.offset_ns = 0.5 * (upper + lower)
         self.half_width_ns = 0.5 * abs(upper - lower)
         self.ref_ns = ref_ns
@@ -159,6 +170,26 @@ class VehicleClock:
         if self.offset_ns is None:
             return None
         return self.offset_ns + self.skew * (host_ns - self.ref_ns)
+
+
+def _hull_slope(points: list[tuple[float, float]], x: float) -> float | None:
+    """Slope of the lower convex hull of `points` (sorted by x) at x (monotone chain)."""
+    hull: list[tuple[float, float]] = []
+    for p in points:
+        while len(hull) >= 2:
+            (x1, y1), (x2, y2) = hull[-2], hull[-1]
+            if (x2 - x1) * (p[1] - y1) - (y2 - y1) * (p[0] - x1) <= 0:
+                hull.pop()
+            else:
+                break
+        if not hull or p[0] > hull[-1][0]:
+            hull.append(p)
+        elif p[1] < hull[-1][1]:
+            hull[-1] = p
+    for (x1, y1), (x2, y2) in zip(hull, hull[1:]):
+        if x1 <= x <= x2 and x2 > x1:
+            return (y2 - y1) / (x2 - x1)
+    return None
 
 
 class CommandGate:

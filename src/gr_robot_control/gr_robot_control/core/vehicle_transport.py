@@ -8,8 +8,15 @@ from __future__ import annotations
 
 import select
 import socket
+import struct
+import sys
 
 from gr_robot_control.core.vehicle_link import cobs_encode, CobsStream
+
+
+# Linux <asm-generic/socket.h>: SO_TIMESTAMPNS (= SCM_TIMESTAMPNS) 35; Python 3.11 lacks the name
+SO_TIMESTAMPNS = getattr(socket, 'SO_TIMESTAMPNS', 35)
+SCM_TIMESTAMPNS = SO_TIMESTAMPNS
 
 
 class UdpTransport:
@@ -24,6 +31,13 @@ class UdpTransport:
                              ) from None
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        # kernel receive stamps (CLOCK_REALTIME, the node clock on hardware): the clock sync's
+        # t3 without this process's scheduling delay
+        if sys.platform.startswith('linux'):
+            try:
+                self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+            except OSError:
+                pass                  # no stamps: receipt time in Python is used
         try:
             self.sock.bind((local_address, int(local_port)))
         except OSError as exc:
@@ -42,12 +56,13 @@ class UdpTransport:
         except OSError:
             pass                      # the vehicle is gone: the session notices by timeout
 
-    def recv(self, timeout_s: float) -> list[bytes]:
+    def recv(self, timeout_s: float) -> list[tuple[bytes, int | None]]:
+        """(frame, kernel receive time in ns or None) of every datagram from the vehicle."""
         out = []
         ready, _, _ = select.select([self.sock], [], [], timeout_s)
         while ready:
             try:
-                data, addr = self.sock.recvfrom(4096, socket.MSG_DONTWAIT)
+                data, anc, _flags, addr = self.sock.recvmsg(4096, 64, socket.MSG_DONTWAIT)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:
@@ -56,7 +71,12 @@ class UdpTransport:
                 self.ignored += 1
                 self.last_foreign = addr
                 continue
-            out.append(data)
+            rx_ns = None
+            for level, kind, raw in anc:
+                if level == socket.SOL_SOCKET and kind == SCM_TIMESTAMPNS and len(raw) >= 16:
+                    sec, nsec = struct.unpack_from('@qq', raw)
+                    rx_ns = sec * 1_000_000_000 + nsec
+            out.append((data, rx_ns))
         return out
 
     def close(self) -> None:
@@ -82,7 +102,7 @@ class SerialTransport:
         except (serial.SerialException, OSError):
             pass
 
-    def recv(self, timeout_s: float) -> list[bytes]:
+    def recv(self, timeout_s: float) -> list[tuple[bytes, int | None]]:
         import serial
         try:
             ready, _, _ = select.select([self.ser.fileno()], [], [], timeout_s)
@@ -91,7 +111,7 @@ class SerialTransport:
             data = self.ser.read(self.ser.in_waiting or 1)
         except (serial.SerialException, OSError, TypeError):
             return []
-        return self.stream.feed(data)
+        return [(f, None) for f in self.stream.feed(data)]
 
     @property
     def framing_errors(self) -> int:

@@ -202,8 +202,10 @@ class VehicleLink(Node):
                 if self._stop.is_set():
                     return
                 continue
-            for data in frames:
+            for data, rx_ns in frames:
                 now = self._now_ns()
+                if rx_ns is not None and 0 <= now - rx_ns < 1_000_000_000:
+                    now = rx_ns                  # the kernel's receive stamp, same clock
                 try:
                     with self.lock:
                         msg = self.session.receive(data, now)
