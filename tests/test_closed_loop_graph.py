@@ -95,8 +95,9 @@ def test_launch_file_builds_the_nodes_of_the_description(monkeypatch, mode):
     ns = {}
     exec(compile(path.read_text(), str(path), 'exec'), ns)
     ld = ns['generate_launch_description']()
-    assert set(built['args']) == {'spacetime', 'robot', 'membrane', 'namespace',
-                                  'state_source', 'record'}
+    assert set(built['args']) - {'vehicle_link'} == {'spacetime', 'robot', 'membrane',
+                                                     'namespace', 'state_source', 'record'}
+    assert ('vehicle_link' in built['args']) == (mode == 'hardware')
     ctx = dict(built['args'], record='true', state_source='tilt')
     fn = [a for a in ld if isinstance(a, opaque)][0].function
     fn(ctx)

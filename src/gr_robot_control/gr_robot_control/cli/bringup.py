@@ -161,6 +161,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--duration-s', type=float, default=None, help='stop after this wall time')
     ap.add_argument('--multithreaded', action='store_true',
                     help='MultiThreadedExecutor (default: SingleThreadedExecutor)')
+    ap.add_argument('--vehicle-link', action='store_true',
+                    help='hardware: also run vehicle_link (motors and IMU over the vehicle link)')
+    ap.add_argument('--vehicle', nargs='*', metavar='NAME=VALUE',
+                    help='extra vehicle_link parameters (vehicle_address=..., transport=...)')
     for who in ('plant', 'controller', 'state'):
         ap.add_argument(f'--{who}', nargs='*', metavar='NAME=VALUE',
                         help=f'extra {who} parameters')
@@ -171,7 +175,8 @@ def options_from_args(a) -> GraphOptions:
     return GraphOptions(mode=a.mode, spacetime=a.spacetime, robot=a.robot, membrane=a.membrane,
                         namespace=a.namespace, state_source=a.state_source, record=a.record,
                         record_dir=a.record_dir, real_time_factor=a.real_time_factor,
-                        plant=_kv(a.plant), controller=_kv(a.controller), state=_kv(a.state))
+                        plant=_kv(a.plant), controller=_kv(a.controller), state=_kv(a.state),
+                        vehicle_link=a.vehicle_link, vehicle=_kv(a.vehicle))
 
 
 def main(argv=None) -> int:

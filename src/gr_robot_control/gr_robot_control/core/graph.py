@@ -58,6 +58,8 @@ class GraphOptions:
     state: dict = field(default_factory=dict)
     natnet: dict = field(default_factory=dict)  # extra natnet_bridge parameters (hardware)
     tilt_filter: bool | None = None             # default: iff tilt is state or fallback source
+    vehicle_link: bool = False                  # hardware: also run vehicle_link (the motors, IMU)
+    vehicle: dict = field(default_factory=dict)  # extra vehicle_link parameters
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -128,6 +130,12 @@ def describe(opts: GraphOptions) -> list[NodeSpec]:
          # lockstep sim: command at the control instants the state stamps reach
          'trigger': 'state' if opts.mode == 'sim' and opts.sim_time else 'timer',
          **opts.controller}))
+    if opts.mode == 'hardware' and opts.vehicle_link:
+        # the robot's motors and IMU over the vehicle link protocol (docs/vehicle_link.md)
+        files = tuple(f for f in [package_config('gr_robot_control', 'vehicle_link.yaml')] if f)
+        nodes.append(NodeSpec('vehicle_link', 'gr_robot_control', 'vehicle_link',
+                              'gr_robot_control.nodes.vehicle_link', 'VehicleLink',
+                              {**common, 'robot': opts.robot, **opts.vehicle}, files))
     if opts.record:
         nodes.append(NodeSpec('recorder', 'gr_robot_control', 'recorder',
                               'gr_robot_control.nodes.recorder', 'Recorder',
@@ -151,6 +159,10 @@ TOPICS = (
     ('sim/ground_truth', 'nav_msgs/Odometry', 'plant', 'tests, recorder'),
     ('/clock', 'rosgraph_msgs/Clock (use_sim_time)', 'plant', 'every node'),
     ('/diagnostics', 'diagnostic_msgs/DiagnosticArray', 'every node', 'operator'),
+    ('joint_states', 'sensor_msgs/JointState (wheels)', 'vehicle_link', 'operator, recorder'),
+    ('wheel/odom', 'nav_msgs/Odometry (encoders, odom → base_link)', 'vehicle_link',
+     'operator, recorder'),
+    ('battery', 'sensor_msgs/BatteryState', 'vehicle_link', 'operator, recorder'),
 )
 
 
@@ -180,7 +192,8 @@ def options_from_launch(mode: str, values: dict) -> GraphOptions:
     """GraphOptions from resolved launch-argument strings."""
     return GraphOptions(mode=mode, spacetime=values['spacetime'], robot=values['robot'],
                         membrane=values['membrane'], namespace=values['namespace'],
-                        state_source=values['state_source'], record=_bool(values['record']))
+                        state_source=values['state_source'], record=_bool(values['record']),
+                        vehicle_link=_bool(values.get('vehicle_link', 'false')))
 
 
 def launch_nodes(mode: str, values: dict) -> list:
@@ -205,6 +218,8 @@ def launch_description(mode: str):
     args = launch_arguments()
     if mode == 'hardware':
         args = {**args, 'membrane': ('lab_spandex', args['membrane'][1])}
+        args['vehicle_link'] = ('false', 'true: also run vehicle_link, the link to the motors '
+                                'and IMU of the robot (docs/vehicle_link.md)')
 
     def _nodes(context):
         values = {name: LaunchConfiguration(name).perform(context) for name in args}
@@ -229,13 +244,16 @@ def parameter_tables() -> str:
     from gr_membrane_model.core.plant import PlantConfig
     from gr_robot_control.core.controller import ControllerConfig
     from gr_robot_control.core.robot import RobotParams
+    from gr_robot_control.core.vehicle_session import VehicleLinkConfig
     from gr_tracking_bridge.core.state_estimator import StateConfig
     parts = []
     for title, schema in (('controller (`ros2 run gr_robot_control controller`)',
                            ControllerConfig),
                           ('state (`ros2 run gr_tracking_bridge state`)', StateConfig),
                           ('plant (`ros2 run gr_membrane_model plant`)', PlantConfig),
-                          ('robot file (`config/robots/*.yaml`, under `robot:`)', RobotParams)):
+                          ('robot file (`config/robots/*.yaml`, under `robot:`)', RobotParams),
+                          ('vehicle_link (`ros2 run gr_robot_control vehicle_link`)',
+                           VehicleLinkConfig)):
         parts.append(f'### {title}\n\n{markdown_table(schema)}\n')
     return '\n'.join(parts)
 
