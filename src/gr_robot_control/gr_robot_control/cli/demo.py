@@ -257,7 +257,22 @@ def main(argv=None) -> int:
                          'period; 0 = none)')
     ap.add_argument('--record', action=argparse.BooleanOptionalAction, default=True,
                     help='also record an MCAP bag of every topic (gr_robot_control recorder)')
+    ap.add_argument('--vehicle-link', choices=('udp', 'serial'), default=None,
+                    help='rehearse the hardware graph against the emulated vehicle over the '
+                         'vehicle link, in wall time (gr_robot_control.cli.vehicle_rehearsal)')
     a = ap.parse_args(argv)
+    if a.vehicle_link:
+        from gr_robot_control.cli.vehicle_rehearsal import run_rehearsal
+        try:
+            run_rehearsal(a.out, a.vehicle_link, a.spacetime, a.r0, a.heading_deg, a.orbits,
+                          start_before_periapsis=a.start_before_periapsis, lead_s=a.lead_s,
+                          record=a.record, handle_signals=True)
+        except (ValueError, OSError, RuntimeError) as exc:
+            print(f'gr-demo: {exc}', file=sys.stderr)
+            return 1
+        except KeyboardInterrupt:
+            return 130
+        return 0
     try:
         run_demo(a.out, a.spacetime, a.r0, a.heading_deg, a.orbits, a.real_time_factor,
                  start_before_periapsis=a.start_before_periapsis, record=a.record,

@@ -75,6 +75,7 @@ def main(argv=None) -> int:
         where['serial_port'] = emu.pty_path
     if emu.natnet_port:
         where['natnet_command_port'] = emu.natnet_port
+    where['plant_t0_wall_ns'] = int(emu.t0_mono * 1e9) + emu._wall_minus_mono   # truth t = 0
     print(json.dumps(where), flush=True)
     t_end = None if a.duration_s is None else time.monotonic() + a.duration_s
     try:

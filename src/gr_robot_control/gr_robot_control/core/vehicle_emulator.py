@@ -202,7 +202,7 @@ class EmulatedVehicle:
         self.log: list[str] = []
         self.membrane = load_membrane_named(membrane)
         self.wheels = read_wheel_geometry(resolve_config('robots', robot))
-        self._plant_cfg = PlantConfig(mocap_rate_hz=1000.0, substeps=1, cmd_timeout_s=1e6,
+        self._plant_cfg = PlantConfig(mocap_rate_hz=500.0, substeps=1, cmd_timeout_s=1e6,
                                       initial_x_m=initial_x_m, initial_y_m=initial_y_m,
                                       initial_yaw_rad=initial_yaw_rad, imu_rate_hz=0.0)
         self.plant = PlantSim(self._plant_cfg, self.membrane, self.wheels)
@@ -390,7 +390,7 @@ class EmulatedVehicle:
                 self.log.append(f'emulator step failed: {exc!r}')
                 if self.verbose:
                     print(f'[emulator] step failed: {exc!r}', file=sys.stderr, flush=True)
-            time.sleep(0.0003)
+            time.sleep(0.0008)        # a ~1 kHz main loop, as on the ESP32
 
     def start(self) -> 'EmulatedVehicle':
         self.t0_mono = time.monotonic() - self.plant.t_s

@@ -1,0 +1,180 @@
+"""gr-demo --vehicle-link udp|serial: the hardware graph rehearsed against the emulated vehicle.
+
+No plant node: gr-vehicle-emulator (its own process, as the vehicle is its own computer) runs
+the firmware modules on the plant's physics and serves the vehicle's pose as NatNet; this
+process runs the hardware graph with vehicle_link:
+
+    NatNet emulator → natnet_bridge → state → controller → vehicle_link → UDP | pty → vehicle
+
+in wall time, from a standing start, imu/data coming over the link. The orbit is compared with
+the offline prediction exactly as gr-demo does (same summary.json; run.json adds the link's
+figures), starting settle_s after the controller's first command, when the vehicle has reached
+its programmed speed.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+import subprocess
+import sys
+import time
+
+from gr_robot_control.cli.demo import _figures, _plot, _print_summary, pre_periapsis_start
+
+
+def _start_emulator(out: Path, transport: str, r0_m: float, yaw_rad: float, membrane: str,
+                    robot: str) -> tuple[subprocess.Popen, dict]:
+    cmd = [sys.executable, '-m', 'gr_robot_control.cli.vehicle_emulator',
+           '--transport', transport, '--port', '0', '--natnet-port', '0',
+           '--x', repr(r0_m), '--y', '0.0', '--yaw', repr(yaw_rad), '--membrane', membrane,
+           '--robot', robot, '--truth-csv', str(out / 'vehicle_truth.csv')]
+    log = open(out / 'vehicle_emulator.log', 'w')
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log, text=True)
+    line = proc.stdout.readline()
+    if not line:
+        proc.wait(5.0)
+        raise RuntimeError(f'gr-vehicle-emulator did not start (see {out}/vehicle_emulator.log)')
+    return proc, json.loads(line)
+
+
+def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzschild_isotropic',
+                  r0_m: float = 0.3, heading_deg: float = 90.0, orbits: int = 5,
+                  start_before_periapsis: float = 0.2, settle_s: float = 1.5,
+                  control_rate_hz: float = 50.0, lead_s: float = 0.04,
+                  membrane: str = 'flat_floor', robot: str = 'lab_vehicle',
+                  record: bool = False, namespace: str = 'gr', domain_id: int | None = None,
+                  quiet: bool = False, timeout_s: float | None = None,
+                  handle_signals: bool = False, state_timeout_s: float = 0.5) -> dict:
+    """Run the rehearsal; writes summary.json (as gr-demo), run.json, ground_truth.csv."""
+    import numpy as np
+
+    from gr_membrane_model.core.orbits import analyze_orbit, predict_orbit
+    from gr_membrane_model.core.paths import resolve_config
+    from gr_membrane_model.core.spacetime_file import load_spacetime
+    from gr_robot_control.cli.bringup import Bringup
+    from gr_robot_control.core.graph import GraphOptions
+
+    if transport not in ('udp', 'serial'):
+        raise ValueError(f'--vehicle-link must be udp or serial, got {transport!r}')
+    out.mkdir(parents=True, exist_ok=True)
+    path = resolve_config('spacetimes', spacetime)
+    tables = load_spacetime(path)
+    if start_before_periapsis:
+        r0_m, heading_deg = pre_periapsis_start(tables, r0_m, heading_deg, start_before_periapsis)
+    heading = math.radians(heading_deg)
+    probe = predict_orbit(tables, r0_m, heading_rad=heading, t_end_s=400.0, n_samples=8000)
+    t_radial = analyze_orbit(probe.t, probe.x_m, probe.y_m, smooth=False).radial_period_s
+    if timeout_s is None:
+        timeout_s = 60.0 + settle_s + (orbits + 2.5) * t_radial
+    proc, where = _start_emulator(out, transport, r0_m, heading, membrane, robot)
+    vehicle = {'transport': transport, 'vehicle_address': '127.0.0.1', 'local_address':
+               '127.0.0.1', 'local_port': 0}
+    if transport == 'udp':
+        vehicle['vehicle_port'] = where['udp'][1]
+    else:
+        vehicle['serial_port'] = where['serial_port']
+    opts = GraphOptions(
+        mode='hardware', spacetime=str(path), robot=robot, membrane=membrane,
+        namespace=namespace, record=record, record_dir=str(out),
+        natnet={'server_address': '127.0.0.1', 'local_interface': '127.0.0.1',
+                'transport': 'unicast', 'command_port': where['natnet_command_port'],
+                'up_axis': 'z', 'vehicle_body': 'gr_robot', 'keepalive_s': 0.2},
+        # state_timeout_s 0.5: this machine is shared and at times stalls a process for a few
+        # hundred ms; a stale stop would restart the orbit from rest (the lab keeps 0.2)
+        controller={'control_rate_hz': control_rate_hz, 'lead_s': lead_s,
+                    'state_timeout_s': state_timeout_s},
+        vehicle_link=True, vehicle=vehicle)
+    wall0 = time.monotonic()
+    finished = False
+    bringup = Bringup(opts, domain_id=domain_id, parameter_services=False)
+    if handle_signals:
+        bringup.handle_signals()
+    try:
+        nodes = bringup.start()
+        ctrl, link = nodes['controller'], nodes['vehicle_link']
+        track = {'r': [], 'minima': [], 'last_print': time.monotonic()}
+
+        def done() -> bool:
+            engaged = ctrl.first_command_s
+            now = time.time()
+            if not quiet and time.monotonic() - track['last_print'] > 10.0:
+                track['last_print'] = time.monotonic()
+                print(f'  {time.monotonic() - wall0:6.1f} s wall, periapses '
+                      f'{len(track["minima"])} of {orbits + 1}', flush=True)
+            if engaged is None or now < engaged + settle_s or ctrl.core.r_m is None:
+                return False
+            r = track['r']
+            if not r or ctrl.core.r_m != r[-1][1]:
+                r.append((now, float(ctrl.core.r_m)))
+                # a periapsis: the minimum of r over ±5 % of a radial period
+                span = 0.05 * t_radial
+                while len(r) > 3 and r[0][0] < now - 2 * span:
+                    r.pop(0)
+                mid = min(r, key=lambda x: x[1])
+                if (r[0][0] < mid[0] - span * 0.9 and mid[0] < now - span
+                        and (not track['minima'] or mid[0] - track['minima'][-1] > 0.5
+                             * t_radial)):
+                    track['minima'].append(mid[0])
+            m = track['minima']
+            return len(m) >= orbits + 1 and now >= m[orbits] + 0.1 * t_radial
+        finished = bringup.spin_until(done, timeout_s)
+        t_engaged = ctrl.first_command_s
+        link_values = link.diagnostics_values()
+        ctrl_mode = ctrl.core.safety.mode(time.time(), ctrl.core.r_m)[0].value
+        bag_dir = nodes['recorder'].bag_dir if record and 'recorder' in nodes else None
+    finally:
+        bringup.shutdown()
+        proc.send_signal(2)
+        try:
+            proc.wait(10.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    wall = time.monotonic() - wall0
+    if bringup.stop_requested:
+        raise KeyboardInterrupt
+    if not finished:
+        raise RuntimeError(f'rehearsal did not complete {orbits} orbits within {timeout_s:.0f} s')
+    with open(out / 'vehicle_truth.csv') as f:
+        rows = [tuple(float(v) for v in r) for r in list(csv.reader(f))[1:]]
+    # plant time → host wall time: the emulator's plant time 0 is at plant_t0_wall_ns
+    t0_wall = where['plant_t0_wall_ns'] * 1e-9
+    data = np.asarray(rows)
+    data[:, 0] += t0_wall
+    with open(out / 'ground_truth.csv', 'w', newline='') as f:
+        w = csv.writer(f)
+        w.writerow(['t_s', 'x_m', 'y_m', 'z_m', 'yaw_rad', 'v_mps'])
+        w.writerows(data.tolist())
+    data = data[data[:, 0] >= t_engaged + settle_s]
+    t, x, y = data[:, 0], data[:, 1], data[:, 2]
+    phi0 = math.atan2(y[0], x[0])
+    r0_m = math.hypot(x[0], y[0])
+    heading = (data[0, 4] - phi0 + math.pi) % (2 * math.pi) - math.pi
+    measured = analyze_orbit(t - t[0], x, y, smooth=False)
+    pred = predict_orbit(tables, r0_m, heading_rad=heading, t_end_s=float(t[-1] - t[0]),
+                         n_samples=max(2000, len(t)))
+    predicted = analyze_orbit(pred.t, pred.x_m, pred.y_m, smooth=False)
+    summary = {'spacetime': tables.name,
+               'initial': {'r0_m': float(r0_m), 'heading_deg': math.degrees(heading)},
+               'measured': _figures(measured), 'predicted': _figures(predicted)}
+    (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
+    run = {'wall_time_s': wall, 'sim_time_s': float(t[-1] - t[0]), 'real_time_factor': 1.0,
+           'orbits': measured.n_orbits, 'vehicle_link': transport,
+           'speed_at_start_mps': float(data[0, 5]), 'v_programmed_mps': float(tables.v_mps(r0_m)),
+           'control_rate_hz': control_rate_hz, 'lead_s': lead_s,
+           'state_timeout_s': state_timeout_s,
+           'controller_mode_at_end': ctrl_mode, 'spacetime_file': str(path),
+           'content_hash': tables.content_hash(), 'samples': len(rows),
+           'controller_engaged_at_s': t_engaged, 'link': link_values, 'emulator': where}
+    if bag_dir is not None:
+        run['bag'] = str(bag_dir)
+    (out / 'run.json').write_text(json.dumps(run, indent=2, default=str) + '\n')
+    c, s = math.cos(phi0), math.sin(phi0)
+    _plot(out / 'orbit.png', x, y, c * pred.x_m - s * pred.y_m, s * pred.x_m + c * pred.y_m,
+          f'{tables.name} (vehicle link: {transport})', summary)
+    if not quiet:
+        if 'analysis' not in run:
+            run['analysis'] = {'html': None}
+        _print_summary(summary, run)
+    return summary
