@@ -41,6 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--truth-csv', default=None, help='write the ground truth here at exit')
     ap.add_argument('--capture-log', default=None,
                     help='write (vehicle t_us, host ns of the IMU read) CSV here at exit')
+    ap.add_argument('--setpoint-log', default=None,
+                    help='write (seq, cmd_stamp_ns, host ns at the vehicle socket) CSV at exit')
     ap.add_argument('--duration-s', type=float, default=None)
     ap.add_argument('--verbose', action='store_true', help='print the firmware log')
     return ap
@@ -88,6 +90,11 @@ def main(argv=None) -> int:
                 w = csv.writer(f)
                 w.writerow(['t_s', 'x_m', 'y_m', 'z_m', 'yaw_rad', 'v_mps'])
                 w.writerows(emu.truth_rows)
+        if a.setpoint_log:
+            with open(a.setpoint_log, 'w', newline='') as f:
+                w = csv.writer(f)
+                w.writerow(['seq', 'cmd_stamp_ns', 'rx_ns'])
+                w.writerows(emu.setpoint_log)
         if a.capture_log:
             with open(a.capture_log, 'w', newline='') as f:
                 w = csv.writer(f)
