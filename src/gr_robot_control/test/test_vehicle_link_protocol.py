@@ -274,3 +274,22 @@ def test_the_shipped_vehicle_link_file_loads_into_the_schema():
     spec = nodes[[n.name for n in nodes].index('vehicle_link')]
     assert spec.parameter_files == (path,) and spec.parameters['vehicle_address'] == '127.0.0.1'
     assert 'vehicle_link' not in [n.name for n in describe(GraphOptions(mode='hardware'))]
+
+
+def _mpy_cross(source_path, tmp_path):
+    mpy_cross = pytest.importorskip('mpy_cross')    # x86-64 wheels only
+    import subprocess
+    exe = mpy_cross.mpy_cross
+    return subprocess.run([exe, '-o', str(tmp_path / 'out.mpy'), str(source_path)],
+                          capture_output=True, text=True)
+
+
+def test_every_firmware_module_compiles_with_micropython(tmp_path):
+    files = sorted(firmware_dir().glob('*.py')) + sorted(firmware_dir().glob('grfw/*.py'))
+    assert len(files) >= 9
+    for f in files:
+        res = _mpy_cross(f, tmp_path)
+        assert res.returncode == 0, f'{f.name}: {res.stderr}'
+    bad = tmp_path / 'bad.py'
+    bad.write_text('match 1:\n    case 1:\n        pass\n')     # CPython 3.10+, not MicroPython
+    assert _mpy_cross(bad, tmp_path).returncode != 0

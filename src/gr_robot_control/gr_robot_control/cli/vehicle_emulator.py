@@ -29,6 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--host', default='127.0.0.1:8871', help='host ADDRESS:PORT (udp)')
     ap.add_argument('--natnet-port', type=int, default=None,
                     help='also serve NatNet on this command port (0 = any)')
+    ap.add_argument('--natnet-rate-hz', type=float, default=120.0)
     ap.add_argument('--robot', default='lab_vehicle')
     ap.add_argument('--membrane', default='flat_floor')
     ap.add_argument('--x', type=float, default=0.3, help='start x [m]')
@@ -57,6 +58,7 @@ def main(argv=None) -> int:
             a.transport, a.bind, a.port, host or '127.0.0.1', int(port), robot=a.robot,
             membrane=a.membrane, initial_x_m=a.x, initial_y_m=a.y, initial_yaw_rad=a.yaw,
             battery_v=a.battery_v, drift_ppm=a.drift_ppm, natnet_port=a.natnet_port,
+            natnet_rate_hz=a.natnet_rate_hz,
             imu_noise=None if a.imu_noise else {}, verbose=a.verbose)
     except (ValueError, OSError) as exc:
         print(f'gr-vehicle-emulator: {exc}', file=sys.stderr)

@@ -25,11 +25,12 @@ from gr_robot_control.cli.demo import _figures, _plot, _print_summary, pre_peria
 
 
 def _start_emulator(out: Path, transport: str, r0_m: float, yaw_rad: float, membrane: str,
-                    robot: str) -> tuple[subprocess.Popen, dict]:
+                    robot: str, mocap_rate_hz: float) -> tuple[subprocess.Popen, dict]:
     cmd = [sys.executable, '-m', 'gr_robot_control.cli.vehicle_emulator',
            '--transport', transport, '--port', '0', '--natnet-port', '0',
            '--x', repr(r0_m), '--y', '0.0', '--yaw', repr(yaw_rad), '--membrane', membrane,
-           '--robot', robot, '--truth-csv', str(out / 'vehicle_truth.csv')]
+           '--robot', robot, '--truth-csv', str(out / 'vehicle_truth.csv'),
+           '--natnet-rate-hz', repr(mocap_rate_hz)]
     log = open(out / 'vehicle_emulator.log', 'w')
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log, text=True)
     line = proc.stdout.readline()
@@ -46,7 +47,8 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
                   membrane: str = 'flat_floor', robot: str = 'lab_vehicle',
                   record: bool = False, namespace: str = 'gr', domain_id: int | None = None,
                   quiet: bool = False, timeout_s: float | None = None,
-                  handle_signals: bool = False, state_timeout_s: float = 0.5) -> dict:
+                  handle_signals: bool = False, state_timeout_s: float = 0.5,
+                  mocap_rate_hz: float = 50.0) -> dict:
     """Run the rehearsal; writes summary.json (as gr-demo), run.json, ground_truth.csv."""
     import numpy as np
 
@@ -68,9 +70,12 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
     t_radial = analyze_orbit(probe.t, probe.x_m, probe.y_m, smooth=False).radial_period_s
     if timeout_s is None:
         timeout_s = 60.0 + settle_s + (orbits + 2.5) * t_radial
-    proc, where = _start_emulator(out, transport, r0_m, heading, membrane, robot)
+    proc, where = _start_emulator(out, transport, r0_m, heading, membrane, robot, mocap_rate_hz)
+    # the link's timeouts widened like state_timeout_s below: on this shared machine a process
+    # can stall for half a second, which the lab's defaults would (rightly) treat as a lost link
     vehicle = {'transport': transport, 'vehicle_address': '127.0.0.1', 'local_address':
-               '127.0.0.1', 'local_port': 0}
+               '127.0.0.1', 'local_port': 0, 'link_timeout_s': 2.0, 'watchdog_ms': 600,
+               'cmd_timeout_s': 0.5}
     if transport == 'udp':
         vehicle['vehicle_port'] = where['udp'][1]
     else:
@@ -163,7 +168,7 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
            'orbits': measured.n_orbits, 'vehicle_link': transport,
            'speed_at_start_mps': float(data[0, 5]), 'v_programmed_mps': float(tables.v_mps(r0_m)),
            'control_rate_hz': control_rate_hz, 'lead_s': lead_s,
-           'state_timeout_s': state_timeout_s,
+           'state_timeout_s': state_timeout_s, 'mocap_rate_hz': mocap_rate_hz,
            'controller_mode_at_end': ctrl_mode, 'spacetime_file': str(path),
            'content_hash': tables.content_hash(), 'samples': len(rows),
            'controller_engaged_at_s': t_engaged, 'link': link_values, 'emulator': where}

@@ -309,7 +309,9 @@ class EmulatedVehicle:
         target_ns = int((now_mono - self.t0_mono) * 1e9)
         b, r = self.wheels.wheel_separation_m, self.wheels.wheel_radius_m
         steps = 0
-        while self.plant.t_ns < target_ns and steps < 100:
+        # a starved emulator catches up by integrating every tick with the duty it held (the
+        # real wheels keep turning while the firmware is late); only beyond 5 s does it jump
+        while self.plant.t_ns < target_ns and steps < 2500:
             left, right = (d * self.no_load_radps for d in self.duty)
             self.plant.set_wheel_command(left, right, self.plant.t_s)
             v0 = float(self.plant.y[3])
@@ -320,7 +322,7 @@ class EmulatedVehicle:
             self.wheel_angle_rad[0] += (v - w * b / 2) / r * dt
             self.wheel_angle_rad[1] += (v + w * b / 2) / r * dt
             steps += 1
-        if self.plant.t_ns < target_ns:       # starved: skip ahead rather than fall behind
+        if self.plant.t_ns < target_ns:
             self.plant.t_ns = target_ns
         t = self.plant.t_s
         if not self.truth_rows or t - self.truth_rows[-1][0] >= self.truth_period_s - 1e-9:
@@ -367,7 +369,7 @@ class EmulatedVehicle:
 
     def _note_setpoint(self, data: bytes) -> None:
         # benchmark / test probe: when did a SETPOINT reach the vehicle's socket (host ns)
-        if len(data) == 35 and data[3] == 0x10:
+        if len(data) == 39 and data[3] == 0x10:
             seq, = struct.unpack_from('<I', data, 4)
             stamp, = struct.unpack_from('<Q', data, 18)
             self.setpoint_log.append((seq, stamp, time.time_ns()))
