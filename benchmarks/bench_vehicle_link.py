@@ -139,12 +139,14 @@ def main(argv=None) -> int:
     dds_lat.clear()
     c_link0, c_bare0, t0 = cpu_s(link.pid), cpu_s(bare.pid), time.monotonic()
     t_cmd0 = time.time_ns()
+    k0 = k[0]
     while time.monotonic() - t0 < duration:
         ex.spin_once(timeout_sec=0.05)
     wall = time.monotonic() - t0
     cpu_link = (cpu_s(link.pid) - c_link0) / wall
     cpu_bare = (cpu_s(bare.pid) - c_bare0) / wall
     t_cmd1 = time.time_ns()
+    n_cmd = k[0] - k0                   # published in the window (the timer slips when loaded)
     node.destroy_node()
     rclpy.try_shutdown()
     for p in (link, bare):
@@ -166,7 +168,6 @@ def main(argv=None) -> int:
     base = udp_loopback_latency(300 if args.quick else 1000)
     p = benchlib.percentile
     ms = 1e3
-    n_cmd = int(duration * 100)
     figs = [
         benchlib.figure('cmd_vel_to_vehicle_setpoint_p50', p(cmd_lat, 50) * ms, 'ms',
                         baseline='bare UDP loopback one-way p50, same run',
@@ -176,8 +177,10 @@ def main(argv=None) -> int:
                         baseline='bare UDP loopback one-way p99, same run',
                         baseline_value=p(base, 99) * ms, ratio_meaning='link / bare UDP',
                         goal='< 15 ms', met=p(cmd_lat, 99) < 15e-3),
+        # cmd_vel is reliable depth 1 (STYLE.md): a starved executor keeps only the newest
         benchlib.figure('cmd_vel_commands_reaching_the_vehicle', len(cmd_lat) / n_cmd,
-                        'fraction', goal='>= 0.95', met=len(cmd_lat) / n_cmd >= 0.95),
+                        'fraction', goal='>= 0.95', met=len(cmd_lat) / n_cmd >= 0.95,
+                        published=n_cmd),
         benchlib.figure('imu_capture_to_imu_data_p50', p(imu_lat, 50) * ms, 'ms',
                         baseline='stamped Imu through DDS in this process p50, same run',
                         baseline_value=p(dds_lat, 50) * ms, ratio_meaning='link / DDS alone',

@@ -104,7 +104,7 @@ class Vehicle:
             return
         self._rx.extend(data)
         while True:
-            i = self._rx.find(b'\x00')
+            i = bytes(self._rx).find(b'\x00')      # (MicroPython's bytearray has no find)
             if i < 0:
                 if len(self._rx) > 4096:
                     self._rx = bytearray()
