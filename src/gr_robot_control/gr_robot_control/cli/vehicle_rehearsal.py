@@ -47,7 +47,7 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
                   membrane: str = 'flat_floor', robot: str = 'lab_vehicle',
                   record: bool = False, namespace: str = 'gr', domain_id: int | None = None,
                   quiet: bool = False, timeout_s: float | None = None,
-                  handle_signals: bool = False, state_timeout_s: float = 0.5,
+                  handle_signals: bool = False, stale_s: float = 1.5,
                   mocap_rate_hz: float = 50.0) -> dict:
     """Run the rehearsal; writes summary.json (as gr-demo), run.json, ground_truth.csv."""
     import numpy as np
@@ -71,11 +71,13 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
     if timeout_s is None:
         timeout_s = 60.0 + settle_s + (orbits + 2.5) * t_radial
     proc, where = _start_emulator(out, transport, r0_m, heading, membrane, robot, mocap_rate_hz)
-    # the link's timeouts widened like state_timeout_s below: on this shared machine a process
-    # can stall for half a second, which the lab's defaults would (rightly) treat as a lost link
+    # Timeouts widened for a rehearsal on a shared, overloaded machine (seen: load 10 on 2
+    # cores, processes stalled for 0.5 s): a stale stop restarts the orbit from rest, where the
+    # law turns hard (ω = a_n / v_min), which ends the experiment; holding the last command
+    # through a stall costs far less. The lab keeps the defaults (0.2 s, 200 ms, 0.5 s).
     vehicle = {'transport': transport, 'vehicle_address': '127.0.0.1', 'local_address':
-               '127.0.0.1', 'local_port': 0, 'link_timeout_s': 2.0, 'watchdog_ms': 600,
-               'cmd_timeout_s': 0.5}
+               '127.0.0.1', 'local_port': 0, 'link_timeout_s': 3.0, 'watchdog_ms': 2000,
+               'cmd_timeout_s': stale_s}
     if transport == 'udp':
         vehicle['vehicle_port'] = where['udp'][1]
     else:
@@ -86,10 +88,8 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
         natnet={'server_address': '127.0.0.1', 'local_interface': '127.0.0.1',
                 'transport': 'unicast', 'command_port': where['natnet_command_port'],
                 'up_axis': 'z', 'vehicle_body': 'gr_robot', 'keepalive_s': 0.2},
-        # state_timeout_s 0.5: this machine is shared and at times stalls a process for a few
-        # hundred ms; a stale stop would restart the orbit from rest (the lab keeps 0.2)
         controller={'control_rate_hz': control_rate_hz, 'lead_s': lead_s,
-                    'state_timeout_s': state_timeout_s},
+                    'state_timeout_s': stale_s, 'use_qos_deadline': False},
         vehicle_link=True, vehicle=vehicle)
     wall0 = time.monotonic()
     finished = False
@@ -168,7 +168,7 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
            'orbits': measured.n_orbits, 'vehicle_link': transport,
            'speed_at_start_mps': float(data[0, 5]), 'v_programmed_mps': float(tables.v_mps(r0_m)),
            'control_rate_hz': control_rate_hz, 'lead_s': lead_s,
-           'state_timeout_s': state_timeout_s, 'mocap_rate_hz': mocap_rate_hz,
+           'stale_timeouts_s': stale_s, 'mocap_rate_hz': mocap_rate_hz,
            'controller_mode_at_end': ctrl_mode, 'spacetime_file': str(path),
            'content_hash': tables.content_hash(), 'samples': len(rows),
            'controller_engaged_at_s': t_engaged, 'link': link_values, 'emulator': where}
