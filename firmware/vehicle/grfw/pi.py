@@ -1,7 +1,8 @@
 """Wheel-speed PI loop on the encoder counts, with feed-forward and anti-windup.
 
     duty = ff · ω_sp + kp · e + i,   e = ω_sp − ω_meas,   i += ki · e · dt
-(i held while saturated or while |e| > 0.2 |ω_sp| + 1 rad/s: no windup during a step)
+(i held while saturated or after a pass later than 50 ms, and reset while |e| > 0.2 |ω_sp| +
+1 rad/s: no windup during a step or a stall)
 
 ω_meas is the count difference over the loop period, low-passed (speed_filter = weight of the
 new sample). A zero setpoint with the wheel at rest gives duty 0 exactly (no creep).
@@ -43,7 +44,10 @@ class WheelPI:
         # integrate only near the setpoint (the feed-forward does the rise; an integral wound
         # up during it would overshoot) and not into saturation
         near = abs(e) <= 0.2 * abs(setpoint) + 1.0
-        if near and (-1.0 < u < 1.0 or (u >= 1.0 and e < 0) or (u <= -1.0 and e > 0)):
+        if not near:
+            self.i = 0.0            # a large error (a step, a stall): the feed-forward leads
+        elif dt_s <= 0.05 and (-1.0 < u < 1.0 or (u >= 1.0 and e < 0) or (u <= -1.0 and e > 0)):
+            # (a late pass, dt > 50 ms, is not integrated: one hiccup must not wind it up)
             self.i += self.ki * e * dt_s
             self.i = max(-self.i_limit, min(self.i_limit, self.i))
         self.duty = max(-1.0, min(1.0, u))

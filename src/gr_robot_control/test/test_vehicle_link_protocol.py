@@ -293,3 +293,24 @@ def test_every_firmware_module_compiles_with_micropython(tmp_path):
     bad = tmp_path / 'bad.py'
     bad.write_text('match 1:\n    case 1:\n        pass\n')     # CPython 3.10+, not MicroPython
     assert _mpy_cross(bad, tmp_path).returncode != 0
+
+
+def test_wheel_pi_does_not_wind_up_through_a_stall_or_a_step():
+    pi_mod = importlib.import_module('grfw.pi')
+    pi = pi_mod.WheelPI(kp=0.01, ki=0.2, ff=0.025, counts_per_rev=1400.0)
+    count, dt = 0.0, 0.01
+    per_rad = 1400.0 / (2 * math.pi)
+    speed = 0.0
+    for _ in range(300):                      # a first-order wheel, 40 rad/s at duty 1
+        duty = pi.step(10.0, int(count), dt)
+        speed += (duty * 40.0 - speed) * dt / 0.03
+        count += speed * dt * per_rad
+    assert abs(speed - 10.0) < 0.3 and abs(pi.i) < 0.05
+    count += speed * 5.0 * per_rad            # the loop stalls 5 s, the wheel keeps turning
+    pi.step(8.0, int(count), 5.0)             # and the setpoint changed meanwhile
+    assert abs(pi.i) < 0.05                   # not wound up by e · 5 s
+    for _ in range(300):
+        duty = pi.step(8.0, int(count), dt)
+        speed += (duty * 40.0 - speed) * dt / 0.03
+        count += speed * dt * per_rad
+    assert abs(speed - 8.0) < 0.3
