@@ -10,7 +10,9 @@ Rehearsal on loopback (the NatNet emulator serving on 127.0.0.1; no file edited)
 
 server_address, local_interface, transport, multicast_group, command_port and data_port
 default to '' = natnet_bridge.yaml (the lab's addresses).
-The IMU driver (imu/data) and the motor driver (cmd_vel or wheel_speeds) are the robot's own.
+The IMU driver (imu/data) and the motor driver (cmd_vel or wheel_speeds) are the robot's own,
+or, with vehicle_link:=true, the vehicle_link node talking to the vehicle's firmware
+(firmware/vehicle, docs/vehicle_link.md; addresses in config/vehicle_link.yaml).
 The node list comes from gr_robot_control.core.graph.describe, the same description
 `gr-bringup hardware` runs in one process.
 """

@@ -253,6 +253,10 @@ def build_parser() -> argparse.ArgumentParser:
         ap.add_argument(f'--{name.replace("_", "-")}', dest=f'natnet_{name}', default='',
                         metavar='PORT' if kind is int else 'VALUE',
                         help=f'hardware: natnet_bridge {name}: {desc}')
+    ap.add_argument('--vehicle-link', action='store_true',
+                    help='hardware: also run vehicle_link (motors and IMU over the vehicle link)')
+    ap.add_argument('--vehicle', nargs='*', metavar='NAME=VALUE',
+                    help='extra vehicle_link parameters (vehicle_address=..., transport=...)')
     for who in ('plant', 'controller', 'state', 'natnet'):
         ap.add_argument(f'--{who}', nargs='*', metavar='NAME=VALUE',
                         help=f'extra {who} parameters')
@@ -269,7 +273,8 @@ def options_from_args(a) -> GraphOptions:
                         markers=bool(getattr(a, 'foxglove', False)),
                         natnet={**natnet_overrides({k[len('natnet_'):]: v for k, v in
                                                     vars(a).items() if k.startswith('natnet_')}),
-                                **_kv(a.natnet)})
+                                **_kv(a.natnet)},
+                        vehicle_link=a.vehicle_link, vehicle=_kv(a.vehicle))
 
 
 def main(argv=None) -> int:

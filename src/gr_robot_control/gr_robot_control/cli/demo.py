@@ -310,6 +310,9 @@ def main(argv=None) -> int:
                     help='start from rest (default: on a membrane) instead of released moving')
     ap.add_argument('--imu-rate-hz', type=float, default=50.0,
                     help='with --state-source tilt: IMU rate (the plant ticks at it) [Hz]')
+    ap.add_argument('--vehicle-link', choices=('udp', 'serial'), default=None,
+                    help='rehearse the hardware graph against the emulated vehicle over the '
+                         'vehicle link, in wall time (gr_robot_control.cli.vehicle_rehearsal)')
     from gr_robot_control.core.live_view import add_foxglove_arguments
     add_foxglove_arguments(ap, 'the demo run')
     a = ap.parse_args(argv)
@@ -317,6 +320,20 @@ def main(argv=None) -> int:
             'client_publish': a.foxglove_client_publish} if a.foxglove else None)
     from gr_membrane_model.nodes.shutdown import exit_now, StopSignals
     stop = StopSignals().install()   # while starting: KeyboardInterrupt; once running: a stop
+    if a.vehicle_link:
+        from gr_robot_control.cli.vehicle_rehearsal import run_rehearsal
+        try:
+            run_rehearsal(a.out, a.vehicle_link, a.spacetime, a.r0, a.heading_deg, a.orbits,
+                          start_before_periapsis=a.start_before_periapsis, lead_s=a.lead_s,
+                          record=a.record, handle_signals=True)
+        except (ValueError, OSError, RuntimeError) as exc:
+            print(f'gr-demo: {exc}', file=sys.stderr)
+            return 1
+        except KeyboardInterrupt:
+            print(f'gr-demo: stopped by {stop.name or "SIGINT"}', flush=True)
+            exit_now(0)   # cleanup complete (graph down, bag closed): end now
+            return 0
+        return 0
     try:
         run_demo(a.out, a.spacetime, a.r0, a.heading_deg, a.orbits, a.real_time_factor,
                  start_before_periapsis=a.start_before_periapsis, record=a.record,

@@ -60,6 +60,8 @@ class GraphOptions:
     tilt_filter: bool | None = None             # default: iff tilt is state or fallback source
     markers: bool = False                       # prediction_markers (viz/markers, Foxglove)
     tilt: dict = field(default_factory=dict)    # extra tilt_filter parameters (start, gate)
+    vehicle_link: bool = False                  # hardware: also run vehicle_link (the motors, IMU)
+    vehicle: dict = field(default_factory=dict)  # extra vehicle_link parameters
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -138,6 +140,12 @@ def describe(opts: GraphOptions) -> list[NodeSpec]:
         nodes.append(NodeSpec('prediction_markers', 'gr_robot_control', 'prediction_markers',
                               'gr_robot_control.nodes.prediction_markers', 'PredictionMarkers',
                               {**common, 'robot': opts.robot}))
+    if opts.mode == 'hardware' and opts.vehicle_link:
+        # the robot's motors and IMU over the vehicle link protocol (docs/vehicle_link.md)
+        files = tuple(f for f in [package_config('gr_robot_control', 'vehicle_link.yaml')] if f)
+        nodes.append(NodeSpec('vehicle_link', 'gr_robot_control', 'vehicle_link',
+                              'gr_robot_control.nodes.vehicle_link', 'VehicleLink',
+                              {**common, 'robot': opts.robot, **opts.vehicle}, files))
     if opts.record:
         nodes.append(NodeSpec('recorder', 'gr_robot_control', 'recorder',
                               'gr_robot_control.nodes.recorder', 'Recorder',
@@ -164,6 +172,10 @@ TOPICS = (
     ('/diagnostics', 'diagnostic_msgs/DiagnosticArray', 'every node', 'operator'),
     ('viz/markers', 'visualization_msgs/MarkerArray (latched; markers: true)',
      'prediction_markers', 'Foxglove 3D panel'),
+    ('joint_states', 'sensor_msgs/JointState (wheels)', 'vehicle_link', 'operator, recorder'),
+    ('wheel/odom', 'nav_msgs/Odometry (encoders, odom → base_link)', 'vehicle_link',
+     'operator, recorder'),
+    ('battery', 'sensor_msgs/BatteryState', 'vehicle_link', 'operator, recorder'),
 )
 
 
@@ -234,7 +246,8 @@ def options_from_launch(mode: str, values: dict) -> GraphOptions:
                         membrane=values['membrane'], namespace=values['namespace'],
                         state_source=values['state_source'], record=_bool(values['record']),
                         markers=_bool(values.get('markers', 'false'), 'markers'),
-                        natnet=natnet_overrides(values) if mode == 'hardware' else {})
+                        natnet=natnet_overrides(values) if mode == 'hardware' else {},
+                        vehicle_link=_bool(values.get('vehicle_link', 'false')))
 
 
 def launch_nodes(mode: str, values: dict) -> list:
@@ -260,6 +273,8 @@ def launch_description(mode: str):
     if mode == 'hardware':
         args = {**args, 'membrane': ('lab_spandex', args['membrane'][1])}
         args.update({name: ('', desc) for name, (_, desc) in NATNET_ARGUMENTS.items()})
+        args['vehicle_link'] = ('false', 'true: also run vehicle_link, the link to the motors '
+                                'and IMU of the robot (docs/vehicle_link.md)')
 
     def _nodes(context):
         values = {name: LaunchConfiguration(name).perform(context) for name in args}
@@ -284,13 +299,16 @@ def parameter_tables() -> str:
     from gr_membrane_model.core.plant import PlantConfig
     from gr_robot_control.core.controller import ControllerConfig
     from gr_robot_control.core.robot import RobotParams
+    from gr_robot_control.core.vehicle_session import VehicleLinkConfig
     from gr_tracking_bridge.core.state_estimator import StateConfig
     parts = []
     for title, schema in (('controller (`ros2 run gr_robot_control controller`)',
                            ControllerConfig),
                           ('state (`ros2 run gr_tracking_bridge state`)', StateConfig),
                           ('plant (`ros2 run gr_membrane_model plant`)', PlantConfig),
-                          ('robot file (`config/robots/*.yaml`, under `robot:`)', RobotParams)):
+                          ('robot file (`config/robots/*.yaml`, under `robot:`)', RobotParams),
+                          ('vehicle_link (`ros2 run gr_robot_control vehicle_link`)',
+                           VehicleLinkConfig)):
         parts.append(f'### {title}\n\n{markdown_table(schema)}\n')
     return '\n'.join(parts)
 
