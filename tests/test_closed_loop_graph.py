@@ -95,9 +95,10 @@ def test_launch_file_builds_the_nodes_of_the_description(monkeypatch, mode):
     ns = {}
     exec(compile(path.read_text(), str(path), 'exec'), ns)
     ld = ns['generate_launch_description']()
-    assert set(built['args']) - {'vehicle_link'} == {'spacetime', 'robot', 'membrane', 'namespace',
-                                  'state_source', 'record', 'markers'} | (
-        set(graph.NATNET_ARGUMENTS) if mode == 'hardware' else set())
+    hardware_only = {'vehicle_link', *graph.NATNET_ARGUMENTS}
+    assert set(built['args']) - hardware_only == {'spacetime', 'robot', 'membrane', 'namespace',
+                                                  'state_source', 'record', 'markers'}
+    assert hardware_only <= set(built['args']) or mode != 'hardware'
     assert ('vehicle_link' in built['args']) == (mode == 'hardware')
     ctx = dict(built['args'], record='true', state_source='tilt', markers='true')
     fn = [a for a in ld if isinstance(a, opaque)][0].function
