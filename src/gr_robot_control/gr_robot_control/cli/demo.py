@@ -322,25 +322,21 @@ def main(argv=None) -> int:
     stop = StopSignals().install()   # while starting: KeyboardInterrupt; once running: a stop
     if a.vehicle_link:
         from gr_robot_control.cli.vehicle_rehearsal import run_rehearsal
-        try:
+
+        def run():
             run_rehearsal(a.out, a.vehicle_link, a.spacetime, a.r0, a.heading_deg, a.orbits,
                           start_before_periapsis=a.start_before_periapsis, lead_s=a.lead_s,
                           record=a.record, handle_signals=True)
-        except (ValueError, OSError, RuntimeError) as exc:
-            print(f'gr-demo: {exc}', file=sys.stderr)
-            return 1
-        except KeyboardInterrupt:
-            print(f'gr-demo: stopped by {stop.name or "SIGINT"}', flush=True)
-            exit_now(0)   # cleanup complete (graph down, bag closed): end now
-            return 0
-        return 0
+    else:
+        def run():
+            run_demo(a.out, a.spacetime, a.r0, a.heading_deg, a.orbits, a.real_time_factor,
+                     start_before_periapsis=a.start_before_periapsis, record=a.record,
+                     lead_s=a.lead_s,
+                     handle_signals=True, membrane=a.membrane, state_source=a.state_source,
+                     design=a.design, standing_start=a.standing_start,
+                     imu_rate_hz=a.imu_rate_hz, foxglove=fox)
     try:
-        run_demo(a.out, a.spacetime, a.r0, a.heading_deg, a.orbits, a.real_time_factor,
-                 start_before_periapsis=a.start_before_periapsis, record=a.record,
-                 lead_s=a.lead_s,
-                 handle_signals=True, membrane=a.membrane, state_source=a.state_source,
-                 design=a.design, standing_start=a.standing_start, imu_rate_hz=a.imu_rate_hz,
-                 foxglove=fox)
+        run()
     except (ValueError, OSError, RuntimeError) as exc:
         print(f'gr-demo: {exc}', file=sys.stderr)
         return 1
