@@ -34,7 +34,9 @@ def test_accelerated_sim_orbits_match_the_offline_prediction(tmp_path):
     assert m['precession_rad_per_orbit'] == pytest.approx(p['precession_rad_per_orbit'],
                                                           rel=0.03)
     assert m['radial_period_s'] == pytest.approx(p['radial_period_s'], rel=0.01)
-    assert set(summary) == {'spacetime', 'initial', 'measured', 'predicted'}
+    assert set(summary) == {'spacetime', 'initial', 'measured', 'predicted', 'membrane',
+                            'state_source'}
+    assert (summary['membrane'], summary['state_source']) == ('flat_floor', 'mocap')
     assert (tmp_path / 'run' / 'orbit.png').stat().st_size > 10_000
     rows = (tmp_path / 'run' / 'ground_truth.csv').read_text().splitlines()
     assert rows[0] == 't_s,x_m,y_m,z_m,yaw_rad,v_mps' and len(rows) > 1000

@@ -90,7 +90,9 @@ def test_killing_the_state_node_stops_the_robot(node_process, ros_graph, tmp_pat
     odom_at = []     # stamps of state/odom (the pose's time, wall clock)
     probe.create_subscription(TwistStamped, 'cmd_vel', lambda m: cmds.append(
         (time.time(), m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, m.twist.linear.x)),
-        QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+        # a deep history: a stalled test process must not lose the controller's first zero
+        # (with depth 1 only the newest command survives a stall, stamped when it ended)
+        QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
     probe.create_subscription(Odometry, 'state/odom', lambda m: odom_at.append(
         m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec), qos_profile_sensor_data)
     ros_graph.wait_for(lambda: cmds and cmds[-1][2] > 0.05 and len(odom_at) > 10, 60.0,

@@ -81,6 +81,17 @@ client.on("advertise", (list) => {
     channels.set(c.id, { topic: c.topic, reader });
     if (plan.subscribe === "*" || (plan.subscribe ?? []).includes(c.topic)) {
       subs.set(client.subscribe(c.id), c.id);
+      // foxglove-sdk 0.30 can log "attempted to subscribe to unknown channel" for a subscribe
+      // that races the channel's advertisement, and then sends nothing on it: subscribe once
+      // more if the channel stayed silent (what a user of the app does by toggling the topic)
+      setTimeout(() => {
+        if (counts[c.topic] || stalled) return;
+        for (const [subId, chId] of subs) {
+          if (chId === c.id) { client.unsubscribe(subId); subs.delete(subId); }
+        }
+        subs.set(client.subscribe(c.id), c.id);
+        out({ event: "resubscribed", topic: c.topic });
+      }, 2000);
     }
   }
 });

@@ -57,7 +57,9 @@ class EstopInput:
     counted in `errors` and logged (throttled), never raised into the executor.
     """
 
-    SETTLE_S = 0.5       # discovery time granted to a latched publisher before motion
+    # discovery time granted to a latched publisher before motion: 0.5 s let a late controller
+    # drive before it had discovered a standing e-stop on a loaded 2-core machine
+    SETTLE_S = 1.5
     MAX_HOLD_S = 3.0     # longest hold for a visible latched publisher's history
 
     def __init__(self, node, on_estop: Callable[[bool], None], topic: str = 'estop',
@@ -185,7 +187,15 @@ def short_qos(q) -> str:
     return '+'.join(parts)
 
 
+UNKNOWN_PEER = '(unknown node)'
+UNKNOWN_PEER_CHECKS = 3   # checks an unnamed peer's mismatch must persist before it is reported
+
+
 def _full_name(info) -> str:
+    if info.node_name == '_NODE_NAME_UNKNOWN_':
+        # rmw knows the endpoint before its node's name (discovery still under way, or a
+        # non-ROS DDS participant): one placeholder, so a named report replaces it later
+        return UNKNOWN_PEER
     ns = info.node_namespace.rstrip('/')
     return f'{ns}/{info.node_name}'
 
@@ -249,6 +259,7 @@ class QosWatch:
         self.active: dict[tuple, Mismatch] = {}
         self.reported = 0
         self.checks = 0
+        self._unnamed: dict[tuple, int] = {}   # key → consecutive checks with an unnamed peer
         self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', 10) \
             if diagnostics else None
         self._timer = node.create_timer(period_s, self.check,
@@ -264,6 +275,12 @@ class QosWatch:
         self.checks += 1
         me = node.get_fully_qualified_name()
         now = {m.key: m for m in found}
+        # a peer whose node name discovery has not delivered yet is usually named by the next
+        # check: report it only once it persisted UNKNOWN_PEER_CHECKS checks unnamed
+        self._unnamed = {k: self._unnamed.get(k, 0) + 1 for k, m in now.items()
+                         if m.peer == UNKNOWN_PEER}
+        now = {k: m for k, m in now.items()
+               if m.peer != UNKNOWN_PEER or self._unnamed[k] >= UNKNOWN_PEER_CHECKS}
         for key, m in now.items():
             if key not in self.active:
                 self.reported += 1
