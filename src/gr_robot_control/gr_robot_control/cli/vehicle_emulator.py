@@ -8,7 +8,9 @@ udp: listens on 127.0.0.1:--port and sends to --host (the vehicle_link node's lo
 serial: opens a pty pair and prints the device path for vehicle_link's serial_port.
 --natnet-port also serves the emulated vehicle's pose as NatNet 4.1 (a fake Motive on
 127.0.0.1), so the hardware graph runs with no plant node. One JSON line on stdout says where
-everything listens; Ctrl-C stops (and writes --truth-csv: t_s, x_m, y_m, z_m, yaw_rad, v_mps).
+everything listens; Ctrl-C stops (and writes --truth-csv: t_s, x_m, y_m, z_m, yaw_rad,
+v_mps, then the firmware's wheel setpoints sp_left_radps, sp_right_radps and the realised
+omega_radps).
 """
 from __future__ import annotations
 
@@ -90,7 +92,8 @@ def main(argv=None) -> int:
         if a.truth_csv:
             with open(a.truth_csv, 'w', newline='') as f:
                 w = csv.writer(f)
-                w.writerow(['t_s', 'x_m', 'y_m', 'z_m', 'yaw_rad', 'v_mps'])
+                w.writerow(['t_s', 'x_m', 'y_m', 'z_m', 'yaw_rad', 'v_mps', 'sp_left_radps',
+                            'sp_right_radps', 'omega_radps'])
                 w.writerows(emu.truth_rows)
         if a.setpoint_log:
             with open(a.setpoint_log, 'w', newline='') as f:

@@ -40,6 +40,40 @@ def _start_emulator(out: Path, transport: str, r0_m: float, yaw_rad: float, memb
     return proc, json.loads(line)
 
 
+def command_tracking(data, tables, robot: str) -> dict:
+    """Commanded vs realised vs the law, over the analysed window of the truth log (rows t, x,
+    y, z, yaw, v, setpoint left, right [rad/s], realised ω): v and ω of the firmware's wheel
+    setpoints against the law at the true state (v(r), κ = k sin θ / v(r)²), and the realised
+    v, ω against the setpoints; ratios of sums (time-weighted means), and the gaps of the
+    emulator's own log (its process stalled; the wheels kept their duty)."""
+    import numpy as np
+
+    from gr_membrane_model.core.paths import resolve_config
+    from gr_membrane_model.core.plant import read_wheel_geometry
+    wheels = read_wheel_geometry(resolve_config('robots', robot))
+    rw, b = wheels.wheel_radius_m, wheels.wheel_separation_m
+    t, x, y, yaw, v = data[:, 0], data[:, 1], data[:, 2], data[:, 4], data[:, 5]
+    sp_l, sp_r, w = data[:, 6], data[:, 7], data[:, 8]
+    r = np.hypot(x, y)
+    th = np.angle(np.exp(1j * (yaw - np.arctan2(y, x))))
+    v_law = np.asarray(tables.v_mps(r), dtype=float)
+    w_law = np.asarray(tables.k_mps2(r), dtype=float) * np.sin(th) / v_law
+    v_cmd = 0.5 * rw * (sp_l + sp_r)
+    w_cmd = rw * (sp_r - sp_l) / b
+    dt = np.diff(t)
+    ok = dt < 0.1
+    h = np.where(ok, dt, 0.0)
+
+    def ratio(a, ref):
+        return float(np.sum(a[:-1] * h) / np.sum(ref[:-1] * h))
+    return {'v_cmd_over_law': ratio(v_cmd, v_law), 'omega_cmd_over_law': ratio(w_cmd, w_law),
+            'v_real_over_cmd': ratio(v, v_cmd), 'omega_real_over_cmd': ratio(w, w_cmd),
+            'v_real_over_law': ratio(v, v_law), 'omega_real_over_law': ratio(w, w_law),
+            'omega_real_minus_law_radps': float(np.sum((w - w_law)[:-1] * h) / np.sum(h)),
+            'emulator_log_gaps_over_0p1_s': int(np.sum(~ok)),
+            'emulator_log_gap_time_s': float(np.sum(dt[~ok]))}
+
+
 def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzschild_isotropic',
                   r0_m: float = 0.3, heading_deg: float = 90.0, orbits: int = 5,
                   start_before_periapsis: float = 0.2, settle_s: float = 1.5,
@@ -150,8 +184,9 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
     with open(out / 'ground_truth.csv', 'w', newline='') as f:
         w = csv.writer(f)
         w.writerow(['t_s', 'x_m', 'y_m', 'z_m', 'yaw_rad', 'v_mps'])
-        w.writerows(data.tolist())
+        w.writerows(data[:, :6].tolist())
     data = data[data[:, 0] >= t_engaged + settle_s]
+    tracking = command_tracking(data, tables, robot) if data.shape[1] >= 9 else None
     t, x, y = data[:, 0], data[:, 1], data[:, 2]
     phi0 = math.atan2(y[0], x[0])
     r0_m = math.hypot(x[0], y[0])
@@ -171,7 +206,8 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
            'stale_timeouts_s': stale_s, 'mocap_rate_hz': mocap_rate_hz,
            'controller_mode_at_end': ctrl_mode, 'spacetime_file': str(path),
            'content_hash': tables.content_hash(), 'samples': len(rows),
-           'controller_engaged_at_s': t_engaged, 'link': link_values, 'emulator': where}
+           'controller_engaged_at_s': t_engaged, 'tracking': tracking, 'link': link_values,
+           'emulator': where}
     if bag_dir is not None:
         run['bag'] = str(bag_dir)
     (out / 'run.json').write_text(json.dumps(run, indent=2, default=str) + '\n')

@@ -327,7 +327,12 @@ class EmulatedVehicle:
         t = self.plant.t_s
         if not self.truth_rows or t - self.truth_rows[-1][0] >= self.truth_period_s - 1e-9:
             tr = self.plant.truth()
-            self.truth_rows.append((t, tr.x_m, tr.y_m, tr.z_m, tr.yaw_rad, tr.v_mps))
+            fw = getattr(self, 'vehicle', None)
+            sp = fw.sp if fw is not None else (0.0, 0.0)
+            # + the setpoints the firmware holds and the realised turn rate: commanded vs
+            # realised (v, ω) of the rehearsal's analysis
+            self.truth_rows.append((t, tr.x_m, tr.y_m, tr.z_m, tr.yaw_rad, tr.v_mps,
+                                    float(sp[0]), float(sp[1]), float(self.plant.y[4])))
 
     def _natnet_bodies(self, _t_s: float):
         from gr_tracking_bridge.core.natnet.encoder import rigid_body
