@@ -20,6 +20,7 @@ import threading
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
 from gr_membrane_model.core.paths import resolve_config
+from gr_membrane_model.nodes.qos_guard import EstopInput
 from gr_membrane_model.nodes.ros_params import ConfigError, quiet_pub, quiet_sub, run_node, \
     SchemaParameters
 from gr_robot_control.core import vehicle_link as vl
@@ -29,18 +30,14 @@ from gr_robot_control.core.vehicle_session import CommandGate, VehicleLinkConfig
 from gr_robot_control.core.vehicle_transport import open_transport
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 from sensor_msgs.msg import BatteryState, Imu, JointState
-from std_msgs.msg import Bool, Float64MultiArray
+from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 CMD_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-ESTOP_LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TRANSIENT_FAULTS = vl.Fault.BAD_FRAMES | vl.Fault.LOOP_OVERRUN
-ESTOP_VOLATILE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT,
-                                durability=DurabilityPolicy.VOLATILE)
 
 
 def _flags(value: int, enum_cls) -> str:
@@ -90,8 +87,7 @@ class VehicleLink(Node):
                                  event_callbacks=quiet_sub())
         # the e-stop obeys every publisher: latched ones (seen even if they started first)
         # and volatile / best-effort ones (ros2 topic pub, rqt, Foxglove)
-        self.create_subscription(Bool, 'estop', self._on_estop, ESTOP_LATCHED_QOS)
-        self.create_subscription(Bool, 'estop', self._on_estop, ESTOP_VOLATILE_QOS)
+        self.estop_input = EstopInput(self, self._on_estop)   # the controller's pair (issue 10)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.timer = self.create_timer(1.0 / cfg.setpoint_rate_hz, self._on_timer)
         self.diag_timer = self.create_timer(cfg.diagnostics_period_s, self._diagnostics)
@@ -144,10 +140,10 @@ class VehicleLink(Node):
             return
         self._send_setpoint(now)
 
-    def _on_estop(self, msg: Bool) -> None:
+    def _on_estop(self, engaged: bool) -> None:
         with self.lock:
-            self.gate.note_estop(self._now_ns() * 1e-9, bool(msg.data))
-        if msg.data:
+            self.gate.note_estop(self._now_ns() * 1e-9, bool(engaged))
+        if engaged:
             self.get_logger().warning('e-stop engaged: vehicle stopped until ~/reset',
                                       throttle_duration_sec=1.0)
             self._send_setpoint(self._now_ns())
