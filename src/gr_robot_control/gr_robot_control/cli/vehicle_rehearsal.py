@@ -40,6 +40,12 @@ def _start_emulator(out: Path, transport: str, r0_m: float, yaw_rad: float, memb
     return proc, json.loads(line)
 
 
+def tables_radial_period_s(tables, r0_m: float, heading_rad: float) -> float:
+    from gr_membrane_model.core.orbits import analyze_orbit, predict_orbit
+    probe = predict_orbit(tables, r0_m, heading_rad=heading_rad, t_end_s=400.0, n_samples=8000)
+    return analyze_orbit(probe.t, probe.x_m, probe.y_m, smooth=False).radial_period_s
+
+
 def command_tracking(data, tables, robot: str) -> dict:
     """Commanded vs realised vs the law, over the analysed window of the truth log (rows t, x,
     y, z, yaw, v, setpoint left, right [rad/s], realised ω): v and ω of the firmware's wheel
@@ -64,9 +70,32 @@ def command_tracking(data, tables, robot: str) -> dict:
     ok = dt < 0.1
     h = np.where(ok, dt, 0.0)
 
+    # heading error against the law's path curvature at the true state, ∫ (ω − κ_law v) dt,
+    # split by what the loop was doing: the emulator's own stalls (log gaps), host stalls (the
+    # firmware's setpoint unchanged for > 0.1 s) and the rest
+    kappa = np.asarray(tables.k_mps2(r), dtype=float) * np.sin(th) / v_law ** 2
+    err = (w - kappa * v)[:-1] * dt
+    same = (np.diff(sp_l) == 0) & (np.diff(sp_r) == 0)
+    hold = np.zeros(len(dt), bool)
+    start = None
+    for i in range(len(dt) + 1):
+        if i < len(dt) and same[i]:
+            start = i if start is None else start
+        elif start is not None:
+            if t[i] - t[start] > 0.1:
+                hold[start:i] = True
+            start = None
+    hold &= ok
+    periods = (t[-1] - t[0]) / tables_radial_period_s(tables, float(r[0]), float(th[0]))
+    split = {}
+    for name, m in (('emulator_stalls', ~ok), ('host_stalls', hold), ('running', ok & ~hold)):
+        split[name] = {'time_s': float(np.sum(dt[m])),
+                       'heading_error_mrad_per_orbit': float(1e3 * np.sum(err[m]) / periods)}
+
     def ratio(a, ref):
         return float(np.sum(a[:-1] * h) / np.sum(ref[:-1] * h))
-    return {'v_cmd_over_law': ratio(v_cmd, v_law), 'omega_cmd_over_law': ratio(w_cmd, w_law),
+    return {'heading_error_vs_law': split,
+            'v_cmd_over_law': ratio(v_cmd, v_law), 'omega_cmd_over_law': ratio(w_cmd, w_law),
             'v_real_over_cmd': ratio(v, v_cmd), 'omega_real_over_cmd': ratio(w, w_cmd),
             'v_real_over_law': ratio(v, v_law), 'omega_real_over_law': ratio(w, w_law),
             'omega_real_minus_law_radps': float(np.sum((w - w_law)[:-1] * h) / np.sum(h)),
