@@ -87,7 +87,8 @@ def latency_run(seconds: float, st_path: str, served: bool, node: str) -> dict:
     client = None
     try:
         src_node = rclpy.create_node('bench_source', namespace='/bench')
-        src = bench_control.FlipSource(src_node, 'mocap/pose', 'cmd_vel', TwistStamped)
+        src = bench_control.FlipSource(src_node, 'mocap/pose')
+        tap = src.tap('graph', 'cmd_vel', TwistStamped, echo=False)
         bench_control._spin_source(src, 6.0, src_node)       # discovery and warm-up
         counts = {}
         if served:
@@ -97,11 +98,11 @@ def latency_run(seconds: float, st_path: str, served: bool, node: str) -> dict:
             bench_control._spin_source(src, 2.0, src_node)
         else:
             bench_control._spin_source(src, 4.0, src_node)   # the same warm-up
-        src.latencies.clear()
+        tap.latencies.clear()
         c0 = _cpu(procs, client)
         bench_control._spin_source(src, seconds, src_node)
         c1 = _cpu(procs, client)
-        lat = list(src.latencies)
+        lat = list(tap.latencies)
         cpu = {n: 100.0 * (c1[n] - c0[n]) / seconds for n in c1 if n in c0}
         if client is not None:
             counts = client_counts(client)
