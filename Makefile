@@ -21,7 +21,7 @@ setup:
 demo: setup
 	@$(RUN) ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-77} gr-demo --out runs/demo && \
 	    ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-77} gr-demo --out runs/demo/membrane --design \
-	    --state-source tilt --orbits 3 --no-record
+	    --spacetime schwarzschild_strong --imu-rate-hz 100 --state-source tilt --orbits 3 --no-record
 
 test: setup
 	@$(RUN) python -m pytest $(PYTEST_ARGS)

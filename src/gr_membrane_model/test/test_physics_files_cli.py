@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 import yaml
 
-SHIPPED = ['flat', 'membrane_emergent', 'schwarzschild_paper', 'schwarzschild_isotropic']
+SHIPPED = ['flat', 'membrane_emergent', 'schwarzschild_paper', 'schwarzschild_isotropic',
+           'schwarzschild_strong']
 OFFDIAGONAL = 'kerr_slow_equatorial'
 
 

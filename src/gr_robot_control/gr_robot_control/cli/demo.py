@@ -215,6 +215,8 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
         summary[key]['apoapsis_m'] = float(st.r_max_m)
     if tilt:
         summary['tilt_error'] = dm.tilt_error(tilt_rows, truth, float(t[0]))
+        summary['tilt_conditioning'] = dm.tilt_conditioning(
+            load_membrane(resolve_config('membranes', membrane)), summary, imu_rate_hz)
         dm.write_tilt_csv(out / 'tilt.csv', tilt_rows)
     (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     run = {'wall_time_s': wall, 'sim_time_s': float(t[-1]), 'real_time_factor': t[-1] / wall,

@@ -69,6 +69,26 @@ def weak_slope(membrane, r_m: float, gamma_max_rad: float = math.radians(3.0)) -
     return abs(float(membrane.gamma_rad(r_m))) < gamma_max_rad
 
 
+def tilt_conditioning(membrane, summary: dict, imu_rate_hz: float) -> dict:
+    """How well the tilt experiment is posed, for summary.json (issue 11): the slope γ along
+    the measured orbit [periapsis, apoapsis], the predicted precession as a fraction of the
+    azimuthal advance per radial period (2π + Δφ: the relative precession error is the
+    azimuth error over this small part), and the relative errors of precession and period.
+
+    The paper's Schwarzschild (r_s = 3.1 mm) on its 4.2 mm designed membrane: γ 0.03°-0.14°,
+    precession 0.072 rad = 1.1 % of the advance, a 59 s orbit; schwarzschild_strong (r_s = 2
+    cm): γ 0.8°-2°, 0.92 rad = 13 %, 9.7 s."""
+    m, p = summary['measured'], summary['predicted']
+    r = np.linspace(m['periapsis_m'], m['apoapsis_m'], 64)
+    g = np.degrees(np.abs(np.asarray(membrane.gamma_rad(r), dtype=float)))
+    dphi = float(p['precession_rad_per_orbit'])
+    return {'imu_rate_hz': float(imu_rate_hz),
+            'slope_deg_min': float(g.min()), 'slope_deg_max': float(g.max()),
+            'precession_fraction_of_advance': abs(dphi) / (2.0 * math.pi + dphi),
+            'relative_error': {k: (m[k] - p[k]) / abs(p[k]) for k in
+                               ('precession_rad_per_orbit', 'radial_period_s')}}
+
+
 def design_membrane(tables, out: Path) -> Path:
     """Design E(r) for the spacetime's k(r) (the `--design` defaults) and write the file."""
     from gr_membrane_model.core.membrane import design_modulus, spacetime_target_k, \
