@@ -75,9 +75,9 @@ def tilt_conditioning(membrane, summary: dict, imu_rate_hz: float) -> dict:
     azimuthal advance per radial period (2π + Δφ: the relative precession error is the
     azimuth error over this small part), and the relative errors of precession and period.
 
-    The paper's Schwarzschild (r_s = 3.1 mm) on its 4.2 mm designed membrane: γ 0.03°-0.14°,
-    precession 0.072 rad = 1.1 % of the advance, a 59 s orbit; schwarzschild_strong (r_s = 2
-    cm): γ 0.8°-2°, 0.92 rad = 13 %, 9.7 s."""
+    Measured: the paper's Schwarzschild (r_s = 3.1 mm) on its 4.2 mm designed membrane, γ
+    0.02°-0.22°, precession 0.076 rad = 1.2 % of the advance, a 59 s orbit; schwarzschild_strong
+    (r_s = 2 cm), γ 0.8°-1.9°, 0.92 rad = 13 %, 9.7 s."""
     m, p = summary['measured'], summary['predicted']
     r = np.linspace(m['periapsis_m'], m['apoapsis_m'], 64)
     g = np.degrees(np.abs(np.asarray(membrane.gamma_rad(r), dtype=float)))
