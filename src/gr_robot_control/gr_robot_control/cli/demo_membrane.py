@@ -58,7 +58,11 @@ def tilt_parameters(r0_m: float, heading_rad: float, membrane=None, sigma_r_m: f
          # rad/s from 1 s to 5 s at 50 Hz, i.e. 3.7° → 1.6° of heading over 3 orbits)
          'startup_bias_s': 5.0}
     if membrane is not None and weak_slope(membrane, r0_m):
-        p.update({'sigma_gamma_rad': 0.05, 'q_r_mps': 0.001, 'q_theta_radps': 0.002})
+        # AHRS gain 1 (default 0.5): the slope's error here is the attitude path's, the blend of
+        # gyro-propagated attitude and compensated accelerometer; measured on the fast table at
+        # IMU 50 Hz, precession error by gain 0.1 / 0.5 / 1 / 2: +54 / +18.8 / +4.2 / -7.3 %
+        p.update({'sigma_gamma_rad': 0.05, 'q_r_mps': 0.001, 'q_theta_radps': 0.002,
+                  'ahrs_gain': 1.0})
     return p
 
 
