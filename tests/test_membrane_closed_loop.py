@@ -50,7 +50,7 @@ def test_designed_membrane_tilt_only_standing_start_follows_the_geodesic(
     assert s['tilt_error']['r_rms_m'] <= 0.01
     assert s['tilt_error']['theta_rms_deg'] <= 2.0
     assert _rel(s, 'radial_period_s') <= 0.01
-    # the 5 %: measured +1.5 % at 100 Hz (r RMS 0.3 mm, θ RMS 0.07°; mocap on the
+    # the 5 %: measured +2.1 % at 100 Hz (r RMS 0.24 mm, θ RMS 0.06°; mocap on the
     # same membrane +1.2 %); the run is lockstep and repeats exactly
     assert _rel(s, 'precession_rad_per_orbit') <= 0.05
 
