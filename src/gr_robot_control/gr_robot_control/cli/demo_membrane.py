@@ -58,7 +58,11 @@ def tilt_parameters(r0_m: float, heading_rad: float, membrane=None, sigma_r_m: f
          # rad/s from 1 s to 5 s at 50 Hz, i.e. 3.7° → 1.6° of heading over 3 orbits)
          'startup_bias_s': 5.0}
     if membrane is not None and weak_slope(membrane, r0_m):
-        p.update({'sigma_gamma_rad': 0.05, 'q_r_mps': 0.001, 'q_theta_radps': 0.002})
+        # AHRS gain 1 (default 0.5): the slope's error here is the attitude path's, the blend of
+        # gyro-propagated attitude and compensated accelerometer; measured on the fast table at
+        # IMU 50 Hz, precession error by gain 0.1 / 0.5 / 1 / 2: +54 / +18.8 / +4.2 / -7.3 %
+        p.update({'sigma_gamma_rad': 0.05, 'q_r_mps': 0.001, 'q_theta_radps': 0.002,
+                  'ahrs_gain': 1.0})
     return p
 
 
@@ -67,6 +71,26 @@ def weak_slope(membrane, r_m: float, gamma_max_rad: float = math.radians(3.0)) -
     than dead reckoning (attitude errors of 0.05°–0.1°, correlated over seconds, are cm of r
     at γ' ≈ 0.1 rad/m)."""
     return abs(float(membrane.gamma_rad(r_m))) < gamma_max_rad
+
+
+def tilt_conditioning(membrane, summary: dict, imu_rate_hz: float) -> dict:
+    """How well the tilt experiment is posed, for summary.json (issue 11): the slope γ along
+    the measured orbit [periapsis, apoapsis], the predicted precession as a fraction of the
+    azimuthal advance per radial period (2π + Δφ: the relative precession error is the
+    azimuth error over this small part), and the relative errors of precession and period.
+
+    Measured: the paper's Schwarzschild (r_s = 3.1 mm) on its 4.2 mm designed membrane, γ
+    0.02°-0.22°, precession 0.076 rad = 1.2 % of the advance, a 59 s orbit; schwarzschild_strong
+    (r_s = 2 cm), γ 0.8°-1.9°, 0.92 rad = 13 %, 9.7 s."""
+    m, p = summary['measured'], summary['predicted']
+    r = np.linspace(m['periapsis_m'], m['apoapsis_m'], 64)
+    g = np.degrees(np.abs(np.asarray(membrane.gamma_rad(r), dtype=float)))
+    dphi = float(p['precession_rad_per_orbit'])
+    return {'imu_rate_hz': float(imu_rate_hz),
+            'slope_deg_min': float(g.min()), 'slope_deg_max': float(g.max()),
+            'precession_fraction_of_advance': abs(dphi) / (2.0 * math.pi + dphi),
+            'relative_error': {k: (m[k] - p[k]) / abs(p[k]) for k in
+                               ('precession_rad_per_orbit', 'radial_period_s')}}
 
 
 def design_membrane(tables, out: Path) -> Path:
