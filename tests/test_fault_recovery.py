@@ -66,6 +66,16 @@ def test_stale_mocap_hands_over_to_tilt_before_the_stale_stop_and_back_on_the_ne
     assert s.switches == 2
 
 
+def test_a_tilt_controller_falls_back_on_mocap_while_the_tilt_estimate_is_silent():
+    s = _selector(state_source='tilt', fallback_source='mocap')
+    assert not s.accept('mocap', 1.0)             # tilt never seen: mocap does not drive
+    assert s.accept('tilt', 1.0) and s.active == 'tilt'
+    assert not s.accept('mocap', 1.0 + 0.5 * TIMEOUT_S - 0.01)   # tilt still fresh
+    assert s.accept('mocap', 1.0 + 0.5 * TIMEOUT_S + 0.001) and s.on_fallback
+    assert s.accept('tilt', 1.3) and s.active == 'tilt' and not s.on_fallback
+    assert s.switches == 2
+
+
 def test_without_a_fallback_tilt_never_feeds_a_mocap_controller():
     s = _selector()
     s.accept('mocap', 1.0)

@@ -18,7 +18,9 @@ Safety (a pure class driven by time, `SafetyMonitor`):
 
 Source fallback (`SourceSelector`): with fallback_source tilt, a mocap state that has not been
 renewed for state_timeout_s / 2 (before the stale stop would start) hands the controller to the
-tilt estimate; the first new mocap pose hands it back. With no fresh fallback either, the state
+tilt estimate; the first new mocap pose hands it back. The same holds the other way round
+(state_source tilt, fallback_source mocap: mocap drives while the tilt estimate is silent, e.g.
+while the tilt filter restarts). With no fresh fallback either, the state
 ages out and the stale stop above applies unchanged.
 """
 from __future__ import annotations
@@ -52,10 +54,13 @@ class ControllerConfig:
     state_source: str = param('mocap', '', 'state input: mocap (state/odom, r=|p|, θ=yaw−φ) or '
                               'tilt (tilt/odom, r=pose.position.x, θ=yaw)',
                               choices=('mocap', 'tilt'))
-    fallback_source: str = param('none', '', 'with state_source mocap: tilt drives on tilt/odom '
-                                 'while state/odom is older than state_timeout_s / 2 and back on '
-                                 'mocap at its first new pose; none stops on stale mocap',
-                                 choices=('none', 'tilt'))
+    fallback_source: str = param('none', '', 'the other state input drives while the primary '
+                                 '(state_source) is older than state_timeout_s / 2, and the '
+                                 "primary's first new estimate takes over again: tilt behind a "
+                                 "mocap controller, or mocap behind a tilt one (the paper's "
+                                 'experiment, mocap as the safety net); none stops on a stale '
+                                 'primary',
+                                 choices=('none', 'tilt', 'mocap'))
     state_timeout_s: float = param(0.2, 's', 'state older than this (receipt time, node clock) '
                                    '→ ramp to zero', min=0.0, min_open=True, max=10.0)
     use_qos_deadline: bool = param(False, '', 'opt in: also request a QoS deadline of '
