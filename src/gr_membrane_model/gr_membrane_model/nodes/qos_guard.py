@@ -57,10 +57,12 @@ class EstopInput:
     counted in `errors` and logged (throttled), never raised into the executor.
     """
 
-    # discovery time granted to a latched publisher before motion: 0.5 s let a late controller
-    # drive before it had discovered a standing e-stop on a loaded 2-core machine
-    SETTLE_S = 1.5
-    MAX_HOLD_S = 3.0     # longest hold for a visible latched publisher's history
+    # discovery time granted to a latched publisher before motion. It must outlast Fast DDS's
+    # participant announcement period (3 s): when a new participant's first announcements are
+    # missed, the next periodic one is what discovers it. 0.5 s and then 1.5 s each let a late
+    # controller drive past a standing e-stop (CI, quiet machine: not discovered in 1.5 s).
+    SETTLE_S = 3.5
+    MAX_HOLD_S = 5.0     # longest hold for a visible latched publisher's history
 
     def __init__(self, node, on_estop: Callable[[bool], None], topic: str = 'estop',
                  callback_group=None, settle_s: float | None = None):
