@@ -47,6 +47,8 @@ import numpy as np
 from scipy.interpolate import CubicSpline, make_interp_spline, PPoly
 import yaml
 
+from .metrics import scalar_ppoly
+
 try:                                    # libyaml: ~10x faster on the long number lists
     _YAML_LOADER = yaml.CSafeLoader
 except AttributeError:                  # PyYAML built without libyaml
@@ -166,15 +168,7 @@ def scalar_polynomial(pp: PPoly) -> Callable[[float], float]:
             c5, c4, c3, c2, c1, c0 = c[i]
             return ((((c5 * h + c4) * h + c3) * h + c2) * h + c1) * h + c0
         return f5
-
-    def f(r: float) -> float:
-        i = min(max(bisect_right(x, r) - 1, 0), last)
-        h = r - x[i]
-        acc = 0.0
-        for ci in c[i]:
-            acc = acc * h + ci
-        return acc
-    return f
+    return scalar_ppoly(pp)                  # any other degree: the general Horner loop
 
 
 @dataclass(frozen=True)
