@@ -29,6 +29,9 @@ from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 
 RELIABLE1 = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+# every command kept while this test process is starved: with depth 1 a 1 s stall of its
+# executor left only the newest command, and the stamps of the ramp and the first zeros were lost
+RELIABLE_DEEP = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 MARGIN_S = 0.5          # loaded 2-core machine, several processes
 TIMEOUT_S, RAMP_S = 0.2, 0.05
 NS = ['-r', '__ns:=/gr']
@@ -232,7 +235,7 @@ def _cmd_probe(ros_graph, name):
     cmds: list[tuple[float, float]] = []
     truth: list[tuple[float, float]] = []
     probe.create_subscription(TwistStamped, 'cmd_vel', lambda m: cmds.append(
-        (m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, m.twist.linear.x)), RELIABLE1)
+        (m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, m.twist.linear.x)), RELIABLE_DEEP)
     probe.create_subscription(Odometry, 'sim/ground_truth', lambda m: truth.append(
         (time.time(), m.twist.twist.linear.x)), 10)
     return cmds, truth

@@ -19,6 +19,7 @@ import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import TwistStamped
 from process_support import apply_pattern, bag_report, gr_command, PATTERNS, Proc, script
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -105,6 +106,11 @@ def test_every_executable_exits_0_without_traceback_within_2_s_and_bags_finish(
         diags: set[str] = set()
         node.create_subscription(DiagnosticArray, '/diagnostics',
                                  lambda m: diags.update(s.name for s in m.status), 100)
+        # the standalone controller holds its first motion command for a latched e-stop that
+        # may still be on its way (3.5 s of wall time): wait for it to command
+        cmd_vel_seen: list[float] = []
+        node.create_subscription(TwistStamped, 'cmd_vel',
+                                 lambda _m: cmd_vel_seen.append(time.monotonic()), 10)
 
         def tick():
             sent.append((len(sent), time.monotonic()))
@@ -121,6 +127,8 @@ def test_every_executable_exits_0_without_traceback_within_2_s_and_bags_finish(
                  what='gr-bringup running')
         wait_for(lambda: 'recording to' in procs['gr-demo'].stderr() or
                  not procs['gr-demo'].alive(), 60.0, what='gr-demo running')
+        wait_for(lambda: cmd_vel_seen or not procs['controller'].alive(), 30.0,
+                 what='the controller commanding')
         time.sleep(1.0)      # let the demo's graph spin, the counter reach the bag
         crashed = [p.describe() for p in procs.values() if not p.alive()]
         assert not crashed, crashed
