@@ -14,8 +14,9 @@ import sys
 import threading
 import time
 
+from nodes.spin import spin_until_shutdown
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool
 
@@ -48,7 +49,7 @@ def main() -> int:
                 pub.publish(Bool(data=value))
         done.set()
 
-    try:
+    def run():
         while wait_matched and pub.get_subscription_count() < 1:
             executor.spin_once(timeout_sec=0.05)
         # the writer has matched; give the reader time to match the writer too, or a single
@@ -61,12 +62,8 @@ def main() -> int:
         while not done.is_set():
             executor.spin_once(timeout_sec=0.05)
         time.sleep(0.3)   # let the last message go out, as ros2 topic pub --once does
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+
+    return spin_until_shutdown(node, run)
 
 
 if __name__ == '__main__':

@@ -8,9 +8,9 @@ default message at 20 Hz. Prints `ready` once created; SIGINT: exit 0.
 import importlib
 import sys
 
+from nodes.spin import spin_until_shutdown
 import rclpy
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 
@@ -32,14 +32,7 @@ def main() -> int:
     else:
         node.create_subscription(cls, topic, lambda _m: None, qos)
     print('ready', flush=True)
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return spin_until_shutdown(node)
 
 
 if __name__ == '__main__':

@@ -3,8 +3,8 @@ import json
 import time
 
 from geometry_msgs.msg import TwistStamped
+from nodes.spin import spin_until_shutdown
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -27,13 +27,7 @@ class TwistListener(Node):
 def main(args=None):
     rclpy.init(args=args)
     node = TwistListener()
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    spin_until_shutdown(node)
 
 
 if __name__ == '__main__':

@@ -1,7 +1,7 @@
 """Publishes a fixed TwistStamped on `cmd_vel` at 20 Hz, stamped with now()."""
 from geometry_msgs.msg import TwistStamped
+from nodes.spin import spin_until_shutdown
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -28,13 +28,7 @@ class TwistTalker(Node):
 def main(args=None):
     rclpy.init(args=args)
     node = TwistTalker()
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    spin_until_shutdown(node)
 
 
 if __name__ == '__main__':
