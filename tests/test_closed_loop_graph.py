@@ -1,11 +1,10 @@
 """The one graph description: both start paths, the launch files, the generated docs."""
 import ast
 from pathlib import Path
-import sys
-import types
 
 from gr_robot_control.core import graph
 from gr_robot_control.core.graph import describe, GraphOptions
+from launch_stand_in import stand_in_launch_modules
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,51 +46,13 @@ def test_every_module_and_class_of_the_graph_exists():
             assert hasattr(mod, spec.class_name), spec
 
 
-def _fake_launch_modules(monkeypatch):
-    """Minimal stand-ins for launch/launch_ros (not installed here): record what is built."""
-    built = {}
-
-    class Node:
-        def __init__(self, **kw):
-            built.setdefault('nodes', []).append(kw)
-
-    class DeclareLaunchArgument:
-        def __init__(self, name, default_value=None, description=''):
-            built.setdefault('args', {})[name] = default_value
-
-    class OpaqueFunction:
-        def __init__(self, function):
-            self.function = function
-
-    class LaunchConfiguration:
-        def __init__(self, name):
-            self.name = name
-
-        def perform(self, context):
-            return context[self.name]
-
-    class LaunchDescription(list):
-        pass
-
-    mods = {'launch': types.SimpleNamespace(LaunchDescription=LaunchDescription),
-            'launch.actions': types.SimpleNamespace(DeclareLaunchArgument=DeclareLaunchArgument,
-                                                    OpaqueFunction=OpaqueFunction),
-            'launch.substitutions': types.SimpleNamespace(
-                LaunchConfiguration=LaunchConfiguration),
-            'launch_ros': types.SimpleNamespace(), 'launch_ros.actions':
-                types.SimpleNamespace(Node=Node)}
-    for name, mod in mods.items():
-        monkeypatch.setitem(sys.modules, name, mod)
-    return built, OpaqueFunction
-
-
 @pytest.mark.parametrize('mode', ['sim', 'hardware'])
 def test_launch_file_builds_the_nodes_of_the_description(monkeypatch, mode):
     path = LAUNCH / f'{mode}.launch.py'
     tree = ast.parse(path.read_text())
     top_imports = [n for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))]
     assert not top_imports          # launch is imported inside generate_launch_description
-    built, opaque = _fake_launch_modules(monkeypatch)
+    built, opaque = stand_in_launch_modules(monkeypatch)
     ns = {}
     exec(compile(path.read_text(), str(path), 'exec'), ns)
     ld = ns['generate_launch_description']()

@@ -12,11 +12,10 @@ from __future__ import annotations
 
 from pathlib import Path
 import socket
-import sys
-import types
 
 from geometry_msgs.msg import TwistStamped
 from gr_robot_control.core import graph
+from launch_stand_in import stand_in_launch_modules
 from nav_msgs.msg import Odometry
 from process_support import gr_command, Proc, ROOT, script
 import pytest
@@ -34,36 +33,7 @@ def _free_udp_port() -> int:
 
 def _launch_nodes(monkeypatch, arguments: dict) -> list[dict]:
     """The Node actions hardware.launch.py builds for `arguments` (launch's defaults else)."""
-    built: dict = {'args': {}, 'nodes': []}
-
-    class Node:
-        def __init__(self, **kw):
-            built['nodes'].append(kw)
-
-    class DeclareLaunchArgument:
-        def __init__(self, name, default_value=None, description=''):
-            built['args'][name] = default_value
-
-    class OpaqueFunction:
-        def __init__(self, function):
-            self.function = function
-
-    class LaunchConfiguration:
-        def __init__(self, name):
-            self.name = name
-
-        def perform(self, context):
-            return context[self.name]
-
-    mods = {'launch': types.SimpleNamespace(LaunchDescription=list),
-            'launch.actions': types.SimpleNamespace(DeclareLaunchArgument=DeclareLaunchArgument,
-                                                    OpaqueFunction=OpaqueFunction),
-            'launch.substitutions': types.SimpleNamespace(
-                LaunchConfiguration=LaunchConfiguration),
-            'launch_ros': types.SimpleNamespace(),
-            'launch_ros.actions': types.SimpleNamespace(Node=Node)}
-    for name, mod in mods.items():
-        monkeypatch.setitem(sys.modules, name, mod)
+    built, OpaqueFunction = stand_in_launch_modules(monkeypatch)
     ns: dict = {}
     exec(compile(LAUNCH.read_text(), str(LAUNCH), 'exec'), ns)
     ld = ns['generate_launch_description']()
