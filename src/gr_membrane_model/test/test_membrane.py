@@ -28,6 +28,22 @@ def test_profile_slope_angle_and_turning_follow_the_definitions():
     assert np.all(np.diff(p.z_m(np.linspace(0, R, 2000))) >= 0)
 
 
+@pytest.mark.parametrize('r0', [0.0, 0.05])
+def test_float_functions_are_the_same_polynomials_as_the_vectorised_ones(r0):
+    """k_at_mps2, dz_at, d2z_at (the per-step paths) equal k_mps2, dz_dr, d2z_dr2 everywhere:
+    inside the table, at negative radius (symmetry), beyond the table ends (no turning)."""
+    lab = mem.lab_spandex()
+    r_tab = np.linspace(r0, R, 40)
+    p = MembraneProfile(name='t', r_table_m=r_tab, z_table_m=lab.z_m(r_tab), radius_m=R,
+                        k_coefficient=0.7)
+    r = np.r_[np.random.default_rng(3).uniform(-1.3 * R, 1.3 * R, 2000), r_tab, 0.0, -R]
+    for scalar, vectorised in ((p.k_at_mps2, p.k_mps2), (p.dz_at, p.dz_dr),
+                               (p.d2z_at, p.d2z_dr2)):
+        got = np.array([scalar(float(x)) for x in r])
+        np.testing.assert_allclose(got, vectorised(r), rtol=1e-12, atol=1e-13)
+    assert p.k_at_mps2(1.01 * R) == 0.0 and p.k_at_mps2(-0.5) == p.k_at_mps2(0.5) > 0.0
+
+
 def test_slope_is_zero_at_the_centre_by_symmetry_for_any_table():
     r = np.linspace(0.0, 1.0, 9)
     p = MembraneProfile(name='cone', r_table_m=r, z_table_m=0.1 * r - 0.1, radius_m=1.0)

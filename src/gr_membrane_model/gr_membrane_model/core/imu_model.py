@@ -158,8 +158,8 @@ def body_frame(membrane: MembraneProfile, x_m: float, y_m: float, heading_rad: f
 
     The same equations as `body_frames`, on Python floats (≈ 10× faster for one pose)."""
     r = math.hypot(x_m, y_m)
-    s = float(membrane.dz_dr(r))
-    kappa = float(membrane.d2z_dr2(r)) if r <= membrane.r_table_m[-1] else 0.0
+    s = membrane.dz_at(r)
+    kappa = membrane.d2z_at(r) if r <= membrane.r_table_m[-1] else 0.0
     if r > 1e-9:
         ux, uy, s_over_r = x_m / r, y_m / r, s / r
     else:

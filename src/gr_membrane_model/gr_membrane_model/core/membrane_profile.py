@@ -29,6 +29,7 @@ from typing import Any, Mapping
 import numpy as np
 from scipy.interpolate import PchipInterpolator
 
+from .metrics import scalar_ppoly
 from .spacetime_file import _array, flatten, read_ros_parameters
 
 G_MPS2 = 9.80665
@@ -61,6 +62,11 @@ class MembraneProfile:
         object.__setattr__(self, '_z', interp)
         object.__setattr__(self, '_dz', interp.derivative(1))
         object.__setattr__(self, '_d2z', interp.derivative(2))
+        # the same slope polynomial on plain floats, for the control loop (no numpy per call)
+        object.__setattr__(self, '_dz_float', scalar_ppoly(self._dz))
+        object.__setattr__(self, '_d2z_float', scalar_ppoly(self._d2z))
+        object.__setattr__(self, '_r_lo_hi', (float(self.r_table_m[0]),
+                                              float(self.r_table_m[-1])))
 
     @property
     def is_flat(self) -> bool:
@@ -98,6 +104,23 @@ class MembraneProfile:
     def k_mps2(self, r_m):
         """Turning the membrane itself causes on the vehicle: k_mem = C g |z'(r)| [m/s²]."""
         return self._out(self.k_coefficient * self.g_mps2 * np.abs(self.dz_dr(r_m)))
+
+    # --- the same polynomials on one float radius, in pure Python: no numpy per call (the
+    # controller, the plant and the IMU model evaluate them at every step)
+    def dz_at(self, r_m: float) -> float:
+        """dz_dr of one float radius."""
+        a = abs(r_m)
+        lo, hi = self._r_lo_hi
+        return self._dz_float(a) if lo <= a <= hi else 0.0
+
+    def d2z_at(self, r_m: float) -> float:
+        """d2z_dr2 of one float radius (clamped to the table ends, as d2z_dr2)."""
+        lo, hi = self._r_lo_hi
+        return self._d2z_float(min(max(abs(r_m), lo), hi))
+
+    def k_at_mps2(self, r_m: float) -> float:
+        """k_mps2 of one float radius."""
+        return self.k_coefficient * self.g_mps2 * abs(self.dz_at(r_m))
 
 
 def membrane_from_parameters(params: Mapping[str, Any],

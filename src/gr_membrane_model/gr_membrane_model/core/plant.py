@@ -139,7 +139,7 @@ def rotation_matrix(membrane: MembraneProfile, x: float, y: float, yaw: float,
         c, s = math.cos(yaw), math.sin(yaw)
         return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     r = math.hypot(x, y)
-    dz = membrane.dz_dr(r) if r > 1e-9 else 0.0
+    dz = membrane.dz_at(r) if r > 1e-9 else 0.0
     phi = math.atan2(y, x)
     theta = yaw - phi
     xb = _unit(np.array([math.cos(yaw), math.sin(yaw), dz * math.cos(theta)]))
@@ -234,7 +234,7 @@ class PlantSim:
         dw = (w_cmd - w) / tau if tau > 0 else 0.0
         if self._flat:
             return np.array([v_g * math.cos(yaw), v_g * math.sin(yaw), w_g, dv, dw])
-        dz = mem.dz_dr(r) if r > 1e-9 else 0.0
+        dz = mem.dz_at(r) if r > 1e-9 else 0.0
         c, s = math.cos(theta), math.sin(theta)
         zp2 = dz * dz
         d2 = 1.0 + zp2 * c * c                            # D²
@@ -242,13 +242,13 @@ class PlantSim:
         dd = math.sqrt(d2)
         v_h = v_g / dd
         # the membrane's own turning a_mem = k_mem sin θ_s (θ_s: heading on the surface)
-        a_mem = mem.k_mps2(r) * s / dd if r > 1e-9 else 0.0
+        a_mem = mem.k_at_mps2(r) * s / dd if r > 1e-9 else 0.0
         w_mem = membrane_turn_rate_radps(a_mem, v_g, self.wheels.slope_turn_max_radps)
         # a straight line on the surface, seen from above (the geodesic term of Eqs.
         # reformulate1/2 projected): s v_h (z' z'' c² + z'² s² / r) / Ψ²
         geo = 0.0
         if r > 1e-9 and zp2 > 0.0:
-            geo = s * v_h * (dz * mem.d2z_dr2(r) * c * c + zp2 * s * s / r) / (psi * psi)
+            geo = s * v_h * (dz * mem.d2z_at(r) * c * c + zp2 * s * s / r) / (psi * psi)
         yaw_dot = d2 / psi * (w_g + w_mem) + geo
         return np.array([v_h * math.cos(yaw), v_h * math.sin(yaw), yaw_dot, dv, dw])
 
@@ -320,7 +320,7 @@ class PlantSim:
         x, y, yaw, v, w = self.y
         r = math.hypot(x, y)
         d = self._rhs(self.y, *self.cmd, (1.0, 1.0))
-        dz = 0.0 if self._flat or r < 1e-9 else self.membrane.dz_dr(r)
+        dz = 0.0 if self._flat or r < 1e-9 else self.membrane.dz_at(r)
         r_dot = (x * d[0] + y * d[1]) / r if r > 1e-9 else 0.0
         vel = np.array([d[0], d[1], dz * r_dot])
         R = rotation_matrix(self.membrane, x, y, yaw, self._flat)

@@ -144,7 +144,7 @@ class ControlLaw:
         """Normal acceleration the wheels must add: (k(r) − k_mem(r)) sin θ."""
         k = self._k(self._checked(r_m))
         if not self._flat:
-            k -= self.membrane.k_mps2(r_m)
+            k -= self.membrane.k_at_mps2(r_m)
         return k * math.sin(theta_rad)
 
     def turn_rate_radps(self, r_m: float, theta_rad: float, v_mps: float,
@@ -159,12 +159,13 @@ class ControlLaw:
         robot traces the programmed orbit's path while it speeds up and reaches v(r₀) on it
         (the slope alone would swing a slow robot downhill, κ_mem = k_mem sin θ / v²)."""
         sn = math.sin(theta_rad)
+        k = self._k(r_m)
         if v_law_mps is not None and v_mps < v_law_mps:
-            omega = self.tables.k_mps2(r_m) * sn * v_mps / max(v_law_mps, robot.v_min_mps) ** 2
+            omega = k * sn * v_mps / max(v_law_mps, robot.v_min_mps) ** 2
         else:
-            omega = self.tables.k_mps2(r_m) * sn / max(v_mps, robot.v_min_mps)
+            omega = k * sn / max(v_mps, robot.v_min_mps)
         if not self._flat:
-            omega -= membrane_turn_rate_radps(self.membrane.k_mps2(r_m) * sn, v_mps,
+            omega -= membrane_turn_rate_radps(self.membrane.k_at_mps2(r_m) * sn, v_mps,
                                               robot.slope_turn_max_radps)
         return omega
 
