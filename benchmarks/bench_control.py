@@ -50,6 +50,9 @@ os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_DOMAIN_ID', '78')
 
 
+_cpu_s = benchlib.process_cpu_s   # (bench_foxglove uses it too)
+
+
 def echo_main(topic_in: str, topic_out: str) -> int:
     """A trivial rclpy node: republish every PoseStamped on arrival."""
     import rclpy
@@ -68,11 +71,6 @@ def echo_main(topic_in: str, topic_out: str) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
-
-
-def _cpu_s(pid: int) -> float:
-    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 class Procs:

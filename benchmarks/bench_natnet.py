@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import os
 from pathlib import Path
-import socket
 import subprocess
 import sys
 import threading
@@ -72,29 +71,6 @@ def bench_decode(quick: bool) -> list[dict]:
                             ratio_meaning='ours / natnet (higher is faster)',
                             goal='faster than natnet 0.3.0', met=rate > base,
                             packets=n, mean_packet_bytes=sum(len(p) for _v, p in packets) / n)]
-
-
-def udp_loopback_latency(n: int) -> list[float]:
-    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    rx.bind(('127.0.0.1', 0))
-    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    tx.bind(('127.0.0.1', 0))
-    lat = []
-    pk = encode_frame(1, [rigid_body(1, (0, 0, 0))], (4, 1))
-
-    def receive():
-        for _ in range(n):
-            data, _ = rx.recvfrom(65536)
-            lat.append(time.perf_counter_ns() - int.from_bytes(data[-8:], 'little'))
-    t = threading.Thread(target=receive)
-    t.start()
-    for _ in range(n):
-        tx.sendto(pk + time.perf_counter_ns().to_bytes(8, 'little'), rx.getsockname())
-        time.sleep(0.005)
-    t.join(10.0)
-    rx.close()
-    tx.close()
-    return [x * 1e-9 for x in lat]
 
 
 def bench_latency(quick: bool) -> tuple[list[dict], dict]:
@@ -163,7 +139,7 @@ def bench_latency(quick: bool) -> tuple[list[dict], dict]:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
         lease.release()
-    base = udp_loopback_latency(n)
+    base = benchlib.udp_loopback_latency(n, encode_frame(1, [rigid_body(1, (0, 0, 0))], (4, 1)))
     p50, p99 = benchlib.percentile(lat, 50), benchlib.percentile(lat, 99)
     b50, b99 = benchlib.percentile(base, 50), benchlib.percentile(base, 99)
     figs = [

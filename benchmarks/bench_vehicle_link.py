@@ -19,11 +19,9 @@ import csv
 import json
 import os
 from pathlib import Path
-import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 
 HERE = Path(__file__).resolve().parent
@@ -48,33 +46,6 @@ try:
 except BaseException:
     pass
 """
-
-
-def cpu_s(pid: int) -> float:
-    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
-
-
-def udp_loopback_latency(n: int) -> list[float]:
-    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    rx.bind(('127.0.0.1', 0))
-    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    tx.bind(('127.0.0.1', 0))
-    lat = []
-
-    def receive():
-        for _ in range(n):
-            data, _ = rx.recvfrom(4096)
-            lat.append(time.time_ns() - int.from_bytes(data[-8:], 'little'))
-    t = threading.Thread(target=receive)
-    t.start()
-    for _ in range(n):
-        tx.sendto(b'\0' * 31 + time.time_ns().to_bytes(8, 'little'), rx.getsockname())
-        time.sleep(0.01)
-    t.join(10.0)
-    rx.close()
-    tx.close()
-    return [x * 1e-9 for x in lat]
 
 
 def main(argv=None) -> int:
@@ -137,6 +108,7 @@ def main(argv=None) -> int:
         ex.spin_once(timeout_sec=0.05)
     imu_lat.clear()
     dds_lat.clear()
+    cpu_s = benchlib.process_cpu_s
     c_link0, c_bare0, t0 = cpu_s(link.pid), cpu_s(bare.pid), time.monotonic()
     t_cmd0 = time.time_ns()
     k0 = k[0]
@@ -165,7 +137,7 @@ def main(argv=None) -> int:
             if stamp and t_cmd0 <= stamp <= t_cmd1 and stamp not in seen:
                 seen.add(stamp)     # the first SETPOINT carrying this command (not a resend)
                 cmd_lat.append((rx - stamp) * 1e-9)
-    base = udp_loopback_latency(300 if args.quick else 1000)
+    base = benchlib.udp_loopback_latency(300 if args.quick else 1000, b'\0' * 31, 0.01)
     p = benchlib.percentile
     ms = 1e3
     figs = [

@@ -68,3 +68,35 @@ def percentile(values: list[float], q: float) -> float:
 
 
 median = statistics.median
+
+
+def process_cpu_s(pid: int) -> float:
+    """User + system CPU seconds a process has used so far (/proc/PID/stat)."""
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def udp_loopback_latency(n: int, payload: bytes = b'', period_s: float = 0.005) -> list[float]:
+    """One-way latency [s] of n datagrams (payload + an 8-byte send time) between two sockets
+    on 127.0.0.1, one every period_s: the floor under any UDP protocol on this machine."""
+    import socket
+    import threading
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(('127.0.0.1', 0))
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx.bind(('127.0.0.1', 0))
+    lat = []
+
+    def receive():
+        for _ in range(n):
+            data, _ = rx.recvfrom(65536)
+            lat.append(time.perf_counter_ns() - int.from_bytes(data[-8:], 'little'))
+    t = threading.Thread(target=receive)
+    t.start()
+    for _ in range(n):
+        tx.sendto(payload + time.perf_counter_ns().to_bytes(8, 'little'), rx.getsockname())
+        time.sleep(period_s)
+    t.join(10.0)
+    rx.close()
+    tx.close()
+    return [x * 1e-9 for x in lat]
