@@ -12,9 +12,11 @@ every topic, against the same run without the server (goal: p99 latency and RTF 
    (base, served, served, base, ...) so a change in the machine's load, or a warm second run,
    hits both.
 2. The in-process sim real-time factor (gr-bringup's Bringup, lockstep, 240 Hz mocap, 100 Hz
-   control, x8 requested) with the server in the same process and executor (as `gr-bringup sim
-   --foxglove`, markers included) and the client subscribed to every channel, against the same
-   run without the server. Alternating, as above.
+   control, x8 requested) served as `gr-bringup sim --foxglove` serves it (markers included, the
+   server in its child process: nodes/foxglove_link.py) with the client subscribed to every
+   channel, against the same run without the server. Alternating, as above. `--in-process`: the
+   server in the sim's own process and executor instead (serve(in_process=True), the design the
+   child replaced), for comparison.
 """
 from __future__ import annotations
 
@@ -130,7 +132,8 @@ def _port(log: Path, timeout_s: float = 30.0) -> int:
     raise RuntimeError(f'foxglove_server did not start:\n{log.read_text()[-2000:]}')
 
 
-def rtf_run(sim_seconds: float, st_path: str, served: bool, node: str) -> dict:
+def rtf_run(sim_seconds: float, st_path: str, served: bool, node: str,
+            in_process: bool = False) -> dict:
     from gr_robot_control.cli.bringup import Bringup
     from gr_robot_control.core.graph import GraphOptions
     opts = GraphOptions(spacetime=st_path, real_time_factor=8.0, namespace='bench_rtf',
@@ -146,18 +149,24 @@ def rtf_run(sim_seconds: float, st_path: str, served: bool, node: str) -> dict:
         # the same warm-up in both runs (discovery, first commands), then the measured window
         if served:
             from gr_robot_control.nodes.foxglove_server import serve
-            server = serve(b, port=0)
+            server = serve(b, port=0, in_process=in_process)
             b.spin_until(None, 1.5)                      # discovery: every topic served
             client = start_client(node, server.port, 1e6)   # until we stop it
             b.spin_until(None, 2.0)                      # the client subscribes
         else:
             b.spin_until(None, 3.5)
         b.spin_until(lambda: nodes['controller'].commands > 0, 30.0)
+        child = getattr(server, 'pid', None) if served else None
+        load = os.getloadavg()[0]
         t0_sim, t0, cpu0 = plant.sim.t_s, time.perf_counter(), _own_cpu_s()
+        child0 = bench_control._cpu_s(child) if child else 0.0
         b.spin_until(lambda: plant.sim.t_s - t0_sim >= sim_seconds, 300.0)
         sim = plant.sim.t_s - t0_sim
         rtf = sim / (time.perf_counter() - t0)
         cpu_per_sim_s = (_own_cpu_s() - cpu0) / sim
+        child_cpu_per_sim_s = (bench_control._cpu_s(child) - child0) / sim if child else 0.0
+        if child:
+            time.sleep(1.2)     # the child's next counter report
         forwarded = server.forwarded if served else 0
         timeouts = plant.lockstep_timeouts
     finally:
@@ -166,7 +175,8 @@ def rtf_run(sim_seconds: float, st_path: str, served: bool, node: str) -> dict:
             client.wait(timeout=10)
         b.shutdown()
     return {'rtf': rtf, 'forwarded': forwarded, 'cpu_per_sim_s': cpu_per_sim_s,
-            'lockstep_timeouts': timeouts}
+            'server_process_cpu_per_sim_s': child_cpu_per_sim_s,
+            'lockstep_timeouts': timeouts, 'load_average_1min': load}
 
 
 def _own_cpu_s() -> float:
@@ -184,17 +194,21 @@ def _mean(xs) -> float:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--quick', action='store_true')
+    ap.add_argument('--rtf-only', action='store_true', help='skip the latency runs')
+    ap.add_argument('--in-process', action='store_true',
+                    help='RTF runs with the server in the sim process (the old design)')
+    ap.add_argument('--reps', type=int, default=None, help='alternating pairs (default 4)')
     a = ap.parse_args(argv)
     from closed_loop_support import write_spacetime
     node = node_client()
     st_path = str(write_spacetime(Path(tempfile.mkdtemp()) / 'bench_st.yaml'))
     seconds = 10.0 if a.quick else 15.0
-    reps = 2 if a.quick else 4
+    reps = a.reps or (2 if a.quick else 4)
     lat = {'base': [], 'served': []}
     rtf = {'base': [], 'served': []}
     extra = {'client_counts': [], 'forwarded': [], 'cpu_percent': [], 'p99_pairs_ms': []}
     orders = [(False, True) if i % 2 == 0 else (True, False) for i in range(reps)]
-    for order in orders:       # ABBA: neither condition always runs second
+    for order in ([] if a.rtf_only else orders):   # ABBA: neither condition always runs second
         pair = []
         for served in order:
             r = latency_run(seconds, st_path, served, node)
@@ -207,12 +221,18 @@ def main(argv=None) -> int:
     cps = {'base': [], 'served': []}
     for order in orders:
         for served in order:
-            r = rtf_run(seconds, st_path, served, node)
+            r = rtf_run(seconds, st_path, served, node, in_process=a.in_process)
             rtf['served' if served else 'base'].append(r['rtf'])
             cps['served' if served else 'base'].append(r['cpu_per_sim_s'])
             if served:
                 extra['forwarded'].append(r['forwarded'])
+                extra.setdefault('server_process_cpu_s_per_sim_s', []).append(
+                    r['server_process_cpu_per_sim_s'])
             extra.setdefault('lockstep_timeouts', []).append(r['lockstep_timeouts'])
+            extra.setdefault('rtf_run_load_average_1min', []).append(
+                {'served': served, 'load': r['load_average_1min'], 'rtf': r['rtf']})
+            print(f"rtf run served={served}: x{r['rtf']:.3f} load {r['load_average_1min']:.2f}",
+                  flush=True)
     extra['cpu_s_per_sim_s'] = cps
     p = benchlib.percentile
     g = [x * 1e3 for x in lat['served']]
@@ -220,6 +240,28 @@ def main(argv=None) -> int:
     p99, p99_base = p(g, 99), p(e, 99)
     rtf_s, rtf_b = _mean(rtf['served']), _mean(rtf['base'])
     cps_s, cps_b = _mean(cps['served']), _mean(cps['base'])
+    child_cps = _mean(extra.get('server_process_cpu_s_per_sim_s', []))
+    where = 'in the sim process' if a.in_process else 'in its child process'
+    rtf_figures = [
+        benchlib.figure(f'in-process sim RTF, server {where} + 1 client on every topic',
+                        rtf_s, 'sim s / wall s', baseline='same run, no server',
+                        baseline_value=rtf_b, goal='≥ 0.90 × baseline', met=rtf_s >= 0.9 * rtf_b),
+        # CPU per sim second does not depend on the share of the machine the run gets: it is
+        # the cost a loaded machine turns into a lower RTF
+        benchlib.figure(f'sim process CPU per sim second, server {where} + 1 client',
+                        cps_s, 'CPU s / sim s', baseline='same run, no server',
+                        baseline_value=cps_b, goal='≤ 1.10 × baseline (RTF within 10 % on an '
+                        'idle core)', met=cps_s <= 1.10 * cps_b),
+        benchlib.figure('CPU per sim second of the sim and the server process together',
+                        cps_s + child_cps, 'CPU s / sim s', baseline='same run, no server',
+                        baseline_value=cps_b),
+    ]
+    if a.rtf_only:
+        for f in rtf_figures:
+            print(f"{f['metric']}: {f['value']:.4g} vs {f['baseline_value']:.4g} "
+                  f"(ratio {f.get('ratio', float('nan')):.3f}) met={f.get('met')}")
+        print(json.dumps({'rtf_runs': rtf, **extra}))
+        return 0
     figures = [
         benchlib.figure('pose→cmd latency p50 with foxglove_server + 1 client on every topic',
                         p(g, 50), 'ms', baseline='same graph, no server', baseline_value=p(e, 50),
@@ -227,15 +269,7 @@ def main(argv=None) -> int:
         benchlib.figure('pose→cmd latency p99 with foxglove_server + 1 client on every topic',
                         p99, 'ms', baseline='same graph, no server p99', baseline_value=p99_base,
                         goal='≤ 1.10 × baseline', met=p99 <= 1.10 * p99_base, samples=len(g)),
-        benchlib.figure('in-process sim RTF with the server in process + 1 client on every topic',
-                        rtf_s, 'sim s / wall s', baseline='same run, no server',
-                        baseline_value=rtf_b, goal='≥ 0.90 × baseline', met=rtf_s >= 0.9 * rtf_b),
-        # CPU per sim second does not depend on the share of the machine the run gets: it is
-        # the cost a loaded machine turns into a lower RTF
-        benchlib.figure('in-process graph CPU per sim second, server in process + 1 client',
-                        cps_s, 'CPU s / sim s', baseline='same run, no server',
-                        baseline_value=cps_b, goal='≤ 1.10 × baseline (RTF within 10 % on an '
-                        'idle core)', met=cps_s <= 1.10 * cps_b),
+        *rtf_figures,
         benchlib.figure('CPU of the foxglove_server process (latency runs, 240 Hz graph)',
                         _mean([c['foxglove'] for c in extra['cpu_percent'] if 'foxglove' in c]),
                         '% of one core', baseline='the controller process, same runs',

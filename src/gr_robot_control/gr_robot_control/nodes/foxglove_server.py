@@ -25,8 +25,10 @@ Never in the graph's way:
 from __future__ import annotations
 
 import collections
+import json
 import os
 import re
+import signal
 import sys
 import threading
 import time
@@ -139,6 +141,16 @@ class FoxgloveServer(Node):
             raise RuntimeError(f'Foxglove server cannot listen on {c.host}:{c.port}: '
                                f'{exc}') from None
         self.port = self.server.port
+        self._link = _ParentLink.from_env(self)    # a child of gr-bringup (nodes/foxglove_link)
+        self._clock_channel = None
+        self._clock_sent_ns = -1
+        if self._link is not None and self._link.sim_clock:
+            # the sim time arrives through the link: no /clock subscription, which would make
+            # the in-process plant publish /clock on every tick just for the viewer
+            name, encoding, data = ros2msg_schema('rosgraph_msgs/msg/Clock')
+            self._clock_channel = foxglove.Channel(
+                '/clock', message_encoding='cdr', context=self._ctx,
+                schema=foxglove.Schema(name=name, encoding=encoding, data=data.encode()))
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._discover()
         self._poll_timer = self.create_timer(c.poll_period_s, self._poll, clock=wall)
@@ -172,6 +184,8 @@ class FoxgloveServer(Node):
                     continue
                 if self._exclude is not None and self._exclude.search(topic):
                     continue
+                if topic == '/clock' and self._clock_channel is not None:
+                    continue   # served from the link's time (see __init__)
                 if len(types) != 1:
                     self._skip(topic, f'has several types {types}')
                     continue
@@ -224,9 +238,19 @@ class FoxgloveServer(Node):
 
     # -- forwarding ---------------------------------------------------------------------------
     def _poll(self) -> None:
+        link = self._link
         now_ns = self.get_clock().now().nanoseconds
+        if link is not None:
+            if link.time_ns is not None:
+                now_ns = link.time_ns
+            link.report_counters(self)
         try:
             self.server.broadcast_time(now_ns)
+            if self._clock_channel is not None and now_ns != self._clock_sent_ns and \
+                    link.time_ns is not None:
+                self._clock_sent_ns = now_ns
+                if self._clock_channel.has_sinks():
+                    self._clock_channel.log(_clock_cdr(now_ns), log_time=now_ns)
             self._resend_latched(now_ns)
             for tap in list(self._taps.values()):
                 self._forward(tap, now_ns)
@@ -394,11 +418,13 @@ class FoxgloveServer(Node):
         out = []
         mine = set(self._graph_nodes) | {self.get_fully_qualified_name(),
                                          self._taps_node.get_fully_qualified_name()}
+        # by service name, not by the node that hosts it: gr-bringup's link node hosts the
+        # parameter services of in-process nodes started without their own (nodes/foxglove_link)
+        services = {s for s, _ in self.get_service_names_and_types()}
         for name, ns in self.get_node_names_and_namespaces():
             fqn = f'{ns.rstrip("/")}/{name}'
-            if fqn in mine or name.startswith('_'):
+            if fqn in mine or name.startswith('_') or fqn in out:
                 continue
-            services = {s for s, _ in self.get_service_names_and_types_by_node(name, ns)}
             if f'{fqn}/get_parameters' in services and f'{fqn}/set_parameters' in services:
                 out.append(fqn)
         return out
@@ -417,6 +443,8 @@ class FoxgloveServer(Node):
             pass
         for _, _, _, done in list(self._requests):
             done.set()
+        if self._link is not None:
+            self._link.report_counters(self, force=True)
         try:
             self._taps_node.destroy_node()
         finally:
@@ -515,6 +543,80 @@ def _never_called(_msg) -> None:   # the tap node is never spun
     pass
 
 
+def _clock_cdr(t_ns: int) -> bytes:
+    from rclpy.serialization import serialize_message
+    from rosgraph_msgs.msg import Clock as ClockMsg
+    msg = ClockMsg()
+    msg.clock.sec, msg.clock.nanosec = divmod(int(t_ns), 1_000_000_000)
+    return serialize_message(msg)
+
+
+class _ParentLink:
+    """The child's end of gr-bringup's link (nodes/foxglove_link.py): stdin carries the graph's
+    time (one decimal nanosecond count a line) and ends when the parent ends, however it ends
+    (EOF: then this process stops as on SIGTERM); the report pipe carries one JSON object a line
+    back: {"port": N} once listening, the counters about once a second."""
+
+    REPORT_PERIOD_S = 1.0
+
+    def __init__(self, report_fd: int, sim_clock: bool):
+        self.sim_clock = sim_clock
+        self.time_ns: int | None = None
+        self._report = os.fdopen(report_fd, 'w', buffering=1)
+        self._reported_at = -1e9
+        threading.Thread(target=self._read, name='foxglove-link', daemon=True).start()
+
+    @classmethod
+    def from_env(cls, node) -> '_ParentLink | None':
+        fd = os.environ.get(LINK_REPORT_FD_ENV)
+        if not _STANDALONE or not fd:
+            return None
+        link = cls(int(fd), os.environ.get(LINK_CLOCK_ENV) == '1')
+        link.send({'port': node.port})
+        return link
+
+    def _read(self) -> None:
+        stdin = sys.stdin.buffer
+        for line in stdin:
+            try:
+                self.time_ns = int(line)
+            except ValueError:
+                pass
+        os.kill(os.getpid(), signal.SIGTERM)    # the parent is gone: the clean stop path
+
+    def send(self, obj: dict) -> None:
+        try:
+            self._report.write(json.dumps(obj) + '\n')
+        except (OSError, ValueError):
+            pass    # the parent is gone (the stdin watch stops us)
+
+    def report_counters(self, node: 'FoxgloveServer', force: bool = False) -> None:
+        t = time.monotonic()
+        if force or t - self._reported_at >= self.REPORT_PERIOD_S:
+            self._reported_at = t
+            self.send({'forwarded': node.forwarded, 'client_messages': node.client_messages,
+                       'client_dropped': node.client_dropped})
+
+
+LINK_REPORT_FD_ENV = 'GR_FOXGLOVE_REPORT_FD'
+LINK_CLOCK_ENV = 'GR_FOXGLOVE_LINK_CLOCK'
+LINK_PARENT_ENV = 'GR_FOXGLOVE_PARENT_PID'
+
+
+def _die_with_parent() -> bool:
+    """As a link child: SIGTERM when the parent dies (prctl PDEATHSIG, Linux), also on SIGKILL of
+    the parent; False if the parent is already gone."""
+    parent = os.environ.get(LINK_PARENT_ENV)
+    if not parent:
+        return True
+    try:
+        import ctypes
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM), 0, 0, 0)  # SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass    # not Linux: the stdin watch alone
+    return os.getppid() == int(parent)
+
+
 def _to_foxglove(name: str, value) -> foxglove.Parameter:
     v = to_native(value)
     if isinstance(v, float):
@@ -529,15 +631,24 @@ def _to_foxglove(name: str, value) -> foxglove.Parameter:
 
 
 def serve(bringup, host: str | None = None, port: int | None = None,
-          client_publish: bool = False, **extra) -> FoxgloveServer:
-    """Start a FoxgloveServer in a Bringup's process (its executor, clock, namespace) and serve
-    the parameters of its nodes."""
+          client_publish: bool = False, in_process: bool = False, **extra):
+    """Serve a Bringup's graph: by default from a child process (nodes/foxglove_link.py: the
+    FoxgloveLink node that runs it, with .port); in_process: a FoxgloveServer in the Bringup's
+    own process (its executor, clock, namespace) serving the parameters of its nodes."""
     values = {'use_sim_time': bringup.opts.sim_time, 'client_publish': bool(client_publish),
               **extra}
     if host is not None:
         values['host'] = host
     if port is not None:
         values['port'] = int(port)
+    if not in_process:
+        from gr_robot_control.nodes.foxglove_link import FoxgloveLink
+        link = FoxgloveLink(bringup, values)
+        if not bringup.parameter_services:
+            link.host_parameters(bringup.nodes)
+        bringup.add_node(link, aside=True)     # never in the control loop's executor
+        bringup.nodes['foxglove_server'] = link   # Bringup.shutdown stops the child
+        return link
     node = FoxgloveServer(context=bringup.context, namespace=bringup.opts.namespace,
                           parameter_overrides=[Parameter(k, value=v) for k, v in values.items()],
                           use_global_arguments=False,
@@ -599,6 +710,8 @@ class ReplayViewer:
 def main(args=None) -> int:
     global _STANDALONE
     _STANDALONE = True
+    if not _die_with_parent():
+        return 0
     return run_node(FoxgloveServer, args, 'foxglove_server', config_errors=(RuntimeError,))
 
 

@@ -58,8 +58,9 @@ class PredictionMarkers(Node):
         self.robot = load_robot(resolve_config('robots', self.config.robot))
         self.pub = self.create_publisher(MarkerArray, 'viz/markers', LATCHED_QOS)
         self.create_subscription(String, 'spacetime', self._on_spacetime, LATCHED_QOS)
-        self.create_subscription(Odometry, 'state/odom', self._on_state, qos_profile_sensor_data,
-                                 event_callbacks=quiet_sub())
+        # state/odom only while waiting for the run's start: not a callback per state (240 Hz)
+        # in the graph's executor for the whole run
+        self._state_sub = None
         self.law: ControlLaw | None = None
         self.static: list[Marker] = []
         self.anchor: tuple[float, float, float] | None = None   # r, φ, θ of the run's start
@@ -82,6 +83,10 @@ class PredictionMarkers(Node):
             return
         self.anchor = None    # the geodesic of the new spacetime starts at the next state
         self._publish([])
+        if self._state_sub is None:
+            self._state_sub = self.create_subscription(
+                Odometry, 'state/odom', self._on_state, qos_profile_sensor_data,
+                event_callbacks=quiet_sub())
         self.get_logger().info(f'drawing {tables.name}: membrane {membrane.name}, band '
                                f'[{tables.r_min_m:g}, {tables.r_max_m:g}] m')
 
@@ -95,6 +100,7 @@ class PredictionMarkers(Node):
             if not (math.isfinite(r) and math.isfinite(yaw)) or not self.law.contains(r):
                 return     # outside the spacetime's table: wait for a state inside
             self.anchor = (r, phi, yaw - phi)
+            self._drop_state_sub()
             pts = geodesic_xy(self.law.tables, r, phi, yaw - phi, self.config.horizon_s,
                               self.config.samples)
         except Exception as exc:  # noqa: B902
@@ -103,6 +109,11 @@ class PredictionMarkers(Node):
                                     throttle_duration_sec=5.0)
             return
         self._publish(self._geodesic_markers(pts, r, phi))
+
+    def _drop_state_sub(self) -> None:
+        sub, self._state_sub = self._state_sub, None
+        if sub is not None:
+            self.destroy_subscription(sub)   # (its handle outlives the running callback)
 
     # -- markers ------------------------------------------------------------------------------
     def _marker(self, ns: str, mid: int, mtype: int) -> Marker:

@@ -1,0 +1,139 @@
+"""The Foxglove server's child process (nodes/foxglove_link.py): it dies with its parent on every
+signal pattern, SIGKILL of the parent included, and in gr-demo's fast mode (nodes without
+parameter services) it still serves the nodes' parameters through their own validation.
+
+Real processes: `gr-bringup sim --foxglove` in its own process group, the child found in /proc
+by its parent pid; the npm Foxglove client for the parameters.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+import signal
+import sys
+import textwrap
+import time
+
+from process_support import apply_pattern, gr_command, Proc
+import pytest
+from test_foxglove_live import Client, events, node_client, NS, PORT_RE  # noqa: F401
+
+HERE = Path(__file__).resolve().parent
+START = ['--plant', 'initial_x_m=0.3', 'initial_yaw_rad=1.5708', 'initial_v_mps=0.15']
+EXIT_BOUND_S = 4.0       # the parent's own budget is 2 s (test_signal_shutdown); + the child
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for d in os.listdir('/proc'):
+        if not d.isdigit():
+            continue
+        try:
+            stat = Path(f'/proc/{d}/stat').read_text()
+            cmd = Path(f'/proc/{d}/cmdline').read_bytes()
+        except OSError:
+            continue
+        if int(stat.rsplit(')', 1)[1].split()[1]) == pid and b'foxglove_server' in cmd:
+            out.append(int(d))
+    return out
+
+
+def _gone(pid: int, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
+        except OSError:
+            return True
+        if state == 'Z':
+            return True     # exited (its new parent, init, reaps it)
+        time.sleep(0.02)
+    return False
+
+
+def _wait_port(proc: Proc, timeout_s: float = 60.0) -> int:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        m = PORT_RE.search(proc.stderr() + proc.stdout())
+        if m:
+            return int(m.group(1))
+        assert proc.alive(), proc.describe()
+        time.sleep(0.1)
+    raise AssertionError(f'no server line within {timeout_s} s:\n{proc.describe()}')
+
+
+@pytest.mark.parametrize('pattern', ['sigkill', 'sigint_twice', 'timeout_int', 'sigterm'])
+def test_server_process_ends_with_gr_bringup(ros_domain_id, tmp_path, pattern):
+    proc = Proc(gr_command('gr-bringup') + [
+        'sim', '--spacetime', 'flat', '--foxglove', '--foxglove-port', '0', *START],
+        ros_domain_id, tmp_path, 'bringup', timeout_s=600.0 if pattern == 'timeout_int' else None)
+    child: list[int] = []
+    try:
+        _wait_port(proc)
+        parent = proc.pid
+        if pattern == 'timeout_int':     # the graph is timeout's child
+            kids = [int(p) for p in Path(f'/proc/{proc.pid}/task/{proc.pid}/children')
+                    .read_text().split()]
+            parent = kids[0]
+        child = _children(parent)
+        assert len(child) == 1, f'server processes of {parent}: {child}'
+        if pattern == 'sigkill':
+            os.kill(parent, signal.SIGKILL)
+            assert proc.wait_exit(10.0) is not None
+        else:
+            t0 = apply_pattern(proc, pattern)
+            code = proc.wait_exit(30.0)
+            assert code == 0, proc.describe()
+            assert proc.exited_s - t0 < EXIT_BOUND_S, proc.exited_s - t0
+            assert 'Traceback' not in proc.stderr(), proc.describe()
+        assert _gone(child[0], 5.0), f'the server process outlived gr-bringup ({pattern})'
+    finally:
+        proc.stop()
+        for pid in child:
+            try:
+                os.kill(pid, signal.SIGKILL)    # (only if the test failed: it is gone)
+            except ProcessLookupError:
+                pass
+
+
+FAST_MODE = textwrap.dedent("""
+    import sys, time
+    from gr_robot_control.cli.bringup import Bringup
+    from gr_robot_control.core.graph import GraphOptions
+    from gr_robot_control.nodes.foxglove_server import serve
+    opts = GraphOptions(spacetime='flat', namespace='gr', real_time_factor=2.0,
+                        plant={'initial_x_m': 0.3, 'initial_v_mps': 0.1}, markers=True)
+    b = Bringup(opts, parameter_services=False, executor='events')
+    b.handle_signals()
+    try:
+        b.start()
+        link = serve(b, port=0)
+        print(f'link on {link.port}', flush=True)
+        b.spin_until(None, float(sys.argv[1]))
+    finally:
+        b.shutdown()
+""")
+
+
+def test_fast_mode_nodes_parameters_are_served_with_their_validation(
+        ros_domain_id, tmp_path, node_client):  # noqa: F811 - the fixture
+    proc = Proc([sys.executable, '-c', FAST_MODE, '14'], ros_domain_id, tmp_path, 'fast')
+    try:
+        port = _wait_port(proc)
+        time.sleep(3.0)     # the server discovers the hosted parameter services
+        evs = Client(node_client, {
+            'url': f'ws://127.0.0.1:{port}', 'duration_s': 4,
+            'get_parameters': [f'{NS}/controller.spacetime', f'{NS}/plant.real_time_factor'],
+            'set_parameters': [{'name': f'{NS}/controller.r_soft_m', 'value': 0.9},
+                               {'name': f'{NS}/controller.control_rate_hz', 'value': -5.0}],
+        }).result()
+        assert proc.wait_exit(60.0) == 0, proc.describe()
+    finally:
+        proc.stop()
+    vals = {e['id']: {p['name']: p.get('value') for p in e['parameters']}
+            for e in events(evs, 'parameterValues') if e['id']}
+    assert vals['get1'] == {f'{NS}/controller.spacetime': 'flat',
+                            f'{NS}/plant.real_time_factor': 2.0}, vals
+    assert vals['set1'] == {f'{NS}/controller.r_soft_m': 0.9,            # accepted
+                            f'{NS}/controller.control_rate_hz': 100.0}   # rejected by the node
+    assert 'rejected' in proc.stderr() + proc.stdout()
