@@ -15,6 +15,7 @@ import os
 from pathlib import Path
 import re
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -72,10 +73,23 @@ def messages(evs: list[dict], topic: str) -> list[dict]:
     return [e['msg'] for e in evs if e['event'] == 'message' and e['topic'] == topic]
 
 
+_GRAPHS: list = []
+
+
+@pytest.fixture(autouse=True)
+def _no_graph_left():
+    """A test that failed before stopping its graph leaves no process running."""
+    yield
+    for g in _GRAPHS:
+        g.kill()
+    _GRAPHS.clear()
+
+
 class Graph:
     """`gr-bringup sim --foxglove ...` (or any CLI module) in its own process on a domain."""
 
     def __init__(self, domain_id: int, log: Path, module: str, args: list[str]):
+        _GRAPHS.append(self)
         self.log = log
         self._f = open(log, 'wb')
         self.proc = subprocess.Popen([sys.executable, '-m', module, *args],
@@ -98,6 +112,18 @@ class Graph:
             time.sleep(0.1)
         raise AssertionError(f'no Foxglove server line within {timeout_s} s:\n{self.text()}')
 
+    def stop(self, timeout_s: float = 60.0) -> int:
+        """Ctrl-C once the clients are done (exit code): the graph runs as long as the test
+        needs, however long the server process took to start on a busy machine."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+        return self.wait(timeout_s)
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, 9)
+            self.proc.wait(timeout=10)
+
     def wait(self, timeout_s: float = 90.0) -> int:
         try:
             return self.proc.wait(timeout=timeout_s)
@@ -108,8 +134,9 @@ class Graph:
             self._f.close()
 
 
-def bringup(domain_id: int, tmp: Path, *extra: str, duration_s: float = 16.0,
+def bringup(domain_id: int, tmp: Path, *extra: str, duration_s: float = 90.0,
             rtf: float = 2.0) -> Graph:
+    """The graph runs until the test stops it (Graph.stop), at most duration_s wall."""
     return Graph(domain_id, tmp / 'bringup.log', 'gr_robot_control.cli.bringup',
                  ['sim', '--spacetime', 'schwarzschild_isotropic', '--foxglove',
                   '--foxglove-port', '0', '--real-time-factor', str(rtf),
@@ -142,6 +169,7 @@ def sim_run(node_client, tmp_path_factory):
     """One recorded sim with the server; a client watches it for 6 s (publishing off)."""
     lease = DomainLease()
     tmp = tmp_path_factory.mktemp('foxglove_sim')
+    g = None
     try:
         g = bringup(lease.domain_id, tmp, '--record', '--record-dir', str(tmp / 'bags'))
         port = g.port()
@@ -161,13 +189,15 @@ def sim_run(node_client, tmp_path_factory):
             'publish': [{'topic': f'{NS}/estop', 'schemaName': 'std_msgs/msg/Bool',
                          'message': {'data': True}}],
         }).result()
-        code = g.wait()
+        code = g.stop()
         assert code == 0, g.text()[-3000:]
         bags = sorted((tmp / 'bags').glob('rosbag2_*'))
         assert bags, f'no bag recorded:\n{g.text()[-2000:]}'
         yield {'events': evs, 'bag': bags[0], 'log': g.text(), 'domain_id': lease.domain_id,
                'tmp': tmp}
     finally:
+        if g is not None:
+            g.kill()
         lease.release()
 
 
@@ -336,7 +366,7 @@ def _estop_reaches_a_volatile_publisher(domain_id: int) -> bool:
 
 def test_estop_from_a_client_stops_the_robot_and_garbage_changes_nothing(
         ros_domain_id, node_client, tmp_path):
-    g = bringup(ros_domain_id, tmp_path, '--foxglove-client-publish', duration_s=16.0)
+    g = bringup(ros_domain_id, tmp_path, '--foxglove-client-publish')
     port = g.port()
     time.sleep(2.0)
     volatile_ok = _estop_reaches_a_volatile_publisher(ros_domain_id)
@@ -354,7 +384,7 @@ def test_estop_from_a_client_stops_the_robot_and_garbage_changes_nothing(
             {'topic': f'{NS}/estop', 'schemaName': 'std_msgs/msg/Bool',
              'message': {'data': True}, 'at_s': 3.0, 'repeat': 3}],
     }).result()
-    assert g.wait() == 0, g.text()[-3000:]
+    assert g.stop() == 0, g.text()[-3000:]
     log = g.text()
     published = [e for e in events(evs, 'published') if not e['garbage']]
     assert published, evs[-3:]
@@ -384,7 +414,7 @@ def test_estop_from_a_client_stops_the_robot_and_garbage_changes_nothing(
 
 def test_stalled_client_loses_its_own_messages_and_never_slows_the_graph(
         ros_domain_id, node_client, tmp_path):
-    g = bringup(ros_domain_id, tmp_path, duration_s=20.0, rtf=4.0)
+    g = bringup(ros_domain_id, tmp_path, rtf=4.0)
     port = g.port()
     time.sleep(2.0)
     url = f'ws://127.0.0.1:{port}'
@@ -397,7 +427,7 @@ def test_stalled_client_loses_its_own_messages_and_never_slows_the_graph(
                                    'dump': ['/clock']})
     evs = healthy.result()
     stalled_evs = stalled.result()
-    assert g.wait() == 0, g.text()[-3000:]
+    assert g.stop() == 0, g.text()[-3000:]
     t_stall = events(stalled_evs, 'stalled')[0]['wall_ms'] * 1e-3
     t_resume = events(stalled_evs, 'resumed')[0]['wall_ms'] * 1e-3
     assert t_resume - t_stall > 8.0

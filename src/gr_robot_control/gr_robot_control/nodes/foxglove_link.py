@@ -37,7 +37,7 @@ import threading
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-TIME_PERIOD_S = 0.02      # the graph's time to the child (server time, /clock) every 20 ms wall
+TIME_PERIOD_S = 0.04      # the graph's time to the child (server time, /clock) every 40 ms wall
 START_TIMEOUT_S = 60.0    # the child imports rclpy and foxglove: seconds on a loaded machine
 STOP_WAIT_S = 1.0
 

@@ -1,13 +1,14 @@
 """Foxglove WebSocket server node: every topic of the graph, live, for the Foxglove app.
 
     ros2 run gr_robot_control foxglove_server --ros-args -p port:=8765 [-p client_publish:=true]
-    gr-bringup sim --foxglove        (in process: also serves the graph's parameters)
+    gr-bringup sim --foxglove        (this node in a child process: nodes/foxglove_link.py)
 
 What a client sees, as with foxglove_bridge: one channel per topic, the raw ROS 2 CDR bytes
 (`cdr`) with a `ros2msg` schema (`pkg/msg/Type`, the `.msg` text and its dependencies); the
-server time (Time capability: the node clock, so the sim clock under use_sim_time); the
-parameters of the nodes in this process, read and set through each node's own validation
-(Parameters capability); and, only with client_publish, client channels published into the graph
+server time (Time capability: the node clock, so the sim clock under use_sim_time; as
+gr-bringup's child, the time its parent sends); the parameters of the graph's nodes, read and
+set through each node's own validation (Parameters capability: in this process directly, in
+others through their parameter services); and, only with client_publish, client channels published into the graph
 with the default QoS (reliable, volatile, depth 10), as foxglove_bridge publishes them.
 
 Never in the graph's way:
