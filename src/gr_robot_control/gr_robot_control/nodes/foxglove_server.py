@@ -8,8 +8,9 @@ What a client sees, as with foxglove_bridge: one channel per topic, the raw ROS 
 server time (Time capability: the node clock, so the sim clock under use_sim_time; as
 gr-bringup's child, the time its parent sends); the parameters of the graph's nodes, read and
 set through each node's own validation (Parameters capability: in this process directly, in
-others through their parameter services); and, only with client_publish, client channels published into the graph
-with the default QoS (reliable, volatile, depth 10), as foxglove_bridge publishes them.
+others through their parameter services); and, only with client_publish, client channels
+published into the graph with the default QoS (reliable, volatile, depth 10), as
+foxglove_bridge publishes them.
 
 Never in the graph's way:
 - messages are taken by a tap node that no executor spins: the graph's executor pays no wake-up
@@ -563,7 +564,8 @@ class _ParentLink:
     def __init__(self, report_fd: int, sim_clock: bool):
         self.sim_clock = sim_clock
         self.time_ns: int | None = None
-        self._report = os.fdopen(report_fd, 'w', buffering=1)
+        self._report_fd = report_fd
+        os.set_blocking(report_fd, False)    # a parent that stops reading never blocks us
         self._reported_at = -1e9
         threading.Thread(target=self._read, name='foxglove-link', daemon=True).start()
 
@@ -586,10 +588,10 @@ class _ParentLink:
         os.kill(os.getpid(), signal.SIGTERM)    # the parent is gone: the clean stop path
 
     def send(self, obj: dict) -> None:
-        try:
-            self._report.write(json.dumps(obj) + '\n')
-        except (OSError, ValueError):
-            pass    # the parent is gone (the stdin watch stops us)
+        try:   # one line < PIPE_BUF: written whole or not at all
+            os.write(self._report_fd, (json.dumps(obj) + '\n').encode())
+        except OSError:
+            pass    # full (dropped: the next report says it all) or the parent is gone
 
     def report_counters(self, node: 'FoxgloveServer', force: bool = False) -> None:
         t = time.monotonic()
