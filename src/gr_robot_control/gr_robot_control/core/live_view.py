@@ -53,7 +53,8 @@ class FoxgloveConfig:
                                     read_only=True)
     nice_increment: int = param(10, '', 'the standalone executable lowers its own CPU '
                                 'priority by this (os.nice) so the control graph runs first on a '
-                                'busy machine; 0 keeps it; in process (gr-bringup) never applied',
+                                'busy machine (also as the server process of gr-bringup); 0 '
+                                'keeps it; never applied in process (serve(in_process=True))',
                                 min=0, max=19, read_only=True)
 
     def __post_init__(self):
