@@ -29,9 +29,11 @@ def test_hardware_graph_drives_the_robot_through_natnet_on_loopback(ros_graph, t
         parameter_overrides=[Parameter('command_port', value=0),
                              Parameter('bind_address', value='127.0.0.1'),
                              Parameter('rate_hz', value=120.0)]))
-    opts = GraphOptions(mode='hardware', spacetime=str(st), natnet={
-        'server_address': '127.0.0.1', 'local_interface': '127.0.0.1', 'transport': 'unicast',
-        'command_port': emu.emulator.command_port, 'keepalive_s': 0.2})
+    # (no e-stop settle hold: no e-stop publisher in this test; the launched graph keeps it)
+    opts = GraphOptions(mode='hardware', spacetime=str(st), controller={'estop_settle_s': 0.0},
+                        natnet={'server_address': '127.0.0.1', 'local_interface': '127.0.0.1',
+                                'transport': 'unicast',
+                                'command_port': emu.emulator.command_port, 'keepalive_s': 0.2})
     b = Bringup(opts, context=ros_graph.context)
     nodes = b.start()
     assert list(nodes) == ['natnet_bridge', 'state', 'controller']

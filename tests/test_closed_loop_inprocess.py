@@ -5,7 +5,7 @@ import math
 import time
 
 from closed_loop_support import write_flat, write_spacetime
-from controller_probe import RELIABLE1, StateProbe
+from controller_probe import NO_SETTLE, RELIABLE1, StateProbe
 from geometry_msgs.msg import TwistStamped
 from gr_robot_control.cli.bringup import Bringup
 from gr_robot_control.cli.demo import run_demo
@@ -81,10 +81,13 @@ def controller(ros_graph, tmp_path):
     node = ControllerNode(context=ros_graph.context, namespace='/gr', parameter_overrides=[
         Parameter('spacetime', value=str(st)), Parameter('state_timeout_s', value=0.2),
         Parameter('stop_ramp_s', value=0.0), Parameter('r_soft_m', value=0.8),
-        Parameter('r_hard_m', value=0.9)])
+        Parameter('r_hard_m', value=0.9), Parameter(**NO_SETTLE)])
     ros_graph.add_node(node)
     probe = StateProbe(ros_graph)
-    ros_graph.wait_for(probe.moving, 20.0, 'the controller driving')
+    # driving steadily (0.3 s of commands) before a test disturbs it: with no e-stop settle
+    # hold (NO_SETTLE) the first commands come while the graph is still starting up
+    ros_graph.wait_for(lambda: probe.moving() and len(probe.cmds) > 30, 20.0,
+                       'the controller driving')
     return node, probe
 
 
@@ -100,7 +103,11 @@ def test_estop_gives_zero_within_one_period_and_latches_until_reset(controller, 
     assert probe.first_zero_after(t0) - t0 <= PERIOD + MARGIN
     probe.pub_estop.publish(Bool(data=False))      # a later false does not clear it
     time.sleep(0.3)
-    assert all(v == 0.0 for _s, v, _w in probe.cmds[-10:])
+    # every command since the first zero is zero (at least 10 of them: a loaded test process
+    # may have received fewer than 10 in the 0.3 s, so the last 10 could predate the e-stop)
+    first = probe.first_zero_after(t0)
+    ros_graph.wait_for(lambda: len(probe.since(first)) >= 10, 10.0, 'commands while latched')
+    assert all(v == 0.0 and w == 0.0 for _s, v, w in probe.since(first))
     cli = probe.node.create_client(Trigger, '/gr/controller/reset')
     assert cli.wait_for_service(timeout_sec=10.0)
     fut = cli.call_async(Trigger.Request())
@@ -118,7 +125,11 @@ def test_stale_state_gives_zero_within_deadline_plus_one_period(controller, ros_
     took = probe.first_zero_after(t_last) - t_last
     assert took <= 0.2 + PERIOD + MARGIN        # deadline + one control period
     time.sleep(0.2)
-    assert all(v == 0.0 for _s, v, _w in probe.cmds[-5:])   # keeps publishing zero
+    # keeps publishing zero: every command since the first zero (≥ 5; a loaded test process
+    # may have received fewer than 5 in the 0.2 s, so the last 5 could predate the stop)
+    first = probe.first_zero_after(t_last)
+    ros_graph.wait_for(lambda: len(probe.since(first)) >= 5, 10.0, 'commands while stale')
+    assert all(v == 0.0 for _s, v, _w in probe.since(first))
     probe.publishing = True
     ros_graph.wait_for(probe.moving, 10.0, 'recovers on fresh state')
 
@@ -173,7 +184,8 @@ def test_parameter_change_out_of_range_is_rejected(controller):
 def test_tilt_source_reads_r_from_position_x_and_theta_from_yaw(ros_graph, tmp_path):
     st = write_spacetime(tmp_path / 'st.yaml')
     node = ControllerNode(context=ros_graph.context, namespace='/gr', parameter_overrides=[
-        Parameter('spacetime', value=str(st)), Parameter('state_source', value='tilt')])
+        Parameter('spacetime', value=str(st)), Parameter('state_source', value='tilt'),
+        Parameter(**NO_SETTLE)])
     ros_graph.add_node(node)
     probe = ros_graph.create_node('tilt_probe', namespace='/gr')
     pub = probe.create_publisher(Odometry, 'tilt/odom', 10)

@@ -5,6 +5,7 @@ import math
 import time
 
 from closed_loop_support import write_spacetime
+from controller_probe import NO_SETTLE_ARGS
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import Odometry
@@ -24,7 +25,7 @@ def test_three_processes_close_the_loop_with_the_topic_contract(node_process, ro
     plant = node_process('gr_membrane_model.nodes.plant', ros_args=NS + [
         '-p', 'initial_x_m:=0.3', '-p', 'initial_yaw_rad:=1.2', '-p', 'initial_v_mps:=0.0'])
     state = node_process('gr_tracking_bridge.nodes.state', ros_args=NS)
-    ctrl = node_process('gr_robot_control.nodes.controller', ros_args=NS + [
+    ctrl = node_process('gr_robot_control.nodes.controller', ros_args=NS + NO_SETTLE_ARGS + [
         '-p', f'spacetime:={st}', '-p', 'publish_wheel_speeds:=true'])
     probe = ros_graph.create_node('probe', namespace='/gr')
     got = {k: [] for k in ('pose', 'odom', 'cmd', 'imu', 'truth', 'diag')}
@@ -84,7 +85,8 @@ def test_killing_the_state_node_stops_the_robot(node_process, ros_graph, tmp_pat
     node_process('gr_membrane_model.nodes.plant', ros_args=NS + [
         '-p', 'initial_x_m:=0.3', '-p', 'initial_yaw_rad:=1.2'])
     state = node_process('gr_tracking_bridge.nodes.state', ros_args=NS)
-    node_process('gr_robot_control.nodes.controller', ros_args=NS + ['-p', f'spacetime:={st}'])
+    node_process('gr_robot_control.nodes.controller',
+                 ros_args=NS + NO_SETTLE_ARGS + ['-p', f'spacetime:={st}'])
     probe = ros_graph.create_node('probe', namespace='/gr')
     cmds = []        # (receipt wall time, controller stamp, v)
     odom_at = []     # stamps of state/odom (the pose's time, wall clock)

@@ -101,7 +101,8 @@ def _no_qos_noise(proc: Proc) -> None:
 def test_estop_from_every_publisher_kind_stops_within_a_period_and_a_late_joiner_starts_stopped(
         ros_graph, ros_domain_id, tmp_path):
     probe = Probe(ros_graph)
-    ctrl = _controller(ros_domain_id, tmp_path)
+    # (no e-stop settle hold: nothing is latched yet; the late joiner below keeps the default)
+    ctrl = _controller(ros_domain_id, tmp_path, extra=['-p', 'estop_settle_s:=0.0'])
     procs = [ctrl]
     try:
         ros_graph.wait_for(probe.driving, 60.0, 'the controller driving')

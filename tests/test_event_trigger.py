@@ -7,7 +7,7 @@ import statistics
 import time
 
 from closed_loop_support import write_spacetime
-from controller_probe import StateProbe
+from controller_probe import NO_SETTLE, StateProbe
 from gr_membrane_model.core.membrane_profile import flat_floor
 from gr_membrane_model.core.paths import resolve_config
 from gr_membrane_model.core.spacetime_file import load_spacetime
@@ -41,10 +41,14 @@ def event_controller(ros_graph, tmp_path):
     node = ControllerNode(context=ros_graph.context, namespace='/gr', parameter_overrides=[
         Parameter('spacetime', value=str(st)), Parameter('trigger', value='event'),
         Parameter('control_rate_hz', value=WATCHDOG_RATE_HZ),
-        Parameter('state_timeout_s', value=0.2), Parameter('stop_ramp_s', value=0.0)])
+        Parameter('state_timeout_s', value=0.2), Parameter('stop_ramp_s', value=0.0),
+        Parameter(**NO_SETTLE)])
     ros_graph.add_node(node)
     probe = StampedProbe(ros_graph)
-    ros_graph.wait_for(probe.moving, 20.0, 'the controller driving')
+    # driving steadily (0.3 s of commands): with no e-stop settle hold (NO_SETTLE) the first
+    # commands come while the graph is still starting up
+    ros_graph.wait_for(lambda: probe.moving() and len(probe.cmds) > 30, 20.0,
+                       'the controller driving')
     return node, probe
 
 

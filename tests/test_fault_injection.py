@@ -20,7 +20,7 @@ import random
 import time
 
 from closed_loop_support import write_flat, write_spacetime
-from controller_probe import RELIABLE1, StateProbe
+from controller_probe import NO_SETTLE, NO_SETTLE_ARGS, RELIABLE1, StateProbe
 from geometry_msgs.msg import TwistStamped
 from gr_membrane_model.core.membrane_profile import flat_floor
 from gr_membrane_model.core.paths import resolve_config
@@ -93,10 +93,13 @@ def driving(ros_graph, tmp_path):
     st = write_spacetime(tmp_path / 'st.yaml')
     node = ControllerNode(context=ros_graph.context, namespace='/gr', parameter_overrides=[
         Parameter('spacetime', value=str(st)), Parameter('state_timeout_s', value=0.2),
-        Parameter('stop_ramp_s', value=0.05)])
+        Parameter('stop_ramp_s', value=0.05), Parameter(**NO_SETTLE)])
     ros_graph.add_node(node)
     probe = StateProbe(ros_graph, name='fault_probe', v_mps=0.15)
-    ros_graph.wait_for(probe.moving, 20.0, 'the controller driving')
+    # driving steadily (0.3 s of commands): with no e-stop settle hold (NO_SETTLE) the first
+    # commands come while the graph is still starting up
+    ros_graph.wait_for(lambda: probe.moving() and len(probe.cmds) > 30, 20.0,
+                       'the controller driving')
     return node, probe
 
 
@@ -167,7 +170,11 @@ def test_estop_during_a_spacetime_switch_stops_and_latches(driving, ros_graph, t
     ros_graph.wait_for(lambda: probe.first_zero_after(t0) is not None, 10.0, 'zero')
     assert probe.first_zero_after(t0) - t0 <= 0.01 + MARGIN_S
     time.sleep(0.3)
-    assert all(v == 0.0 and w == 0.0 for _s, v, w in probe.cmds[-10:])
+    # every command since the first zero (≥ 10; a loaded test process may have received fewer
+    # than 10 in the 0.3 s, so the last 10 could predate the e-stop)
+    first = probe.first_zero_after(t0)
+    ros_graph.wait_for(lambda: len(probe.since(first)) >= 10, 10.0, 'commands while latched')
+    assert all(v == 0.0 and w == 0.0 for _s, v, w in probe.since(first))
     assert 'e-stop' in node.core.safety.latched_reason
     assert node.core.law.tables.name == 'test_flat'      # the switch happened, whole
     ros_graph.wait_for(lambda: probe.facts and probe.facts[-1]['name'] == 'test_flat', 10.0,
@@ -248,7 +255,7 @@ def test_kill_9_of_the_controller_stops_the_plant_and_a_restart_rejoins(node_pro
         '-p', 'initial_x_m:=0.3', '-p', 'initial_yaw_rad:=1.2', '-p', 'initial_v_mps:=0.0',
         '-p', 'cmd_timeout_s:=0.5', '-p', 'imu_rate_hz:=0.0'])
     node_process('gr_tracking_bridge.nodes.state', ros_args=NS)
-    ctrl_args = NS + ['-p', f'spacetime:={st}']
+    ctrl_args = NS + NO_SETTLE_ARGS + ['-p', f'spacetime:={st}']
     ctrl = node_process('gr_robot_control.nodes.controller', ros_args=ctrl_args)
     probe = ros_graph.create_node('kill_probe', namespace='/gr')
     truth: list[tuple[float, float]] = []

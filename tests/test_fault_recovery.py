@@ -15,6 +15,7 @@ import socket
 import time
 
 from closed_loop_support import write_spacetime
+from controller_probe import NO_SETTLE, NO_SETTLE_ARGS
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TwistStamped
 from gr_membrane_model.core.membrane_profile import flat_floor
@@ -35,6 +36,7 @@ RELIABLE_DEEP = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 MARGIN_S = 0.5          # loaded 2-core machine, several processes
 TIMEOUT_S, RAMP_S = 0.2, 0.05
 NS = ['-r', '__ns:=/gr']
+CTRL_NS = NS + NO_SETTLE_ARGS   # these controllers need no e-stop settle hold
 # Fast DDS's default shared-memory transport stalls every write to a SIGKILLed reader's full
 # port for its 1 s health check (until the dead participant's lease expires), so the
 # controller publishing cmd_vel to a killed tilt filter ran at ~1 Hz and stopped 1-3 s late in
@@ -199,7 +201,7 @@ def test_mocap_dropout_with_tilt_fallback_keeps_commanding_and_says_so(ros_graph
             Parameter('spacetime', value=str(write_spacetime(tmp_path / 'st.yaml'))),
             Parameter('state_timeout_s', value=TIMEOUT_S), Parameter('stop_ramp_s', value=RAMP_S),
             Parameter('fallback_source', value='tilt'),
-            Parameter('diagnostics_period_s', value=0.1)]))
+            Parameter('diagnostics_period_s', value=0.1), Parameter(**NO_SETTLE)]))
     probe = _TwoSourceProbe(ros_graph)
     ros_graph.wait_for(lambda: probe.cmds and probe.cmds[-1][1] > 0.05, 20.0, 'driving')
     assert node.core.selector.active == 'mocap' and node.core.r_m == pytest.approx(0.3)
@@ -275,7 +277,7 @@ def test_kill_9_of_the_plant_stops_the_commands_and_a_restarted_plant_is_driven_
                        '-p', 'imu_rate_hz:=0.0']
     plant = node_process('gr_membrane_model.nodes.plant', env=KILL_ENV, ros_args=plant_args)
     node_process('gr_tracking_bridge.nodes.state', env=KILL_ENV, ros_args=NS)
-    ctrl = node_process('gr_robot_control.nodes.controller', env=KILL_ENV, ros_args=NS + [
+    ctrl = node_process('gr_robot_control.nodes.controller', env=KILL_ENV, ros_args=CTRL_NS + [
         '-p', f'spacetime:={st}', '-p', f'state_timeout_s:={TIMEOUT_S}',
         '-p', f'stop_ramp_s:={RAMP_S}'])
     cmds, truth = _cmd_probe(ros_graph, 'plant_kill_probe')
@@ -314,7 +316,7 @@ def test_kill_9_of_the_natnet_bridge_stops_the_robot_and_a_restarted_bridge_rejo
     bridge = node_process('gr_tracking_bridge.nodes.natnet_bridge', env=KILL_ENV,
                           ros_args=bridge_args)
     node_process('gr_tracking_bridge.nodes.state', env=KILL_ENV, ros_args=NS)
-    ctrl = node_process('gr_robot_control.nodes.controller', env=KILL_ENV, ros_args=NS + [
+    ctrl = node_process('gr_robot_control.nodes.controller', env=KILL_ENV, ros_args=CTRL_NS + [
         '-p', f'spacetime:={st}', '-p', f'state_timeout_s:={TIMEOUT_S}',
         '-p', f'stop_ramp_s:={RAMP_S}'])
     cmds, _truth = _cmd_probe(ros_graph, 'bridge_kill_probe')
@@ -350,7 +352,7 @@ def test_kill_9_of_the_tilt_filter_stops_a_tilt_controller_and_a_restart_rejoins
         '-p', f'membrane:={membrane}'])
     tilt_args = NS + ['-p', f'membrane_file:={membrane}']
     tilt = node_process('gr_tracking_bridge.nodes.tilt_filter', env=KILL_ENV, ros_args=tilt_args)
-    ctrl = node_process('gr_robot_control.nodes.controller', env=KILL_ENV, ros_args=NS + [
+    ctrl = node_process('gr_robot_control.nodes.controller', env=KILL_ENV, ros_args=CTRL_NS + [
         '-p', f'spacetime:={st}', '-p', f'membrane:={membrane}', '-p', 'state_source:=tilt',
         '-p', f'state_timeout_s:={TIMEOUT_S}', '-p', f'stop_ramp_s:={RAMP_S}'])
     cmds, _truth = _cmd_probe(ros_graph, 'tilt_kill_probe')
@@ -376,7 +378,7 @@ def test_kill_9_of_the_state_node_hands_a_mocap_controller_to_the_real_tilt_filt
     state = node_process('gr_tracking_bridge.nodes.state', env=KILL_ENV, ros_args=NS)
     node_process('gr_tracking_bridge.nodes.tilt_filter', env=KILL_ENV,
                  ros_args=NS + ['-p', f'membrane_file:={membrane}'])
-    ctrl = node_process('gr_robot_control.nodes.controller', env=KILL_ENV, ros_args=NS + [
+    ctrl = node_process('gr_robot_control.nodes.controller', env=KILL_ENV, ros_args=CTRL_NS + [
         '-p', f'spacetime:={st}', '-p', f'membrane:={membrane}', '-p', 'fallback_source:=tilt',
         '-p', f'state_timeout_s:={TIMEOUT_S}', '-p', f'stop_ramp_s:={RAMP_S}',
         '-p', 'diagnostics_period_s:=0.2'])

@@ -47,7 +47,8 @@ def _node_commands(tmp_path, port: int) -> dict[str, list[str]]:
         'state': script('gr_tracking_bridge', 'state') + ['--ros-args', *ns],
         'tilt_filter': script('gr_tracking_bridge', 'tilt_filter') + ['--ros-args', *ns],
         'controller': script('gr_robot_control', 'controller') + [
-            '--ros-args', *ns, '-p', 'spacetime:=flat', '-p', 'control_rate_hz:=50.0'],
+            '--ros-args', *ns, '-p', 'spacetime:=flat', '-p', 'control_rate_hz:=50.0',
+            '-p', 'estop_settle_s:=0.0'],
         'recorder': script('gr_robot_control', 'recorder') + [
             '--ros-args', *ns, '-p', f'output_dir:={tmp_path / "rec"}', '-p', 'bag_name:=bag',
             '-p', 'flush_period_s:=0.5'],
@@ -106,8 +107,8 @@ def test_every_executable_exits_0_without_traceback_within_2_s_and_bags_finish(
         diags: set[str] = set()
         node.create_subscription(DiagnosticArray, '/diagnostics',
                                  lambda m: diags.update(s.name for s in m.status), 100)
-        # the standalone controller holds its first motion command for a latched e-stop that
-        # may still be on its way (3.5 s of wall time): wait for it to command
+        # the standalone controller commands once it has state (no e-stop settle hold here,
+        # estop_settle_s 0): wait for it to command
         cmd_vel_seen: list[float] = []
         node.create_subscription(TwistStamped, 'cmd_vel',
                                  lambda _m: cmd_vel_seen.append(time.monotonic()), 10)

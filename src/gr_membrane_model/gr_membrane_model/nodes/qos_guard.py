@@ -65,8 +65,12 @@ class EstopInput:
     MAX_HOLD_S = 5.0     # longest hold for a visible latched publisher's history
 
     def __init__(self, node, on_estop: Callable[[bool], None], topic: str = 'estop',
-                 callback_group=None, settle_s: float | None = None):
+                 callback_group=None, settle_s: float | None = None,
+                 max_hold_s: float | None = None):
         self.settle_s = self.SETTLE_S if settle_s is None else float(settle_s)
+        # (never shorter than the settle hold; default MAX_HOLD_S)
+        self.max_hold_s = max(self.MAX_HOLD_S if max_hold_s is None else float(max_hold_s),
+                              self.settle_s)
         self._node = node
         self._on_estop = on_estop
         self.errors = 0
@@ -94,7 +98,8 @@ class EstopInput:
 
         False for `settle_s` (steady time; default SETTLE_S) after construction, then as long
         as a transient_local publisher is visible on the graph but its history has not reached
-        the latched half (at most MAX_HOLD_S after construction). Once True, it stays True.
+        the latched half (at most `max_hold_s`, default MAX_HOLD_S, after construction).
+        Once True, it stays True.
         A node that moves the robot calls it before its first motion command and holds
         (commands nothing, or zero) while it is False: a latched `true` published before the
         node started then stops it before it ever moves.
@@ -104,7 +109,7 @@ class EstopInput:
         age_s = (self._clock.now().nanoseconds - self._t0_ns) * 1e-9
         if age_s < self.settle_s:
             return False
-        if age_s < self.MAX_HOLD_S and not self.latched_received:
+        if age_s < self.max_hold_s and not self.latched_received:
             try:
                 infos = self._node.get_publishers_info_by_topic(self.latched.topic_name)
             except Exception:  # noqa: B902 - shutting down

@@ -99,8 +99,13 @@ class ControllerNode(Node):
         # (on a sim clock no settling hold: the simulated robot starts moving by itself, and a
         # wall-time hold would change an accelerated run's start; visible latched publishers
         # are still waited for)
-        self.estop_input = EstopInput(self, self._on_estop, settle_s=0.0 if bool(
-            self.get_parameter('use_sim_time').value) else None)
+        # (wall clock: estop_settle_s, and a visible latched publisher's history waited for up
+        # to 1.5 s longer, EstopInput.MAX_HOLD_S - SETTLE_S)
+        sim_time = bool(self.get_parameter('use_sim_time').value)
+        self.estop_input = EstopInput(
+            self, self._on_estop, settle_s=0.0 if sim_time else cfg.estop_settle_s,
+            max_hold_s=None if sim_time else
+            cfg.estop_settle_s + EstopInput.MAX_HOLD_S - EstopInput.SETTLE_S)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.timer = self.create_timer(1.0 / cfg.control_rate_hz, self._on_timer)
         self.diag_timer = self.create_timer(cfg.diagnostics_period_s, self._diagnostics)
