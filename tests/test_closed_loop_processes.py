@@ -97,8 +97,10 @@ def test_killing_the_state_node_stops_the_robot(node_process, ros_graph, tmp_pat
         QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
     probe.create_subscription(Odometry, 'state/odom', lambda m: odom_at.append(
         m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec), qos_profile_sensor_data)
-    ros_graph.wait_for(lambda: cmds and cmds[-1][2] > 0.05 and len(odom_at) > 10, 60.0,
-                       'moving, and the probe hears state/odom')
+    # (and ~1 s of commands: the controller has no e-stop settle hold here, so without this the
+    # kill came while the just-started processes still competed for the CPU)
+    ros_graph.wait_for(lambda: cmds and cmds[-1][2] > 0.05 and len(odom_at) > 10 and
+                       len(cmds) > 100, 60.0, 'moving, and the probe hears state/odom')
     state.kill()
     t_kill = time.time()
     ros_graph.wait_for(lambda: cmds[-1][0] > t_kill and cmds[-1][2] == 0.0, 10.0, 'zero')
