@@ -136,9 +136,16 @@ class Bringup:
         ex.add_node(node)
 
         def spin():
+            from rclpy.exceptions import InvalidHandle
             while self.context.ok() and not self._side_stop.is_set():
                 try:
                     ex.spin_once(timeout_sec=0.05)
+                except InvalidHandle:
+                    # an entity destroyed by another thread while this executor waited on it
+                    # (a node of this thread's torn down on the way out, a subscription
+                    # replaced): the next wait set no longer holds it
+                    if self._side_stop.is_set() or not self.context.ok():
+                        return
                 except Exception:  # noqa: B902 - shutting down under it
                     if self._side_stop.is_set() or not self.context.ok():
                         return
