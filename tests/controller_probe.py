@@ -15,7 +15,7 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 RELIABLE1 = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
 # A controller of a test not about a standing e-stop that precedes it starts without the wall-time
-# e-stop settle hold (estop_settle_s, 3.5 s by default; tests/test_estop_any_publisher.py's late
+# e-stop settle hold (estop_settle_s, 4.5 s by default; tests/test_estop_any_publisher.py's late
 # joiner and tests/test_estop_settle.py keep or check it): as process arguments, as a parameter.
 NO_SETTLE_ARGS = ['-p', 'estop_settle_s:=0.0']
 NO_SETTLE = {'name': 'estop_settle_s', 'value': 0.0}

@@ -1,7 +1,7 @@
 """The controller's e-stop settle hold (`estop_settle_s`): how long a wall-clock controller holds
 its first motion command so a latched e-stop published before it started stops it first.
 
-The default is EstopInput.SETTLE_S (3.5 s, longer than Fast DDS's 3 s announcement period; the
+The default is EstopInput.SETTLE_S (4.5 s, longer than Fast DDS's 3 s announcement period; the
 late joiner of tests/test_estop_any_publisher.py runs with it); tests that have no standing
 e-stop set it to 0 (controller_probe.NO_SETTLE). Here: the parameter sets the hold, read-only,
 and a sim clock has none.

@@ -60,9 +60,11 @@ class EstopInput:
     # discovery time granted to a latched publisher before motion. It must outlast Fast DDS's
     # participant announcement period (3 s): when a new participant's first announcements are
     # missed, the next periodic one is what discovers it. 0.5 s and then 1.5 s each let a late
-    # controller drive past a standing e-stop (CI, quiet machine: not discovered in 1.5 s).
-    SETTLE_S = 3.5
-    MAX_HOLD_S = 5.0     # longest hold for a visible latched publisher's history
+    # controller drive past a standing e-stop (CI, quiet machine: not discovered in 1.5 s),
+    # and 3.5 s once (a full test suite at load 5: the latched true arrived 3.6 s after the
+    # controller started, 0.1 s after its first motion command).
+    SETTLE_S = 4.5
+    MAX_HOLD_S = 6.0     # longest hold for a visible latched publisher's history
 
     def __init__(self, node, on_estop: Callable[[bool], None], topic: str = 'estop',
                  callback_group=None, settle_s: float | None = None,

@@ -94,7 +94,7 @@ class ControllerConfig:
                           '0 = none; -1 = auto, the measured loop delay: motor lag of the '
                           'robot file + half the measured command interval (default of the '
                           'hardware graph)', min=-1.0, max=0.5)
-    estop_settle_s: float = param(3.5, 's', 'wall-time hold before the first motion command, so '
+    estop_settle_s: float = param(4.5, 's', 'wall-time hold before the first motion command, so '
                                   'a latched e-stop published before this controller started '
                                   "stops it before it moves (longer than Fast DDS's 3 s "
                                   'participant announcement period); a visible latched e-stop '
