@@ -52,6 +52,11 @@ from rclpy.serialization import deserialize_message
 CLIENT_QOS = QoSProfile(depth=10)    # foxglove_bridge: reliable, volatile, keep last 10
 INBOX_MAX = 1000                     # client messages waiting for the executor
 REQUEST_TIMEOUT_S = 3.0
+# how long a parameter request waits for the parameter services of the nodes it names (or, for
+# "all", of every node seen) to be matched: a server that just started, or a node that just
+# appeared, has not discovered them yet (well under REQUEST_TIMEOUT_S)
+PARAM_DISCOVERY_S = 2.0
+PARAM_RETRY_S = 0.1
 RESEND_MIN_S = 0.5                   # latched re-sends per topic at most this often
 _STANDALONE = False                  # set by main(): its own process (nice_increment applies)
 
@@ -464,12 +469,17 @@ class _Answer:
         self.box, self.done = box, done
         self.waiting = 0
 
-    def start(self) -> None:
+    def start(self, deadline: float | None = None) -> None:
+        now = time.monotonic()
+        deadline = now + PARAM_DISCOVERY_S if deadline is None else deadline
         try:   # nodes whose parameter services this server has matched
-            remote = [n for n in self.server.remote_nodes()
-                      if self.server.param_client(n).services_are_ready()]
+            seen = self.server.remote_nodes()
+            remote = [n for n in seen if self.server.param_client(n).services_are_ready()]
         except Exception:  # noqa: B902 - the graph query failed: answer with what we have
-            remote = []
+            seen, remote = [], []
+        if now < deadline and self._still_discovering(seen, remote):
+            self._retry(deadline)      # ask again shortly, without blocking the executor
+            return
         if self.kind == 'get':
             wanted = self._by_node([(n, None) for n in self.payload], remote)
             for fqn in remote:
@@ -482,6 +492,26 @@ class _Answer:
             for fqn, items in self._by_node(self.payload, remote).items():
                 self._get(fqn, [p for p, _ in items], then_set=dict(items))
         self._maybe_finish()
+
+    def _still_discovering(self, seen: list[str], remote: list[str]) -> bool:
+        """A node the request names (or, asking for all, any node seen on the graph) whose
+        parameter services are not matched yet."""
+        if self.kind == 'get' and not self.payload:
+            return len(remote) < len(seen)
+        names = self.payload if self.kind == 'get' else [full for full, _ in self.payload]
+        local = self.server._graph_nodes
+        return any(fqn not in local and fqn not in remote
+                   for fqn in {full.partition('.')[0] for full in names})
+
+    def _retry(self, deadline: float) -> None:
+        timer = None
+
+        def again():
+            timer.cancel()
+            self.server.destroy_timer(timer)
+            if not self.done.is_set():
+                self.start(deadline)
+        timer = self.server.create_timer(PARAM_RETRY_S, again)
 
     @staticmethod
     def _by_node(items, remote) -> dict:
