@@ -48,6 +48,7 @@ class Vehicle:
         self.sp_us = None
         self.sp_seq = 0
         self.sp_send_ns = 0
+        self.sp_stamp_ns = 0            # the command's own stamp (cmd_vel header) of sp
         self.host_stop = False
         self.watchdog_trips = 0
         self.last_trip_us = None
@@ -137,7 +138,7 @@ class Vehicle:
                 t1 = now
                 self.send(self.codec.echo_reply(v[0], t1, self.now_us()))
             elif mtype == p.SETPOINT:
-                send_ns, _stamp, left, right, flags = v
+                send_ns, stamp_ns, left, right, flags = v
                 stop = bool(flags & p.SETPOINT_STOP) or not (left == left and right == right)
                 m = self.max_speed
                 self.sp = [0.0, 0.0] if stop else [max(-m, min(m, left)), max(-m, min(m, right))]
@@ -145,6 +146,7 @@ class Vehicle:
                 self.sp_us = now
                 self.sp_seq = seq
                 self.sp_send_ns = send_ns
+                self.sp_stamp_ns = stamp_ns
             # HEARTBEAT: only keeps the host alive (host_heard_us above)
 
     def identity(self, nonce):

@@ -314,7 +314,11 @@ def main(argv=None) -> int:
                     help='with --state-source tilt: IMU rate (the plant ticks at it) [Hz]')
     ap.add_argument('--vehicle-link', choices=('udp', 'serial'), default=None,
                     help='rehearse the hardware graph against the emulated vehicle over the '
-                         'vehicle link, in wall time (gr_robot_control.cli.vehicle_rehearsal)')
+                         'vehicle link (gr_robot_control.cli.vehicle_rehearsal; --vehicle-clock)')
+    ap.add_argument('--vehicle-clock', choices=('lockstep', 'wall'), default='lockstep',
+                    help='with --vehicle-link: lockstep (the emulated vehicle virtual clock '
+                         'paces the loop, at most --real-time-factor; stalls cannot change the '
+                         'orbit) or wall (wall time, as a real vehicle)')
     from gr_robot_control.core.live_view import add_foxglove_arguments
     add_foxglove_arguments(ap, 'the demo run')
     a = ap.parse_args(argv)
@@ -328,7 +332,8 @@ def main(argv=None) -> int:
         def run():
             run_rehearsal(a.out, a.vehicle_link, a.spacetime, a.r0, a.heading_deg, a.orbits,
                           start_before_periapsis=a.start_before_periapsis, lead_s=a.lead_s,
-                          record=a.record, handle_signals=True)
+                          record=a.record, handle_signals=True, clock=a.vehicle_clock,
+                          real_time_factor=a.real_time_factor)
     else:
         def run():
             run_demo(a.out, a.spacetime, a.r0, a.heading_deg, a.orbits, a.real_time_factor,

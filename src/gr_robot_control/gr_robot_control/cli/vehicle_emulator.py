@@ -3,6 +3,7 @@
     gr-vehicle-emulator [--transport udp|serial] [--port 8870] [--host 127.0.0.1:8871]
         [--natnet-port 1510] [--membrane flat_floor] [--x 0.3 --y 0 --yaw 1.5708]
         [--battery-v 4.0] [--drift-ppm 30] [--jitter-ms 0] [--truth-csv FILE]
+        [--lockstep-rate-hz 50 --lockstep-clock 127.0.0.1:PORT [--real-time-factor 8]]
 
 udp: listens on 127.0.0.1:--port and sends to --host (the vehicle_link node's local_port).
 serial: opens a pty pair and prints the device path for vehicle_link's serial_port.
@@ -11,6 +12,10 @@ serial: opens a pty pair and prints the device path for vehicle_link's serial_po
 everything listens; Ctrl-C stops (and writes --truth-csv: t_s, x_m, y_m, z_m, yaw_rad,
 v_mps, then the firmware's wheel setpoints sp_left_radps, sp_right_radps and the realised
 omega_radps).
+--lockstep-rate-hz runs the vehicle on a virtual clock instead of wall time: each step sends
+the host's clock to --lockstep-clock (core/vehicle_lockstep.py), the pose as one NatNet frame,
+waits for the SETPOINT commanded at that instant (over the real link), then runs the firmware
+and physics to the next step. --stats-json writes the lockstep counters at exit.
 """
 from __future__ import annotations
 
@@ -46,6 +51,13 @@ def build_parser() -> argparse.ArgumentParser:
                     help='write (vehicle t_us, host ns of the IMU read) CSV here at exit')
     ap.add_argument('--setpoint-log', default=None,
                     help='write (seq, cmd_stamp_ns, host ns at the vehicle socket) CSV at exit')
+    ap.add_argument('--lockstep-rate-hz', type=float, default=0.0,
+                    help='virtual-clock steps per second (the controller rate; 0 = wall time)')
+    ap.add_argument('--lockstep-clock', default=None, metavar='ADDRESS:PORT',
+                    help='lockstep: the clock follower of the host (gr-demo --vehicle-link)')
+    ap.add_argument('--real-time-factor', type=float, default=0.0,
+                    help='lockstep: at most this × wall speed (0 = as fast as the host)')
+    ap.add_argument('--stats-json', default=None, help='write the lockstep counters at exit')
     ap.add_argument('--duration-s', type=float, default=None)
     ap.add_argument('--verbose', action='store_true', help='print the firmware log')
     return ap
@@ -55,13 +67,19 @@ def main(argv=None) -> int:
     a = build_parser().parse_args(argv)
     from gr_robot_control.core.vehicle_emulator import EmulatedVehicle
     host, _, port = a.host.rpartition(':')
+    clock = None
+    if a.lockstep_clock:
+        c_host, _, c_port = a.lockstep_clock.rpartition(':')
+        clock = (c_host or '127.0.0.1', int(c_port))
     try:
         emu = EmulatedVehicle(
             a.transport, a.bind, a.port, host or '127.0.0.1', int(port), robot=a.robot,
             membrane=a.membrane, initial_x_m=a.x, initial_y_m=a.y, initial_yaw_rad=a.yaw,
             battery_v=a.battery_v, drift_ppm=a.drift_ppm, natnet_port=a.natnet_port,
             natnet_rate_hz=a.natnet_rate_hz,
-            imu_noise=None if a.imu_noise else {}, verbose=a.verbose)
+            imu_noise=None if a.imu_noise else {}, verbose=a.verbose,
+            lockstep_rate_hz=a.lockstep_rate_hz, lockstep_clock=clock,
+            real_time_factor=a.real_time_factor)
     except (ValueError, OSError) as exc:
         print(f'gr-vehicle-emulator: {exc}', file=sys.stderr)
         return 1
@@ -82,6 +100,9 @@ def main(argv=None) -> int:
     if emu.natnet_port:
         where['natnet_command_port'] = emu.natnet_port
     where['plant_t0_wall_ns'] = int(emu.t0_mono * 1e9) + emu._wall_minus_mono   # truth t = 0
+    if emu.lockstep:      # the truth's t = 0 on the host's (sim) clock
+        where['lockstep_rate_hz'] = emu.lockstep_rate_hz
+        where['plant_t0_clock_ns'] = int(round(emu.t0_mono * 1e9))
     print(json.dumps(where), flush=True)
     t_end = None if a.duration_s is None else time.monotonic() + a.duration_s
     try:
@@ -100,6 +121,11 @@ def main(argv=None) -> int:
                 w = csv.writer(f)
                 w.writerow(['seq', 'cmd_stamp_ns', 'rx_ns'])
                 w.writerows(emu.setpoint_log)
+        if a.stats_json:
+            with open(a.stats_json, 'w') as f:
+                json.dump({'lockstep': emu.lockstep_stats, 'log_tail': emu.log[-20:],
+                           'natnet_frames_sent': emu.natnet.frames_sent if emu.natnet else 0},
+                          f, indent=2)
         if a.capture_log:
             with open(a.capture_log, 'w', newline='') as f:
                 w = csv.writer(f)

@@ -25,12 +25,13 @@ from gr_robot_control.cli.demo import _figures, _plot, _print_summary, pre_peria
 
 
 def _start_emulator(out: Path, transport: str, r0_m: float, yaw_rad: float, membrane: str,
-                    robot: str, mocap_rate_hz: float) -> tuple[subprocess.Popen, dict]:
+                    robot: str, mocap_rate_hz: float,
+                    extra: list[str] = ()) -> tuple[subprocess.Popen, dict]:
     cmd = [sys.executable, '-m', 'gr_robot_control.cli.vehicle_emulator',
            '--transport', transport, '--port', '0', '--natnet-port', '0',
            '--x', repr(r0_m), '--y', '0.0', '--yaw', repr(yaw_rad), '--membrane', membrane,
            '--robot', robot, '--truth-csv', str(out / 'vehicle_truth.csv'),
-           '--natnet-rate-hz', repr(mocap_rate_hz)]
+           '--natnet-rate-hz', repr(mocap_rate_hz), *extra]
     log = open(out / 'vehicle_emulator.log', 'w')
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=log, text=True)
     line = proc.stdout.readline()
@@ -38,6 +39,52 @@ def _start_emulator(out: Path, transport: str, r0_m: float, yaw_rad: float, memb
         proc.wait(5.0)
         raise RuntimeError(f'gr-vehicle-emulator did not start (see {out}/vehicle_emulator.log)')
     return proc, json.loads(line)
+
+
+class LockstepClocks:
+    """The host graph on the emulated vehicle's virtual clock: every node's clock is set
+    directly (its /clock subscription dropped, as the in-process sim does) when the emulator's
+    CLOCK arrives, before the ACK lets the emulator send that instant's pose; /clock is also
+    published (Foxglove, rqt, `ros2 topic echo` with use_sim_time)."""
+
+    def __init__(self):
+        import threading
+
+        from gr_robot_control.core.vehicle_lockstep import ClockFollower
+        self.lock = threading.Lock()
+        self.clocks: list = []
+        self.pub = None
+        self.follower = ClockFollower(self._on_clock).start()
+
+    def attach(self, nodes, clock_node) -> None:
+        from rosgraph_msgs.msg import Clock as ClockMsg
+        with self.lock:
+            for node in nodes:
+                clock = node.get_clock()
+                if clock in self.clocks or not clock.ros_time_is_active:
+                    continue
+                node._time_source.detach_node()
+                self.clocks.append(clock)
+            self.pub = clock_node.create_publisher(ClockMsg, '/clock', 10)
+            if self.follower.t_ns is not None:
+                self._set(self.follower.t_ns)
+
+    def _on_clock(self, t_ns: int) -> None:
+        with self.lock:
+            self._set(t_ns)
+
+    def _set(self, t_ns: int) -> None:
+        from rclpy.time import Time
+        for clock in self.clocks:
+            clock.set_ros_time_override(Time(nanoseconds=t_ns, clock_type=clock.clock_type))
+        if self.pub is not None and self.pub.get_subscription_count() > 0:
+            from rosgraph_msgs.msg import Clock as ClockMsg
+            msg = ClockMsg()
+            msg.clock.sec, msg.clock.nanosec = divmod(t_ns, 1_000_000_000)
+            self.pub.publish(msg)
+
+    def stop(self) -> None:
+        self.follower.stop()
 
 
 def tables_radial_period_s(tables, r0_m: float, heading_rad: float) -> float:
@@ -110,9 +157,15 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
                   membrane: str = 'flat_floor', robot: str = 'lab_vehicle',
                   record: bool = False, namespace: str = 'gr', domain_id: int | None = None,
                   quiet: bool = False, timeout_s: float | None = None,
-                  handle_signals: bool = False, stale_s: float = 1.5,
-                  mocap_rate_hz: float = 50.0) -> dict:
-    """Run the rehearsal; writes summary.json (as gr-demo), run.json, ground_truth.csv."""
+                  handle_signals: bool = False, stale_s: float | None = None,
+                  mocap_rate_hz: float = 50.0, clock: str = 'lockstep',
+                  real_time_factor: float = 0.0) -> dict:
+    """Run the rehearsal; writes summary.json (as gr-demo), run.json, ground_truth.csv.
+
+    clock 'lockstep': the emulated vehicle's virtual clock paces the whole loop
+    (core/vehicle_lockstep.py), at most real_time_factor × wall speed (0: as fast as the
+    machine goes), with the lab's stale timeouts; 'wall': wall time, as a real vehicle runs,
+    with the stale timeouts widened to stale_s (default 1.5 s) for a shared machine."""
     import numpy as np
 
     from gr_membrane_model.core.orbits import analyze_orbit, predict_orbit
@@ -123,6 +176,12 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
 
     if transport not in ('udp', 'serial'):
         raise ValueError(f'--vehicle-link must be udp or serial, got {transport!r}')
+    if clock not in ('lockstep', 'wall'):
+        raise ValueError(f'--vehicle-clock must be lockstep or wall, got {clock!r}')
+    lockstep = clock == 'lockstep'
+    if lockstep and abs(mocap_rate_hz - control_rate_hz) > 1e-9:
+        raise ValueError(f'lockstep steps at the control rate: mocap_rate_hz must equal '
+                         f'control_rate_hz {control_rate_hz:g}, got {mocap_rate_hz!r}')
     out.mkdir(parents=True, exist_ok=True)
     path = resolve_config('spacetimes', spacetime)
     tables = load_spacetime(path)
@@ -132,28 +191,52 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
     probe = predict_orbit(tables, r0_m, heading_rad=heading, t_end_s=400.0, n_samples=8000)
     t_radial = analyze_orbit(probe.t, probe.x_m, probe.y_m, smooth=False).radial_period_s
     if timeout_s is None:
-        timeout_s = 60.0 + settle_s + (orbits + 2.5) * t_radial
-    proc, where = _start_emulator(out, transport, r0_m, heading, membrane, robot, mocap_rate_hz)
+        # lockstep: however slow the loaded machine makes the loop, within 4× real time
+        timeout_s = (60.0 + settle_s + (orbits + 2.5) * t_radial) * (4.0 if lockstep else 1.0)
+    clocks = LockstepClocks() if lockstep else None
+    extra = []
+    if lockstep:
+        extra = ['--lockstep-rate-hz', repr(control_rate_hz), '--lockstep-clock',
+                 '%s:%d' % clocks.follower.address, '--real-time-factor',
+                 repr(real_time_factor), '--stats-json', str(out / 'vehicle_lockstep.json')]
+    try:
+        proc, where = _start_emulator(out, transport, r0_m, heading, membrane, robot,
+                                      mocap_rate_hz, extra)
+    except BaseException:
+        if clocks is not None:
+            clocks.stop()
+        raise
+    if stale_s is None and not lockstep:
+        stale_s = 1.5
     # Timeouts widened for a rehearsal on a shared, overloaded machine (seen: load 10 on 2
     # cores, processes stalled for 0.5 s): a stale stop restarts the orbit from rest, where the
     # law turns hard (ω = a_n / v_min), which ends the experiment; holding the last command
     # through a stall costs far less. The lab keeps the defaults (0.2 s, 200 ms, 0.5 s).
+    # Lockstep: a stall stops the virtual clock, so the lab's timeouts apply unchanged.
     vehicle = {'transport': transport, 'vehicle_address': '127.0.0.1', 'local_address':
-               '127.0.0.1', 'local_port': 0, 'link_timeout_s': 3.0, 'watchdog_ms': 2000,
-               'cmd_timeout_s': stale_s}
+               '127.0.0.1', 'local_port': 0}
+    if stale_s is not None:
+        vehicle.update({'link_timeout_s': 3.0, 'watchdog_ms': 2000, 'cmd_timeout_s': stale_s})
     if transport == 'udp':
         vehicle['vehicle_port'] = where['udp'][1]
     else:
         vehicle['serial_port'] = where['serial_port']
+    controller = {'control_rate_hz': control_rate_hz, 'lead_s': lead_s,
+                  'use_qos_deadline': False}
+    if stale_s is not None:
+        controller['state_timeout_s'] = stale_s
+    if lockstep:
+        # the lockstep sim's trigger: one command per control instant the pose stamps reach
+        # (trigger event's timer fallback would fire at the same instants, before the pose)
+        controller['trigger'] = 'state'
     opts = GraphOptions(
         mode='hardware', spacetime=str(path), robot=robot, membrane=membrane,
-        namespace=namespace, record=record, record_dir=str(out),
+        namespace=namespace, record=record, record_dir=str(out), use_sim_time=lockstep,
         natnet={'server_address': '127.0.0.1', 'local_interface': '127.0.0.1',
                 'transport': 'unicast', 'command_port': where['natnet_command_port'],
-                'up_axis': 'z', 'vehicle_body': 'gr_robot', 'keepalive_s': 0.2},
-        controller={'control_rate_hz': control_rate_hz, 'lead_s': lead_s,
-                    'state_timeout_s': stale_s, 'use_qos_deadline': False},
-        vehicle_link=True, vehicle=vehicle)
+                'up_axis': 'z', 'vehicle_body': 'gr_robot', 'keepalive_s': 0.2,
+                **({'server_timeout_s': 10.0} if lockstep else {})},
+        controller=controller, vehicle_link=True, vehicle=vehicle)
     wall0 = time.monotonic()
     finished = False
     bringup = Bringup(opts, domain_id=domain_id, parameter_services=False)
@@ -162,14 +245,21 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
     try:
         nodes = bringup.start()
         ctrl, link = nodes['controller'], nodes['vehicle_link']
+        if clocks is not None:
+            from rclpy.node import Node
+            clock_node = Node('vehicle_clock', context=bringup.context, namespace=namespace,
+                              start_parameter_services=False)
+            bringup.add_node(clock_node)
+            clocks.attach(list(nodes.values()), clock_node)
         track = {'r': [], 'minima': [], 'last_print': time.monotonic()}
 
         def done() -> bool:
             engaged = ctrl.first_command_s
-            now = time.time()
+            now = ctrl.get_clock().now().nanoseconds * 1e-9    # wall, or the virtual clock
             if not quiet and time.monotonic() - track['last_print'] > 10.0:
                 track['last_print'] = time.monotonic()
-                print(f'  {time.monotonic() - wall0:6.1f} s wall, periapses '
+                print(f'  {time.monotonic() - wall0:6.1f} s wall, '
+                      + (f'{now - 1.0:6.1f} s virtual, ' if lockstep else '') + 'periapses '
                       f'{len(track["minima"])} of {orbits + 1}', flush=True)
             if engaged is None or now < engaged + settle_s or ctrl.core.r_m is None:
                 return False
@@ -190,7 +280,8 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
         finished = bringup.spin_until(done, timeout_s)
         t_engaged = ctrl.first_command_s
         link_values = link.diagnostics_values()
-        ctrl_mode = ctrl.core.safety.mode(time.time(), ctrl.core.r_m)[0].value
+        ctrl_mode = ctrl.core.safety.mode(ctrl.get_clock().now().nanoseconds * 1e-9,
+                                          ctrl.core.r_m)[0].value
         bag_dir = nodes['recorder'].bag_dir if record and 'recorder' in nodes else None
     finally:
         bringup.shutdown()
@@ -199,6 +290,8 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
             proc.wait(10.0)
         except subprocess.TimeoutExpired:
             proc.kill()
+        if clocks is not None:
+            clocks.stop()
     wall = time.monotonic() - wall0
     if bringup.stop_requested:
         raise KeyboardInterrupt
@@ -206,8 +299,9 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
         raise RuntimeError(f'rehearsal did not complete {orbits} orbits within {timeout_s:.0f} s')
     with open(out / 'vehicle_truth.csv') as f:
         rows = [tuple(float(v) for v in r) for r in list(csv.reader(f))[1:]]
-    # plant time → host wall time: the emulator's plant time 0 is at plant_t0_wall_ns
-    t0_wall = where['plant_t0_wall_ns'] * 1e-9
+    # plant time → host time: the emulator's plant time 0 is at plant_t0_wall_ns (wall), or
+    # at plant_t0_clock_ns of the virtual clock (lockstep)
+    t0_wall = where.get('plant_t0_clock_ns', where['plant_t0_wall_ns']) * 1e-9
     data = np.asarray(rows)
     data[:, 0] += t0_wall
     with open(out / 'ground_truth.csv', 'w', newline='') as f:
@@ -228,7 +322,13 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
                'initial': {'r0_m': float(r0_m), 'heading_deg': math.degrees(heading)},
                'measured': _figures(measured), 'predicted': _figures(predicted)}
     (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
-    run = {'wall_time_s': wall, 'sim_time_s': float(t[-1] - t[0]), 'real_time_factor': 1.0,
+    lockstep_stats = None
+    if lockstep and (out / 'vehicle_lockstep.json').is_file():
+        lockstep_stats = json.loads((out / 'vehicle_lockstep.json').read_text())['lockstep']
+    run = {'wall_time_s': wall, 'sim_time_s': float(t[-1] - t[0]),
+           'real_time_factor': float(t[-1] - t[0]) / wall if lockstep else 1.0,
+           'vehicle_clock': clock, 'lockstep': lockstep_stats,
+           'requested_real_time_factor': real_time_factor if lockstep else 1.0,
            'orbits': measured.n_orbits, 'vehicle_link': transport,
            'speed_at_start_mps': float(data[0, 5]), 'v_programmed_mps': float(tables.v_mps(r0_m)),
            'control_rate_hz': control_rate_hz, 'lead_s': lead_s,
@@ -242,7 +342,7 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
     (out / 'run.json').write_text(json.dumps(run, indent=2, default=str) + '\n')
     c, s = math.cos(phi0), math.sin(phi0)
     _plot(out / 'orbit.png', x, y, c * pred.x_m - s * pred.y_m, s * pred.x_m + c * pred.y_m,
-          f'{tables.name} (vehicle link: {transport})', summary)
+          f'{tables.name} (vehicle link: {transport}, {clock})', summary)
     if not quiet:
         if 'analysis' not in run:
             run['analysis'] = {'html': None}

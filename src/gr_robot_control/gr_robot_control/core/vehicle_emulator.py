@@ -120,7 +120,7 @@ class SimHal:
 
     # clock: µs since boot at the vehicle's crystal rate
     def ticks_us(self) -> int:
-        return self.world.vehicle_us_at(time.monotonic_ns())
+        return self.world.vehicle_us_at(self.world.now_ns())
 
     def ticks_diff(self, a: int, b: int) -> int:
         return a - b
@@ -129,7 +129,7 @@ class SimHal:
         self.world.duty[side] = max(-1.0, min(1.0, float(duty)))
 
     def encoder(self, side: int) -> int:
-        self.world._advance_plant(time.monotonic())     # the wheels as they are at this read
+        self.world._advance_plant(self.world.now_s())   # the wheels as they are at this read
         return int(math.floor(self.world.wheel_angle_rad[side] * self.world.counts_per_rad))
 
     def i2c_read(self, addr: int, reg: int, n: int) -> bytes:
@@ -137,7 +137,7 @@ class SimHal:
         if not w.imu_present or addr != 0x68:
             raise OSError(19, 'ENODEV')
         if reg == 0x3B:
-            mono_ns = time.monotonic_ns()      # the read instant; the physics is brought to it
+            mono_ns = w.now_ns()               # the read instant; the physics is brought to it
             w.note_capture(mono_ns)
             w._advance_plant(mono_ns * 1e-9)
         return w.imu_device.read(reg, n)
@@ -158,7 +158,7 @@ class SimHal:
         return q.pop(0) if q else None
 
     def udp_send(self, data: bytes, addr) -> None:
-        self.world.outbound.put((bytes(data), addr), time.monotonic())
+        self.world.outbound.put((bytes(data), addr), self.world.now_s())
 
     def uart_read(self):
         q = self.world.inbox
@@ -169,7 +169,7 @@ class SimHal:
         return data
 
     def uart_write(self, data: bytes) -> None:
-        self.world.outbound.put((bytes(data), None), time.monotonic())
+        self.world.outbound.put((bytes(data), None), self.world.now_s())
 
     def log(self, text: str) -> None:
         self.world.log.append(text)
@@ -188,13 +188,33 @@ class EmulatedVehicle:
                  battery_v: float = 4.0, drift_ppm: float = 30.0, no_load_radps: float = 40.0,
                  imu_noise: dict | None = None, seed: int = 0, natnet_port: int | None = None,
                  natnet_rate_hz: float = 120.0, truth_rate_hz: float = 50.0,
-                 verbose: bool = False):
+                 verbose: bool = False, lockstep_rate_hz: float = 0.0,
+                 lockstep_clock: tuple[str, int] | None = None,
+                 real_time_factor: float = 0.0, lockstep_timeout_s: float = 10.0):
         from gr_membrane_model.core.imu_model import ImuNoise, ImuSimulator
         from gr_membrane_model.core.paths import resolve_config
         from gr_membrane_model.core.plant import PlantConfig, PlantSim, read_wheel_geometry
         from gr_membrane_model.nodes.plant import load_membrane_named
         if transport not in ('udp', 'serial'):
             raise ValueError(f'transport must be udp or serial, got {transport!r}')
+        if not (lockstep_rate_hz >= 0 and math.isfinite(lockstep_rate_hz)):
+            raise ValueError(f'lockstep_rate_hz must be >= 0, got {lockstep_rate_hz!r}')
+        if not (real_time_factor >= 0 and math.isfinite(real_time_factor)):
+            raise ValueError(f'real_time_factor must be >= 0, got {real_time_factor!r}')
+        # lockstep: a virtual clock (ns) that advances one step of 1 / lockstep_rate_hz only
+        # once the host commanded the step's instant (see core/vehicle_lockstep.py); it starts
+        # at 1 s, so no stamp of the run is 0 ("unstamped")
+        self.lockstep = lockstep_rate_hz > 0
+        self.lockstep_rate_hz = float(lockstep_rate_hz)
+        self.real_time_factor = float(real_time_factor)
+        self.lockstep_timeout_s = float(lockstep_timeout_s)
+        self._virtual_ns = 1_000_000_000
+        self.lockstep_stats = {'steps': 0, 'timeouts': 0, 'command_wait_s': 0.0,
+                               'clock_wait_s': 0.0, 'clock_resends': 0}
+        self.clock = None
+        if lockstep_clock is not None:
+            from gr_robot_control.core.vehicle_lockstep import ClockLeader
+            self.clock = ClockLeader(tuple(lockstep_clock))
         self.grfw = import_firmware()
         self.transport = transport
         self.verbose = verbose
@@ -254,10 +274,11 @@ class EmulatedVehicle:
         self.truth_period_s = 1.0 / truth_rate_hz
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._wall_minus_mono = time.time_ns() - time.monotonic_ns()
+        # host time (time.time_ns, or the host's sim clock = the virtual clock) − this clock
+        self._wall_minus_mono = 0 if self.lockstep else time.time_ns() - time.monotonic_ns()
         self._prev_v = 0.0
         self._dv_dt = 0.0
-        self.t0_mono = time.monotonic()
+        self.t0_mono = self.now_s()
         self.natnet = None
         if natnet_port is not None:
             from gr_tracking_bridge.core.natnet.emulator import NatNetEmulator
@@ -265,12 +286,22 @@ class EmulatedVehicle:
             self.natnet = NatNetEmulator((4, 1), bind_address=bind_address,
                                          command_port=natnet_port,
                                          bodies=[BodyDef('gr_robot', 1)],
-                                         trajectory=self._natnet_bodies, rate_hz=natnet_rate_hz,
-                                         latency_s=0.004)
+                                         trajectory=self._natnet_bodies,
+                                         # lockstep: one frame per step, sent by the step
+                                         rate_hz=0.0 if self.lockstep else natnet_rate_hz,
+                                         latency_s=0.004,
+                                         client_timeout_s=1e9 if self.lockstep else 5.0)
         self.boots = 0
         self._boot()
 
     # --- time -----------------------------------------------------------------------------
+    def now_ns(self) -> int:
+        """This world's clock: time.monotonic_ns(), or the virtual clock in lockstep."""
+        return self._virtual_ns if self.lockstep else time.monotonic_ns()
+
+    def now_s(self) -> float:
+        return self.now_ns() * 1e-9
+
     def vehicle_us_at(self, mono_ns: int) -> int:
         return int((mono_ns - self.boot_mono_ns) * (1.0 + self.drift)) // 1000
 
@@ -287,7 +318,7 @@ class EmulatedVehicle:
 
     # --- world ----------------------------------------------------------------------------
     def _boot(self) -> None:
-        self.boot_mono_ns = time.monotonic_ns() - self.rng.randrange(0, 10**9)  # boot phase
+        self.boot_mono_ns = self.now_ns() - self.rng.randrange(0, 10**9)  # boot phase
         self.duty = [0.0, 0.0]
         self.hal = SimHal(self, self.boot_mono_ns)
         self.vehicle = self.grfw.vehicle.Vehicle(self.hal, self.fw_config)
@@ -306,7 +337,10 @@ class EmulatedVehicle:
         return tuple(s.linear_acceleration_mps2), tuple(s.angular_velocity_radps)
 
     def _advance_plant(self, now_mono: float) -> None:
-        target_ns = int((now_mono - self.t0_mono) * 1e9)
+        if self.lockstep:      # exact integer ticks: the plant never runs ahead of the clock
+            target_ns = self._virtual_ns - int(round(self.t0_mono * 1e9))
+        else:
+            target_ns = int((now_mono - self.t0_mono) * 1e9)
         b, r = self.wheels.wheel_separation_m, self.wheels.wheel_radius_m
         steps = 0
         # a starved emulator catches up by integrating every tick with the duty it held (the
@@ -382,12 +416,79 @@ class EmulatedVehicle:
                 del self.setpoint_log[:10000]
 
     def run_once(self) -> None:
-        now = time.monotonic()
+        now = self.now_s()
         with self.lock:
             self._advance_plant(now)
             self._pump_io(now)
             self.vehicle.step()
-            self._pump_io(time.monotonic())
+            self._pump_io(self.now_s())
+
+    # --- lockstep -------------------------------------------------------------------------
+    def _lockstep_step(self) -> bool:
+        """One step t_k → t_k+1 of the virtual clock; False when stopped."""
+        st = self.lockstep_stats
+        step_ns = int(round(1e9 / self.lockstep_rate_hz))
+        passes = max(1, int(round(step_ns / 1_000_000)))    # the firmware's ~1 kHz main loop
+        t_k = self._virtual_ns
+        if self.clock is not None:
+            if not self.clock.advance(t_k, self._stop.is_set):
+                return False
+            st['clock_wait_s'] = self.clock.wait_s
+            st['clock_resends'] = self.clock.resends
+        with self.lock:
+            self._advance_plant(0.0)
+        if self.natnet is not None and (self.natnet.multicast or self.natnet.clients):
+            t_s = t_k * 1e-9
+            self.natnet.send_packet(self.natnet.frame_packet(self._natnet_bodies(t_s), t_s))
+            self.natnet.frames_sent += 1
+        self._await_command(t_k)
+        for i in range(passes):
+            self._virtual_ns = t_k + (i + 1) * step_ns // passes
+            self.run_once()
+        st['steps'] += 1
+        return not self._stop.is_set()
+
+    def _await_command(self, t_k: int) -> None:
+        """Firmware passes at t_k (frames consumed at that instant) until the firmware holds
+        a setpoint commanded at t_k or later. Before the host's first command the clock runs
+        on (the vehicle stands); a host silent for lockstep_timeout_s of wall time releases
+        the step (counted: lockstep_stats['timeouts'])."""
+        self.run_once()
+        if not self.vehicle.sp_stamp_ns:
+            return
+        t0 = time.monotonic()
+        try:
+            while not self._stop.is_set():
+                if self.vehicle.sp_stamp_ns >= t_k - 1000:     # (float stamps: 1 µs slack)
+                    return
+                if time.monotonic() - t0 > self.lockstep_timeout_s:
+                    self.lockstep_stats['timeouts'] += 1
+                    return
+                self.wait_readable(0.002)
+                self.run_once()
+        finally:
+            self.lockstep_stats['command_wait_s'] += time.monotonic() - t0
+
+    def _run_lockstep(self) -> None:
+        wall_next = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                if not self._lockstep_step():
+                    return
+            except Exception as exc:  # noqa: B902 - the emulator thread reports, keeps going
+                self.log.append(f'emulator step failed: {exc!r}')
+                if self.verbose:
+                    print(f'[emulator] step failed: {exc!r}', file=sys.stderr, flush=True)
+                time.sleep(0.01)
+            if self.real_time_factor > 0:     # paced: at most real_time_factor × wall rate
+                wall_next += 1.0 / (self.lockstep_rate_hz * self.real_time_factor)
+                lag = wall_next - time.monotonic()
+                if lag > 0:
+                    time.sleep(lag)
+                elif lag < -1.0:
+                    wall_next = time.monotonic()
+            elif not self.vehicle.sp_stamp_ns:
+                time.sleep(1.0 / self.lockstep_rate_hz)   # before the first command: 1×
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -400,11 +501,12 @@ class EmulatedVehicle:
             time.sleep(0.0008)        # a ~1 kHz main loop, as on the ESP32
 
     def start(self) -> 'EmulatedVehicle':
-        self.t0_mono = time.monotonic() - self.plant.t_s
+        self.t0_mono = self.now_s() - self.plant.t_s
         if self.natnet is not None:
             self.natnet.start()
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name='vehicle-emulator', daemon=True)
+        self._thread = threading.Thread(target=self._run_lockstep if self.lockstep else
+                                        self._run, name='vehicle-emulator', daemon=True)
         self._thread.start()
         return self
 
@@ -414,6 +516,8 @@ class EmulatedVehicle:
             self._thread.join(timeout=2.0)
         if self.natnet is not None:
             self.natnet.stop()
+        if self.clock is not None:
+            self.clock.close()
         if self.sock is not None:
             self.sock.close()
         else:
