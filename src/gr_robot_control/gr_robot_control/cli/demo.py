@@ -333,7 +333,8 @@ def main(argv=None) -> int:
             run_rehearsal(a.out, a.vehicle_link, a.spacetime, a.r0, a.heading_deg, a.orbits,
                           start_before_periapsis=a.start_before_periapsis, lead_s=a.lead_s,
                           record=a.record, handle_signals=True, clock=a.vehicle_clock,
-                          real_time_factor=a.real_time_factor)
+                          real_time_factor=a.real_time_factor, membrane=a.membrane,
+                          design=a.design)
     else:
         def run():
             run_demo(a.out, a.spacetime, a.r0, a.heading_deg, a.orbits, a.real_time_factor,

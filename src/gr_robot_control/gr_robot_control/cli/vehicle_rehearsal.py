@@ -159,13 +159,15 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
                   quiet: bool = False, timeout_s: float | None = None,
                   handle_signals: bool = False, stale_s: float | None = None,
                   mocap_rate_hz: float = 50.0, clock: str = 'lockstep',
-                  real_time_factor: float = 0.0) -> dict:
+                  real_time_factor: float = 0.0, design: bool = False) -> dict:
     """Run the rehearsal; writes summary.json (as gr-demo), run.json, ground_truth.csv.
 
     clock 'lockstep': the emulated vehicle's virtual clock paces the whole loop
     (core/vehicle_lockstep.py), at most real_time_factor × wall speed (0: as fast as the
     machine goes), with the lab's stale timeouts; 'wall': wall time, as a real vehicle runs,
-    with the stale timeouts widened to stale_s (default 1.5 s) for a shared machine."""
+    with the stale timeouts widened to stale_s (default 1.5 s) for a shared machine.
+    membrane: the membrane the emulated vehicle drives on (design: first design one whose own
+    turning is the spacetime's k(r), as gr-demo --design). Always a standing start."""
     import numpy as np
 
     from gr_membrane_model.core.orbits import analyze_orbit, predict_orbit
@@ -183,8 +185,14 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
         raise ValueError(f'lockstep steps at the control rate: mocap_rate_hz must equal '
                          f'control_rate_hz {control_rate_hz:g}, got {mocap_rate_hz!r}')
     out.mkdir(parents=True, exist_ok=True)
+    from gr_robot_control.cli import demo_membrane as dm
     path = resolve_config('spacetimes', spacetime)
     tables = load_spacetime(path)
+    if design:
+        membrane = str(dm.design_membrane(tables, out))
+    on_membrane = membrane not in ('', 'flat', 'flat_floor')
+    if on_membrane:
+        membrane = str(resolve_config('membranes', membrane))
     if start_before_periapsis:
         r0_m, heading_deg = pre_periapsis_start(tables, r0_m, heading_deg, start_before_periapsis)
     heading = math.radians(heading_deg)
@@ -261,7 +269,17 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
                 print(f'  {time.monotonic() - wall0:6.1f} s wall, '
                       + (f'{now - 1.0:6.1f} s virtual, ' if lockstep else '') + 'periapses '
                       f'{len(track["minima"])} of {orbits + 1}', flush=True)
-            if engaged is None or now < engaged + settle_s or ctrl.core.r_m is None:
+            if engaged is None or ctrl.core.r_m is None:
+                return False
+            # count periapses from the instant the standing start is on its law (the encoder
+            # speed within 1 % of v(r), as the analysis's experiment_start) + settle_s
+            if track.get('on_law') is None:
+                v_law = float(tables.v_mps(min(max(ctrl.core.r_m, tables.r_min_m),
+                                               tables.r_max_m)))
+                if abs(link.odom.v_mps - v_law) <= 0.01 * v_law or now > engaged + 10.0:
+                    track['on_law'] = now
+                return False
+            if now < track['on_law'] + settle_s:
                 return False
             r = track['r']
             if not r or ctrl.core.r_m != r[-1][1]:
@@ -278,6 +296,7 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
             m = track['minima']
             return len(m) >= orbits + 1 and now >= m[orbits] + 0.1 * t_radial
         finished = bringup.spin_until(done, timeout_s)
+        t_stop = ctrl.get_clock().now().nanoseconds * 1e-9    # the graph stops here
         t_engaged = ctrl.first_command_s
         link_values = link.diagnostics_values()
         ctrl_mode = ctrl.core.safety.mode(ctrl.get_clock().now().nanoseconds * 1e-9,
@@ -308,7 +327,10 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
         w = csv.writer(f)
         w.writerow(['t_s', 'x_m', 'y_m', 'z_m', 'yaw_rad', 'v_mps'])
         w.writerows(data[:, :6].tolist())
-    data = data[data[:, 0] >= t_engaged + settle_s]
+    # the experiment: from the instant the standing start reached v(r) (+ settle_s), as
+    # gr-demo's standing start, to the graph's stop (after it the vehicle's watchdog brakes)
+    t_start = dm.experiment_start(data, tables, t_engaged, settle_s)
+    data = data[(data[:, 0] >= t_start - 1e-9) & (data[:, 0] <= t_stop)]
     tracking = command_tracking(data, tables, robot) if data.shape[1] >= 9 else None
     t, x, y = data[:, 0], data[:, 1], data[:, 2]
     phi0 = math.atan2(y[0], x[0])
@@ -321,6 +343,11 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
     summary = {'spacetime': tables.name,
                'initial': {'r0_m': float(r0_m), 'heading_deg': math.degrees(heading)},
                'measured': _figures(measured), 'predicted': _figures(predicted)}
+    summary['membrane'] = Path(membrane).stem if on_membrane else membrane
+    summary['state_source'] = 'mocap'
+    for key, st in (('measured', measured), ('predicted', predicted)):
+        summary[key]['periapsis_m'] = float(st.r_min_m)
+        summary[key]['apoapsis_m'] = float(st.r_max_m)
     (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     lockstep_stats = None
     if lockstep and (out / 'vehicle_lockstep.json').is_file():
@@ -335,7 +362,8 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
            'stale_timeouts_s': stale_s, 'mocap_rate_hz': mocap_rate_hz,
            'controller_mode_at_end': ctrl_mode, 'spacetime_file': str(path),
            'content_hash': tables.content_hash(), 'samples': len(rows),
-           'controller_engaged_at_s': t_engaged, 'tracking': tracking, 'link': link_values,
+           'controller_engaged_at_s': t_engaged, 'experiment_start_s': t_start,
+           'experiment_stop_s': t_stop, 'tracking': tracking, 'link': link_values,
            'emulator': where}
     if bag_dir is not None:
         run['bag'] = str(bag_dir)
