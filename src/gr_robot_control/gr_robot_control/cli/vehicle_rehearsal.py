@@ -133,9 +133,18 @@ def command_tracking(data, tables, robot: str) -> dict:
                 hold[start:i] = True
             start = None
     hold &= ok
+    # below the stall classes: the emulator's micro-stalls (log gaps of 30-100 ms, the wheels
+    # on their held duty) and the 0.25 s after a stall (the estimate and the PI recovering);
+    # in the wall-time runs these held most of what was left "running" (docs/vehicle_link.md)
+    micro = ok & ~hold & (dt >= 0.03)
+    stall_end = np.where(~ok | hold, t[1:], -np.inf)
+    since = t[:-1] - np.maximum.accumulate(stall_end)
+    recovery = ok & ~hold & ~micro & (since < 0.25)
     periods = (t[-1] - t[0]) / tables_radial_period_s(tables, float(r[0]), float(th[0]))
     split = {}
-    for name, m in (('emulator_stalls', ~ok), ('host_stalls', hold), ('running', ok & ~hold)):
+    for name, m in (('emulator_stalls', ~ok), ('host_stalls', hold),
+                    ('emulator_micro_stalls', micro), ('after_stalls', recovery),
+                    ('running', ok & ~hold & ~micro & ~recovery)):
         split[name] = {'time_s': float(np.sum(dt[m])),
                        'heading_error_mrad_per_orbit': float(1e3 * np.sum(err[m]) / periods)}
 
