@@ -234,6 +234,11 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
                '127.0.0.1', 'local_port': 0}
     if stale_s is not None:
         vehicle.update({'link_timeout_s': 3.0, 'watchdog_ms': 2000, 'cmd_timeout_s': stale_s})
+    else:
+        # ... except one: the virtual clock also ages while only vehicle_link's receive thread
+        # is starved (seen at load 5-10: imu/data 0.24-0.54 s late while the executor kept
+        # commanding), and a link lost there stops the setpoints until the lockstep timeout
+        vehicle['link_timeout_s'] = 3.0
     if transport == 'udp':
         vehicle['vehicle_port'] = where['udp'][1]
     else:

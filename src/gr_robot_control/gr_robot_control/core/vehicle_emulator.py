@@ -190,7 +190,7 @@ class EmulatedVehicle:
                  natnet_rate_hz: float = 120.0, truth_rate_hz: float = 50.0,
                  verbose: bool = False, lockstep_rate_hz: float = 0.0,
                  lockstep_clock: tuple[str, int] | None = None,
-                 real_time_factor: float = 0.0, lockstep_timeout_s: float = 10.0):
+                 real_time_factor: float = 0.0, lockstep_timeout_s: float = 5.0):
         from gr_membrane_model.core.imu_model import ImuNoise, ImuSimulator
         from gr_membrane_model.core.paths import resolve_config
         from gr_membrane_model.core.plant import PlantConfig, PlantSim, read_wheel_geometry
