@@ -294,9 +294,10 @@ def main(argv=None) -> int:
     ap.add_argument('--orbits', type=int, default=5)
     ap.add_argument('--real-time-factor', type=float, default=8.0,
                     help='requested sim speed-up (the machine may deliver less)')
-    ap.add_argument('--lead-s', type=float, default=0.04,
+    ap.add_argument('--lead-s', type=float, default=None,
                     help='controller latency compensation [s] (motor lag + half a control '
-                         'period; 0 = none)')
+                         'period; 0 = none; default 0.04, with --vehicle-link the measured '
+                         "delay of the vehicle's speed loop)")
     ap.add_argument('--record', action=argparse.BooleanOptionalAction, default=True,
                     help='also record an MCAP bag of every topic (gr_robot_control recorder)')
     ap.add_argument('--membrane', default='flat_floor',
@@ -339,7 +340,7 @@ def main(argv=None) -> int:
         def run():
             run_demo(a.out, a.spacetime, a.r0, a.heading_deg, a.orbits, a.real_time_factor,
                      start_before_periapsis=a.start_before_periapsis, record=a.record,
-                     lead_s=a.lead_s,
+                     lead_s=0.04 if a.lead_s is None else a.lead_s,
                      handle_signals=True, membrane=a.membrane, state_source=a.state_source,
                      design=a.design, standing_start=a.standing_start,
                      imu_rate_hz=a.imu_rate_hz, foxglove=fox)

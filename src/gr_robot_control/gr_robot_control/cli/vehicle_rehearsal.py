@@ -162,7 +162,7 @@ def command_tracking(data, tables, robot: str) -> dict:
 def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzschild_isotropic',
                   r0_m: float = 0.3, heading_deg: float = 90.0, orbits: int = 5,
                   start_before_periapsis: float = 0.2, settle_s: float = 1.5,
-                  control_rate_hz: float = 50.0, lead_s: float = 0.04,
+                  control_rate_hz: float = 50.0, lead_s: float | None = None,
                   membrane: str = 'flat_floor', robot: str = 'lab_vehicle',
                   record: bool = False, namespace: str = 'gr', domain_id: int | None = None,
                   quiet: bool = False, timeout_s: float | None = None,
@@ -176,7 +176,10 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
     machine goes), with the lab's stale timeouts; 'wall': wall time, as a real vehicle runs,
     with the stale timeouts widened to stale_s (default 1.5 s) for a shared machine.
     membrane: the membrane the emulated vehicle drives on (design: first design one whose own
-    turning is the spacetime's k(r), as gr-demo --design). Always a standing start."""
+    turning is the spacetime's k(r), as gr-demo --design). Always a standing start.
+    lead_s None: the delay of this vehicle's speed loop (`speed_loop_delay_s`: the firmware's
+    wheel PI on the motor model, at the control rate), never below 0: not the plant node's
+    motor lag + half a period (0.04 s), which the firmware's PI does not have."""
     import numpy as np
 
     from gr_membrane_model.core.orbits import analyze_orbit, predict_orbit
@@ -210,6 +213,16 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
     if timeout_s is None:
         # lockstep: however slow the loaded machine makes the loop, within 4× real time
         timeout_s = (60.0 + settle_s + (orbits + 2.5) * t_radial) * (4.0 if lockstep else 1.0)
+    speed_loop_delay = None
+    if lead_s is None:
+        from gr_robot_control.core.vehicle_emulator import speed_loop_delay_s
+        v_r = np.asarray(tables.v_mps(np.hypot(probe.x_m, probe.y_m)), dtype=float)
+        speed_loop_delay = speed_loop_delay_s(
+            robot, command_rate_hz=control_rate_hz, v_mean_mps=float(np.mean(v_r)),
+            # (a lag's delay does not depend on how slow the variation is: ≤ 10 s suffices)
+            v_amplitude_mps=max(1e-3, float(np.ptp(v_r)) / 2),
+            period_s=min(t_radial, 10.0), duration_s=20.0)
+        lead_s = round(max(0.0, speed_loop_delay), 4)
     clocks = LockstepClocks() if lockstep else None
     extra = []
     if lockstep:
@@ -373,6 +386,7 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
            'orbits': measured.n_orbits, 'vehicle_link': transport,
            'speed_at_start_mps': float(data[0, 5]), 'v_programmed_mps': float(tables.v_mps(r0_m)),
            'control_rate_hz': control_rate_hz, 'lead_s': lead_s,
+           'speed_loop_delay_s': speed_loop_delay,
            'stale_timeouts_s': stale_s, 'mocap_rate_hz': mocap_rate_hz,
            'controller_mode_at_end': ctrl_mode, 'spacetime_file': str(path),
            'content_hash': tables.content_hash(), 'samples': len(rows),

@@ -551,6 +551,76 @@ class EmulatedVehicle:
         select.select(fds, [], [], timeout_s)
 
 
+def speed_loop_delay_s(robot: str = 'lab_vehicle', firmware_config: dict | None = None,
+                       command_rate_hz: float = 50.0, no_load_radps: float = 40.0,
+                       v_mean_mps: float = 0.19, v_amplitude_mps: float = 0.03,
+                       period_s: float = 9.7, firmware: bool = True,
+                       duration_s: float = 30.0) -> float:
+    """The delay [s] of the realised surface speed behind a slowly varying speed law, its
+    setpoints held over each command interval, on the emulated vehicle's actuation: the
+    firmware's wheel PI (grfw.pi, the config's gains and rate, encoder counts quantised at
+    counts_per_rev) on the emulator's motor model (PlantSim at 500 Hz, the robot file's motor
+    lag); with firmware=False, the plant node's actuation (the command to the first-order lag
+    directly). The law v_mean + v_amplitude sin(2π t / period) is an orbit's speed profile;
+    the delay is the shift L minimising the rms of v_real(t) − v_law(t − L) over the last two
+    thirds (to 0.25 ms). It is what the controller's lead_s has to predict. The plant node's
+    actuation gives its motor lag + half the command interval (0.03 + 0.01 s at 50 Hz); the
+    firmware's PI, whose integral drives the *measured* (differenced, filtered: late) wheel
+    speed onto the setpoint, makes the real wheel speed run slightly ahead of the law instead
+    (about −9 ms; docs/vehicle_link.md, "The membrane case")."""
+    import numpy as np
+
+    from gr_membrane_model.core.paths import resolve_config
+    from gr_membrane_model.core.plant import PlantConfig, PlantSim, read_wheel_geometry
+    from gr_membrane_model.nodes.plant import load_membrane_named
+    if not (command_rate_hz > 0 and duration_s > 3 * period_s / 2):
+        raise ValueError(f'command_rate_hz must be > 0 and duration_s > 1.5 period_s, got '
+                         f'{command_rate_hz!r}, {duration_s!r}')
+    grfw = import_firmware()
+    from grfw.pi import WheelPI
+    cfg, _ = grfw.config.load(None)
+    if firmware_config:
+        cfg = _deep_update(cfg, firmware_config)
+    ctl, cpr = cfg['control'], float(cfg['encoders']['counts_per_rev'])
+    wheels = read_wheel_geometry(resolve_config('robots', robot))
+    rw, b = wheels.wheel_radius_m, wheels.wheel_separation_m
+    plant = PlantSim(PlantConfig(mocap_rate_hz=500.0, substeps=1, cmd_timeout_s=1e6,
+                                 imu_rate_hz=0.0), load_membrane_named('flat_floor'), wheels)
+    pis = [WheelPI(ctl['kp'], ctl['ki'], ctl['ff'], cpr, ctl['speed_filter'])
+           for _ in range(2)]
+    ctl_dt = 1.0 / ctl['rate_hz']
+
+    def law(t):
+        return v_mean_mps + v_amplitude_mps * np.sin(2 * np.pi * t / period_s)
+    angle, duty = [0.0, 0.0], [0.0, 0.0]
+    n = int(round(duration_s / plant.dt_s))
+    t_cmd = t_ctl = -1.0
+    sp = 0.0
+    ts, vs = np.empty(n), np.empty(n)
+    for k in range(n):
+        t = plant.t_s
+        if t >= t_cmd + 1.0 / command_rate_hz - 1e-9:
+            t_cmd, sp = t, float(law(t))
+        if not firmware:
+            plant.set_command(sp, 0.0, t)
+        else:
+            if t >= t_ctl + ctl_dt - 1e-9:
+                for side in (0, 1):
+                    count = int(math.floor(angle[side] * cpr / (2 * math.pi)))
+                    duty[side] = pis[side].step(sp / rw, count, ctl_dt if t_ctl >= 0 else 0.0)
+                t_ctl = t
+            plant.set_wheel_command(duty[0] * no_load_radps, duty[1] * no_load_radps, t)
+        plant.tick()
+        v, w = float(plant.y[3]), float(plant.y[4])
+        angle[0] += (v - w * b / 2) / rw * plant.dt_s
+        angle[1] += (v + w * b / 2) / rw * plant.dt_s
+        ts[k], vs[k] = plant.t_s, v
+    m = ts > duration_s / 3
+    shifts = np.arange(-0.05, 0.1, 0.00025)
+    rms = [float(np.mean((vs[m] - law(ts[m] - L)) ** 2)) for L in shifts]
+    return float(shifts[int(np.argmin(rms))])
+
+
 def _deep_update(base: dict, over: dict) -> dict:
     for k, v in over.items():
         if isinstance(v, dict) and isinstance(base.get(k), dict):
