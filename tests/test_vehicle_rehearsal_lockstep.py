@@ -75,3 +75,23 @@ def test_lockstep_udp_rehearsal_meets_the_precision_goal(tmp_path, ros_domain_id
     # the vehicle realised the commanded turn (the firmware PI and the motors in the loop)
     assert run['tracking']['omega_real_over_cmd'] == pytest.approx(1.0, abs=0.01)
     assert run['controller_mode_at_end'] == 'run'
+
+
+def test_lockstep_rehearsal_on_a_designed_membrane_meets_the_goal(tmp_path, ros_domain_id):
+    """The membrane case (docs/vehicle_link.md): on the designed membrane the slope does all
+    the turning, so the path depends on the real speed against v(r); the lead is the vehicle's
+    own speed-loop delay (the firmware PI: slightly negative, so 0), not the plant's 0.04 s,
+    which made the speed early and circularised the orbit (precession −4.4 %, e −31 %)."""
+    from gr_robot_control.cli.vehicle_rehearsal import run_rehearsal
+    st = write_spacetime(tmp_path / 'fast.yaml')
+    out = tmp_path / 'run'
+    s = run_rehearsal(out, 'udp', spacetime=str(st), r0_m=0.3, heading_deg=90.0, orbits=3,
+                      domain_id=ros_domain_id, quiet=True, clock='lockstep', design=True,
+                      real_time_factor=0.0)
+    run = json.loads((out / 'run.json').read_text())
+    assert s['membrane'] != 'flat_floor' and run['orbits'] >= 3
+    assert -0.02 < run['speed_loop_delay_s'] < 0.0 and run['lead_s'] == 0.0, run
+    assert _rel(s, 'precession_rad_per_orbit') == pytest.approx(0.0, abs=0.03), s
+    assert _rel(s, 'radial_period_s') == pytest.approx(0.0, abs=0.01), s
+    assert _rel(s, 'eccentricity') == pytest.approx(0.0, abs=0.1), s
+    assert run['lockstep']['timeouts'] == 0, run['lockstep']

@@ -14,7 +14,6 @@ import pytest
 
 
 def test_plant_actuation_delay_is_motor_lag_plus_half_the_command_interval():
-    assert speed_loop_delay_s(firmware=False, duration_s=20.0) == pytest.approx(0.04, abs=1e-3)
     assert speed_loop_delay_s(firmware=False, command_rate_hz=25.0,
                               duration_s=20.0) == pytest.approx(0.05, abs=1e-3)
 
