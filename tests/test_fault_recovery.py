@@ -30,9 +30,12 @@ from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 
 RELIABLE1 = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-# every command kept while this test process is starved: with depth 1 a 1 s stall of its
-# executor left only the newest command, and the stamps of the ramp and the first zeros were lost
-RELIABLE_DEEP = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+# the kill probes: deep (a 1 s stall of this process's executor with depth 1 left only the
+# newest command), and best effort. Reliable delivery is in order: one datagram dropped on
+# loopback UDP under load (the kill tests run on UDPv4, below) held every later command in this
+# reader until the writer's next heartbeat, and the first zero was seen 2.5-3 s after the kill
+# in a full-suite run (0.23-0.25 s in every isolated run). Best effort loses the one datagram.
+PROBE_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
 MARGIN_S = 0.5          # loaded 2-core machine, several processes
 TIMEOUT_S, RAMP_S = 0.2, 0.05
 NS = ['-r', '__ns:=/gr']
@@ -237,7 +240,7 @@ def _cmd_probe(ros_graph, name):
     cmds: list[tuple[float, float]] = []
     truth: list[tuple[float, float]] = []
     probe.create_subscription(TwistStamped, 'cmd_vel', lambda m: cmds.append(
-        (m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, m.twist.linear.x)), RELIABLE_DEEP)
+        (m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, m.twist.linear.x)), PROBE_QOS)
     probe.create_subscription(Odometry, 'sim/ground_truth', lambda m: truth.append(
         (time.time(), m.twist.twist.linear.x)), 10)
     return cmds, truth
