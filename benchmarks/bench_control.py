@@ -55,22 +55,15 @@ _cpu_s = benchlib.process_cpu_s   # (bench_foxglove uses it too)
 
 def echo_main(topic_in: str, topic_out: str) -> int:
     """A trivial rclpy node: republish every PoseStamped on arrival."""
-    import rclpy
     from geometry_msgs.msg import PoseStamped
-    from rclpy.executors import ExternalShutdownException
+    from nodes.spin import spin_until_shutdown    # tests/nodes: the tool processes' ending
+    import rclpy
     from rclpy.qos import qos_profile_sensor_data
     rclpy.init()
     node = rclpy.create_node('echo_' + topic_out.replace('/', '_'))
     pub = node.create_publisher(PoseStamped, topic_out, qos_profile_sensor_data)
     node.create_subscription(PoseStamped, topic_in, pub.publish, qos_profile_sensor_data)
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return spin_until_shutdown(node)
 
 
 class Procs:
