@@ -10,7 +10,7 @@ import re
 
 from gr_membrane_model.cli import spacetime as spacetime_cli
 from gr_membrane_model.core.dynamics import simulate_geodesic, simulate_vehicle
-from gr_membrane_model.core.offdiagonal import make_offdiagonal, OffDiagonalProgram, vehicle_rhs
+from gr_membrane_model.core.offdiagonal import program_of_params, vehicle_rhs
 from gr_membrane_model.core.orbits import analyze_result, metric_of_tables, precession_quadrature
 from gr_membrane_model.core.paths import resolve_config
 from gr_membrane_model.core.programming import Program
@@ -76,10 +76,7 @@ def test_the_0_1_0_tables_miss_the_goal_the_shipped_tables_meet():
 def test_off_diagonal_table_orbit_follows_the_closed_form_vehicle_law():
     tables = _shipped('kerr_slow_equatorial')
     p = tables.params
-    consts = {k[len('spacetime.metric.'):]: v for k, v in p.items()
-              if k.startswith('spacetime.metric.') and k != 'spacetime.metric.kind'}
-    odp = OffDiagonalProgram(make_offdiagonal('kerr_slow_equatorial', **consts),
-                             p['spacetime.energy'])
+    odp = program_of_params(p)
     r0, th = 0.3, math.radians(-70.0)                       # retrograde: δ matters most
     run = simulate_vehicle(tables, r0, th, n_orbits=N_PERIODS, rtol=1e-12, dense_output=True)
     v0 = odp.v_mps(r0)
@@ -111,10 +108,7 @@ def test_off_diagonal_table_orbit_follows_the_closed_form_vehicle_law():
 def test_off_diagonal_interpolants_are_within_the_table_rtol_at_random_radii():
     tables = _shipped('kerr_slow_equatorial')
     p = tables.params
-    consts = {k[len('spacetime.metric.'):]: v for k, v in p.items()
-              if k.startswith('spacetime.metric.') and k != 'spacetime.metric.kind'}
-    odp = OffDiagonalProgram(make_offdiagonal('kerr_slow_equatorial', **consts),
-                             p['spacetime.energy'])
+    odp = program_of_params(p)
     r = np.random.default_rng(1).uniform(tables.r_min_m, tables.r_max_m, 3000)
     for got, exact in ((tables.v_mps(r), odp.v_mps(r)), (tables.k_mps2(r), odp.k_mps2(r)),
                        (tables.delta(r), odp.delta(r))):

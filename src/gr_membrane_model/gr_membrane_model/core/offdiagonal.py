@@ -207,6 +207,14 @@ class OffDiagonalProgram:
         return _out(1.0 / (np.sqrt(1.0 + eps * s ** 2) / np.sqrt(V) + w * s / (a2 * r)))
 
 
+def program_of_params(p, kind: str = 'kerr_slow_equatorial') -> 'OffDiagonalProgram':
+    """The program a spacetime file's flat parameters define: its `spacetime.metric.*`
+    constants (all but `kind`) and its `spacetime.energy`."""
+    constants = {k[len('spacetime.metric.'):]: v for k, v in p.items()
+                 if k.startswith('spacetime.metric.') and k != 'spacetime.metric.kind'}
+    return OffDiagonalProgram(make_offdiagonal(kind, **constants), float(p['spacetime.energy']))
+
+
 def program_offdiagonal(metric: SlowKerrEquatorial, r0_m: float, v0_mps: float
                         ) -> OffDiagonalProgram:
     return OffDiagonalProgram(metric, energy_for(metric, r0_m, v0_mps))

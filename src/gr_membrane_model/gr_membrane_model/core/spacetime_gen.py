@@ -246,11 +246,9 @@ def _exact_source(p: Mapping[str, Any], tables: SpacetimeTables, source: str):
         return None
     energy = float(p['spacetime.energy'])
     if p.get('spacetime.metric.kind') == OFFDIAGONAL_KIND:
-        from .offdiagonal import make_offdiagonal, OffDiagonalProgram
-        constants = {k[len('spacetime.metric.'):]: v for k, v in p.items()
-                     if k.startswith('spacetime.metric.') and k != 'spacetime.metric.kind'}
+        from .offdiagonal import program_of_params
         try:
-            odp = OffDiagonalProgram(make_offdiagonal(OFFDIAGONAL_KIND, **constants), energy)
+            odp = program_of_params(p, OFFDIAGONAL_KIND)
         except (ValueError, TypeError) as exc:
             raise SpacetimeFileError(f'{source}: spacetime.metric: {exc}') from None
         return {'v': odp.v_mps, 'k': odp.k_mps2, 'delta': odp.delta}
