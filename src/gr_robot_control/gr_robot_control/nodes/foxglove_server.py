@@ -51,11 +51,13 @@ from rclpy.serialization import deserialize_message
 
 CLIENT_QOS = QoSProfile(depth=10)    # foxglove_bridge: reliable, volatile, keep last 10
 INBOX_MAX = 1000                     # client messages waiting for the executor
-REQUEST_TIMEOUT_S = 3.0
+REQUEST_TIMEOUT_S = 8.0
 # how long a parameter request waits for the parameter services of the nodes it names (or, for
-# "all", of every node seen) to be matched: a server that just started, or a node that just
-# appeared, has not discovered them yet (well under REQUEST_TIMEOUT_S)
-PARAM_DISCOVERY_S = 2.0
+# "all", of every node seen, and at least until the server is this old) to be matched: a server
+# that just started, or a node that just appeared, has not discovered them yet. Longer than
+# Fast DDS's 3 s announcement period (a CI run missed the controller at 2 s), and well under
+# REQUEST_TIMEOUT_S.
+PARAM_DISCOVERY_S = 4.5
 PARAM_RETRY_S = 0.1
 RESEND_MIN_S = 0.5                   # latched re-sends per topic at most this often
 _STANDALONE = False                  # set by main(): its own process (nice_increment applies)
@@ -123,6 +125,7 @@ class FoxgloveServer(Node):
         self._resend_due: set[int] = set()
         self._inbox: collections.deque = collections.deque()
         self._requests: collections.deque = collections.deque()
+        self.started_mono_s = time.monotonic()     # "get all" waits for the graph's discovery
         self._client_pubs: dict[tuple, object] = {}    # (client id, channel id) → (topic, cls)
         self._client_publishers: dict[tuple, object] = {}     # (topic, type) → rclpy publisher
         self._graph_nodes: dict[str, Node] = {}
@@ -497,7 +500,8 @@ class _Answer:
         """A node the request names (or, asking for all, any node seen on the graph) whose
         parameter services are not matched yet."""
         if self.kind == 'get' and not self.payload:
-            return len(remote) < len(seen)
+            young = time.monotonic() - self.server.started_mono_s < PARAM_DISCOVERY_S
+            return young or len(remote) < len(seen)
         names = self.payload if self.kind == 'get' else [full for full, _ in self.payload]
         local = self.server._graph_nodes
         return any(fqn not in local and fqn not in remote
