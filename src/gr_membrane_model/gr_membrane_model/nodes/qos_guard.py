@@ -25,7 +25,11 @@ checks, once per `period_s` of wall time, every subscription and publisher of it
 the graph's endpoints on the same topic (`rclpy.qos.qos_check_compatible`). A peer endpoint
 none of the node's endpoints on that topic can talk to is a mismatch: one ERROR line naming the
 topic, both endpoints, the policy and the fix, and a `<node> qos` status at level ERROR on
-`/diagnostics` for as long as it lasts (OK again, and an INFO line, once it is resolved).
+`/diagnostics` for as long as it lasts (OK again, and an INFO line, once it is resolved). The
+full check (graph queries per endpoint: a millisecond or more per node, under the GIL of the
+graph's process) runs when the count of publishers or subscriptions on one of the node's topics
+changed since the last one, while a mismatch is active or pending, and every FULL_CHECK_EVERY
+periods anyway (an endpoint replaced by one of another QoS between two checks).
 """
 from __future__ import annotations
 
@@ -47,6 +51,7 @@ ESTOP_ANY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                            durability=DurabilityPolicy.VOLATILE)
 # rcl's own topics: their QoS is rcl's, not ours to report
 IGNORED_TOPICS = ('/rosout', '/parameter_events')
+FULL_CHECK_EVERY = 10    # periods between two full checks of an unchanged graph
 
 
 class EstopInput:
@@ -268,14 +273,39 @@ class QosWatch:
         self.active: dict[tuple, Mismatch] = {}
         self.reported = 0
         self.checks = 0
+        self.skipped = 0     # periods whose graph counts had not changed (no full check)
+        self._signature: tuple | None = None
+        self._since_full = 0
         self._unnamed: dict[tuple, int] = {}   # key → consecutive checks with an unnamed peer
         self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', 10) \
             if diagnostics else None
         self._timer = node.create_timer(period_s, self.check,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
 
+    def _graph_signature(self) -> tuple | None:
+        """(kind, topic, publishers, subscriptions) of every topic of the node: cheap counts
+        from the graph cache, no endpoint info."""
+        node = self._node
+        try:
+            topics = set()
+            for kind, ents in (('s', node.subscriptions), ('p', node.publishers)):
+                for ent in list(ents):
+                    topics.add((kind, ent.topic_name))
+            return tuple((k, t, node.count_publishers(t), node.count_subscribers(t))
+                         for k, t in sorted(topics))
+        except Exception:  # noqa: B902 - an entity destroyed meanwhile: check in full
+            return None
+
     def check(self) -> list[Mismatch]:
         node = self._node
+        sig = self._graph_signature()
+        if sig is not None and sig == self._signature and not self.active and \
+                not self._unnamed and self._since_full < FULL_CHECK_EVERY - 1:
+            self._since_full += 1
+            self.skipped += 1
+            self._publish(node.get_fully_qualified_name())
+            return []
+        self._signature, self._since_full = sig, 0
         try:
             found = find_mismatches(node)
         except Exception as exc:  # noqa: B902 - graph queries race a shutdown
