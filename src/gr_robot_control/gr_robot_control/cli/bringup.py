@@ -39,6 +39,10 @@ def _node_class(spec: NodeSpec):
 
 
 EXECUTORS = ('single', 'multi', 'events')
+# graph nodes never in the control loop's executor: the markers node integrates the predicted
+# geodesic (scipy, ~1 s of CPU) when the run starts and whenever the spacetime changes; on the
+# side executor thread the control loop keeps its period meanwhile (the GIL switches every 5 ms)
+ASIDE_NODES = ('prediction_markers',)
 RECORDER_BATCH_S = 0.005   # the recorder's executor thread sleeps this long between callbacks
 
 
@@ -120,14 +124,20 @@ class Bringup:
             if not self.parameter_services:
                 self._drop_event_handlers(node)
             watch_qos(node)   # loud QoS mismatches, as under run_node
-            if spec.name == 'recorder' and self.recorder_thread:
-                self._spin_aside(node)
+            if spec.name == 'recorder' and self.recorder_thread or spec.name in ASIDE_NODES:
+                self._add_aside(node)
                 continue
             self.executor.add_node(node)
         plant = self.nodes.get('plant')
         if plant is not None and self.opts.sim_time and hasattr(plant, 'drive_clocks'):
             plant.drive_clocks(list(self.nodes.values()))
         return self.nodes
+
+    def _add_aside(self, node) -> None:
+        if self._side is None:
+            self._spin_aside(node)
+        else:
+            self._side[0].add_node(node)
 
     def _spin_aside(self, node) -> None:
         """Spin `node` on a SingleThreadedExecutor of its own, in a daemon thread."""
@@ -181,10 +191,8 @@ class Bringup:
         """
         if not aside:
             self.executor.add_node(node)
-        elif self._side is None:
-            self._spin_aside(node)
         else:
-            self._side[0].add_node(node)
+            self._add_aside(node)
         plant = self.nodes.get('plant')
         if plant is not None and self.opts.sim_time and hasattr(plant, 'drive_clocks'):
             plant.drive_clocks([node])
@@ -303,7 +311,8 @@ def main(argv=None) -> int:
             bringup.start()
             if a.foxglove:
                 from gr_robot_control.nodes.foxglove_server import serve
-                serve(bringup, a.foxglove_host, a.foxglove_port, a.foxglove_client_publish)
+                serve(bringup, a.foxglove_host, a.foxglove_port, a.foxglove_client_publish,
+                      max_rate_hz=a.foxglove_max_rate_hz)
         except (ValueError, OSError, ImportError, RuntimeError) as exc:
             print(f'[FATAL] [gr-bringup]: {exc}', file=sys.stderr, flush=True)
             return 1
