@@ -414,7 +414,8 @@ def test_estop_from_a_client_stops_the_robot_and_garbage_changes_nothing(
 
 def test_stalled_client_loses_its_own_messages_and_never_slows_the_graph(
         ros_domain_id, node_client, tmp_path):
-    g = bringup(ros_domain_id, tmp_path, rtf=4.0)
+    # every message (no per-topic rate limit): the most a client can be sent
+    g = bringup(ros_domain_id, tmp_path, '--foxglove-max-rate-hz', '0', rtf=4.0)
     port = g.port()
     time.sleep(2.0)
     url = f'ws://127.0.0.1:{port}'

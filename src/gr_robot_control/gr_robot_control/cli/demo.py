@@ -324,7 +324,8 @@ def main(argv=None) -> int:
     add_foxglove_arguments(ap, 'the demo run')
     a = ap.parse_args(argv)
     fox = ({'host': a.foxglove_host, 'port': a.foxglove_port,
-            'client_publish': a.foxglove_client_publish} if a.foxglove else None)
+            'client_publish': a.foxglove_client_publish,
+            'max_rate_hz': a.foxglove_max_rate_hz} if a.foxglove else None)
     from gr_membrane_model.nodes.shutdown import exit_now, StopSignals
     stop = StopSignals().install()   # while starting: KeyboardInterrupt; once running: a stop
     if a.vehicle_link:

@@ -7,12 +7,16 @@
 - `MarkersConfig` + `geodesic_xy`, `membrane_mesh`, `realizable_band`: the prediction drawn beside
   the robot by the `prediction_markers` node (nodes/prediction_markers.py).
 - `to_native` / `coerce_for`: parameter values between rclpy and the Foxglove protocol.
+- `LinkFrames` / `read_frames`: the frames gr-bringup sends its server process on the child's
+  stdin (nodes/foxglove_link.py): the graph's time, the topics it serves and their messages.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+import json
 import math
-from typing import Any, Mapping
+import struct
+from typing import Any, BinaryIO, Iterator, Mapping
 
 from gr_membrane_model.core.param_schema import from_mapping, param, validate_fields
 import numpy as np
@@ -44,8 +48,13 @@ class FoxgloveConfig:
     discovery_period_s: float = param(1.0, 's', 'wall period of looking for new topics',
                                       min=0.05, max=60.0, read_only=True)
     subscription_depth: int = param(200, '', 'messages kept per topic between two polls (keep '
-                                    'last); must cover rate × poll_period_s', min=1,
-                                    max=100_000, read_only=True)
+                                    'last) with max_rate_hz 0; must cover rate × '
+                                    'poll_period_s', min=1, max=100_000, read_only=True)
+    max_rate_hz: float = param(50.0, 'Hz', 'per topic, the newest message at most this often '
+                               '(wall clock; latched topics: every message); a 240 Hz pose '
+                               'stream reaches the viewer at display rate and costs the graph '
+                               'one cheap delivery per message. 0: every message, as '
+                               'foxglove_bridge', min=0.0, max=10_000.0, read_only=True)
     exclude: str = param('', '', 'regex (search) of topics not served; empty: serve all',
                          read_only=True)
     remote_parameters: bool = param(True, '', 'also serve the parameters of nodes in other '
@@ -99,6 +108,77 @@ def add_foxglove_arguments(ap, what: str = 'the graph') -> None:
     g.add_argument('--foxglove-port', type=int, default=d.port, help='TCP port (0: any free)')
     g.add_argument('--foxglove-client-publish', action='store_true',
                    help='let clients publish into the graph (e-stop from the app)')
+    g.add_argument('--foxglove-max-rate-hz', type=float, default=d.max_rate_hz,
+                   help=f'per topic, the newest message at most this often (default '
+                   f'{d.max_rate_hz:g}; latched topics: every message); 0: every message')
+
+
+# -- gr-bringup → its server process (nodes/foxglove_link.py) ----------------------------------
+# A frame: kind (1 byte), payload length (uint32, little endian), payload.
+_HEADER = struct.Struct('<cI')
+_TIME = struct.Struct('<q')
+_ID = struct.Struct('<I')
+_ID_TIME = struct.Struct('<Iq')
+FRAME_MAX_BYTES = 256 * 1024 * 1024
+
+
+class LinkFrames:
+    """The frames: the graph's time (T), a topic served under an id (A: topic, type, latched),
+    its end (U), and one of its messages (M: id, log time, the CDR bytes)."""
+
+    TIME, ADVERTISE, UNADVERTISE, MESSAGE = b'T', b'A', b'U', b'M'
+
+    @staticmethod
+    def _frame(kind: bytes, payload: bytes) -> bytes:
+        return _HEADER.pack(kind, len(payload)) + payload
+
+    @classmethod
+    def time(cls, t_ns: int) -> bytes:
+        return cls._frame(cls.TIME, _TIME.pack(int(t_ns)))
+
+    @classmethod
+    def advertise(cls, tap_id: int, topic: str, type_name: str, latched: bool) -> bytes:
+        doc = json.dumps({'topic': topic, 'type': type_name, 'latched': bool(latched)})
+        return cls._frame(cls.ADVERTISE, _ID.pack(tap_id) + doc.encode())
+
+    @classmethod
+    def unadvertise(cls, tap_id: int) -> bytes:
+        return cls._frame(cls.UNADVERTISE, _ID.pack(tap_id))
+
+    @classmethod
+    def message(cls, tap_id: int, log_time_ns: int, data: bytes) -> bytes:
+        return _HEADER.pack(cls.MESSAGE, _ID_TIME.size + len(data)) + \
+            _ID_TIME.pack(tap_id, int(log_time_ns)) + data
+
+
+def read_frames(stream: BinaryIO) -> Iterator[tuple[bytes, Any]]:
+    """The frames of a stream until its end: (T, t_ns), (A, (id, {topic, type, latched})),
+    (U, id), (M, (id, log_time_ns, bytes)). ValueError on a frame that is not one of these (the
+    stream is then out of step: the reader stops)."""
+    while True:
+        head = stream.read(_HEADER.size)
+        if len(head) < _HEADER.size:
+            return
+        kind, n = _HEADER.unpack(head)
+        if n > FRAME_MAX_BYTES:
+            raise ValueError(f'link frame {kind!r}: length {n} exceeds {FRAME_MAX_BYTES}')
+        payload = stream.read(n) if n else b''
+        if len(payload) < n:
+            return     # the stream ended inside a frame: the writer is gone
+        if kind == LinkFrames.TIME and n == _TIME.size:
+            yield kind, _TIME.unpack(payload)[0]
+        elif kind == LinkFrames.MESSAGE and n >= _ID_TIME.size:
+            tap_id, t_ns = _ID_TIME.unpack_from(payload)
+            yield kind, (tap_id, t_ns, payload[_ID_TIME.size:])
+        elif kind == LinkFrames.UNADVERTISE and n == _ID.size:
+            yield kind, _ID.unpack(payload)[0]
+        elif kind == LinkFrames.ADVERTISE and n > _ID.size:
+            doc = json.loads(payload[_ID.size:].decode())
+            if not isinstance(doc, dict) or not {'topic', 'type', 'latched'} <= set(doc):
+                raise ValueError(f'link frame A: {doc!r} is not a topic')
+            yield kind, (_ID.unpack_from(payload)[0], doc)
+        else:
+            raise ValueError(f'link frame {kind!r} of {n} bytes is not a frame of the link')
 
 
 def ros2msg_schema(type_name: str) -> tuple[str, str, str]:

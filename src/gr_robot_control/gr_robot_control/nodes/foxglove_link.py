@@ -2,19 +2,26 @@
 
     serve(bringup, port=0)        (nodes/foxglove_server.py; gr-bringup/gr-demo --foxglove)
 
-Forwarding every topic costs a raw take and a hand-over to the SDK per message, ~1000 a sim
-second in the sim at x2, all under the Python GIL of the simulation: measured, the in-process
-server cost the sim 17 % of its real-time factor (benchmarks/bench_foxglove.py). The child is the
-standalone `foxglove_server` (its own rclpy context, GIL and nice level) on the same domain and
-namespace: it subscribes to the graph over DDS like any viewer, and this process only pays the
-delivery of each message to one more reader.
+The child is the standalone `foxglove_server` (its own rclpy context, GIL and nice level: the
+WebSocket work, the SDK's threads, parameter requests and client messages are off the graph's
+GIL) on the same domain and namespace. What it serves is tapped here, in the graph's process:
 
-The link keeps every in-process property:
-- every topic, discovered as it appears, and the e-stop and other client channels: the child
-  publishes them over DDS (reliable, volatile, depth 10), an e-stop publisher like any other;
-- the graph's time: a thread here writes the sim time to the child's stdin every
-  TIME_PERIOD_S; the child broadcasts it (Time capability) and serves it as `/clock`, so nothing
-  subscribes to /clock (the plant publishes /clock on every tick only when someone listens);
+- every topic, discovered as it appears, tapped on a node no executor spins
+  (nodes/topic_taps.py); a thread of this node takes, every poll_period_s of wall time, the
+  newest message of each topic (at most max_rate_hz, default 50 Hz; every message of a latched
+  topic) and writes them down the child's stdin as frames (core/live_view.LinkFrames). Why
+  here: a subscriber in another process costs every publish of the graph a delivery to it in
+  the publisher's thread (~25 µs, ~1000 a sim second: measured 6-10 % of the sim's CPU), an
+  in-process keep-last-1 tap ~5 µs and no transport, and the rate limit bounds the takes by
+  the wall clock, not by the sim's speed; no executor runs it, so neither the control loop nor
+  the recorder's side executor waits for it, nor it for them;
+- a stalled child never blocks the graph: that thread alone blocks on the full pipe, and the
+  taps' keep-last histories simply overwrite meanwhile;
+- the e-stop and other client channels: the child publishes them over DDS (reliable, volatile,
+  depth 10), an e-stop publisher like any other;
+- the graph's time: the link thread sends the sim time every TIME_PERIOD_S; the child
+  broadcasts it (Time capability) and serves it as `/clock`, so nothing subscribes to /clock
+  (the plant publishes /clock on every tick only when someone listens);
 - parameters: the child reads and sets them through each node's own parameter services; nodes
   started without them (gr-demo's fast mode) get theirs hosted on this node
   (rclpy.parameter_service.ParameterService, answered on Bringup's side executor thread), so the
@@ -28,18 +35,23 @@ The link keeps every in-process property:
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
 import sys
 import threading
+import time
 
+from gr_robot_control.core.live_view import FoxgloveConfig, LinkFrames
+from gr_robot_control.nodes.topic_taps import TopicTaps
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 TIME_PERIOD_S = 0.04      # the graph's time to the child (server time, /clock) every 40 ms wall
 START_TIMEOUT_S = 60.0    # the child imports rclpy and foxglove: seconds on a loaded machine
 STOP_WAIT_S = 1.0
+PIPE_BYTES = 1 << 20          # the pipe's buffer (Linux F_SETPIPE_SZ), where allowed
 
 
 def _check_bind(host: str, port: int) -> None:
@@ -93,6 +105,9 @@ class FoxgloveLink(Node):
         self.sim_time = sim_time
         self.counters: dict = {}
         self._hosted = []
+        fields = {f.name for f in dataclasses.fields(FoxgloveConfig)}
+        self.config = FoxgloveConfig.from_mapping({k: v for k, v in values.items()
+                                                   if k in fields})
         host = values.get('host', '127.0.0.1')
         cmd = [sys.executable, '-m', 'gr_robot_control.nodes.foxglove_server', '--ros-args',
                '-r', f'__ns:=/{bringup.opts.namespace.strip("/")}']
@@ -112,7 +127,20 @@ class FoxgloveLink(Node):
         finally:
             os.close(report_w)
         self._report = os.fdopen(report_r, 'r', buffering=1)
-        os.set_blocking(self.proc.stdin.fileno(), False)   # a stalled child never blocks us
+        try:
+            import fcntl
+            fcntl.fcntl(self.proc.stdin.fileno(), 1031, PIPE_BYTES)    # F_SETPIPE_SZ
+        except (ImportError, OSError):
+            pass     # the default 64 KiB
+        self.sent = 0       # frames written to the child
+        self._tap_ids: dict[str, int] = {}
+        self._next_id = 1
+        c = self.config
+        self._taps = TopicTaps(self, exclude=c.exclude, max_rate_hz=c.max_rate_hz,
+                               depth=c.subscription_depth,
+                               skip=lambda topic: topic == '/clock' and self.sim_time)
+        self._period_s = c.poll_period_s if c.max_rate_hz <= 0 else \
+            min(c.poll_period_s, 1.0 / c.max_rate_hz)
         # the child needs seconds to import and bind: the graph spins meanwhile (the port
         # property waits for it; the child logs its own "Foxglove WebSocket server on" line)
         self._port: int | None = None
@@ -122,7 +150,7 @@ class FoxgloveLink(Node):
         self._reader = threading.Thread(target=self._read_reports, name='foxglove-reports',
                                         daemon=True)
         self._reader.start()
-        self._feeder = threading.Thread(target=self._feed_time, name='foxglove-time',
+        self._feeder = threading.Thread(target=self._write_frames, name='foxglove-frames',
                                         daemon=True)
         self._feeder.start()
 
@@ -173,17 +201,64 @@ class FoxgloveLink(Node):
             self.get_logger().error(f'the Foxglove server process ended (exit code {code}): '
                                     'the graph runs on without the live view')
 
-    def _feed_time(self) -> None:
+    # -- the taps and the child's stdin (the link thread) -------------------------------------
+    def _discover(self) -> list[bytes]:
+        try:
+            new, gone = self._taps.discover()
+        except Exception as exc:  # noqa: B902 - discovery must never reach the graph
+            self.get_logger().error(f'viewer topic discovery failed: {exc!r}',
+                                    throttle_duration_sec=5.0)
+            return []
+        frames = []
+        for tap in gone:
+            tap_id = self._tap_ids.pop(tap.topic, None)
+            if tap_id is not None:
+                frames.append(LinkFrames.unadvertise(tap_id))
+        for tap in new:
+            self._tap_ids[tap.topic] = tap_id = self._next_id
+            self._next_id += 1
+            frames.append(LinkFrames.advertise(tap_id, tap.topic, tap.type_name, tap.latched))
+        return frames
+
+    def _take(self, now_ns: int) -> list[bytes]:
+        frames = []
+        try:
+            for tap in list(self._taps.taps.values()):
+                tap_id = self._tap_ids.get(tap.topic)
+                if tap_id is not None:
+                    frames += [LinkFrames.message(tap_id, now_ns, data)
+                               for data in self._taps.take(tap)]
+        except Exception as exc:  # noqa: B902 - a viewer problem never reaches the graph
+            self.get_logger().error(f'viewer tap failed: {exc!r}', throttle_duration_sec=5.0)
+        return frames
+
+    def _write_frames(self) -> None:
+        """Every poll period: new and gone topics (each discovery_period_s), the graph's time
+        (sim time), the taps' messages, down the child's stdin. Blocks on a full pipe (this
+        thread only); ends with the child."""
         fd = self.proc.stdin.fileno()
-        while not self._stop.wait(TIME_PERIOD_S):
-            if not self.sim_time:
-                continue    # the child reads the wall clock itself; stdin is the death watch
+        next_discovery = 0.0
+        last_time = 0.0
+        while not self._stop.wait(self._period_s):
+            now = time.monotonic()
+            frames = []
+            if now >= next_discovery:
+                next_discovery = now + self.config.discovery_period_s
+                frames += self._discover()
+            now_ns = self.get_clock().now().nanoseconds
+            if self.sim_time and now - last_time >= TIME_PERIOD_S:
+                last_time = now
+                frames.append(LinkFrames.time(now_ns))
+            frames += self._take(now_ns)
+            if not frames:
+                continue
+            data = memoryview(b''.join(frames))
             try:
-                os.write(fd, b'%d\n' % self.get_clock().now().nanoseconds)
-            except BlockingIOError:
-                pass        # the child is behind: it gets a later time
+                while data:
+                    data = data[os.write(fd, data):]
             except (OSError, ValueError):
                 return      # the child is gone (stopped by a signal of its own)
+            self.sent += len(frames)
 
     # -- shutdown -----------------------------------------------------------------------------
     def _stop_child(self) -> None:
@@ -208,8 +283,11 @@ class FoxgloveLink(Node):
         stop = getattr(self, '_stop', None)
         if stop is not None:
             stop.set()
+        self._stop_child()     # (a writer blocked on a full pipe ends with the child)
+        if stop is not None:
             self._feeder.join(timeout=1.0)
-        self._stop_child()
+        if getattr(self, '_taps', None) is not None:
+            self._taps.destroy()
         if getattr(self, '_reader', None) is not None:
             self._reader.join(timeout=1.0)    # EOF once the child is gone
         try:

@@ -13,10 +13,14 @@ published into the graph with the default QoS (reliable, volatile, depth 10), as
 foxglove_bridge publishes them.
 
 Never in the graph's way:
-- messages are taken by a tap node that no executor spins: the graph's executor pays no wake-up
-  per message; a wall timer takes what has arrived every poll_period_s and hands it to the
+- messages are taken by a tap node that no executor spins (nodes/topic_taps.py): the graph's
+  executor pays no wake-up per message; a wall timer takes what has arrived every poll_period_s
+  (with max_rate_hz, the newest message of each topic at most that often) and hands it to the
   server (foxglove-sdk), which queues it per client (send_queue_messages, oldest dropped: a slow
   or stalled client loses its own messages);
+- as gr-bringup's child (nodes/foxglove_link.py) it subscribes to nothing: the topics and their
+  messages arrive on its stdin, taken in the graph's process, where a tap costs the publisher an
+  in-process delivery instead of one to another process;
 - the server's callbacks (other threads) only enqueue and trigger a guard condition; parameter
   changes and client messages are handled in the executor, client messages are decoded first
   and a malformed one is dropped and counted, never published;
@@ -38,19 +42,19 @@ import time
 import foxglove
 from foxglove.websocket import Capability
 from gr_membrane_model.nodes.ros_params import run_node, SchemaParameters
-from gr_robot_control.core.live_view import coerce_for, FoxgloveConfig, ros2msg_schema, \
-    to_native
-from gr_robot_control.nodes.recorder import message_class, profile_from_rclpy, \
-    subscription_qos
+from gr_robot_control.core.live_view import coerce_for, FoxgloveConfig, LinkFrames, \
+    read_frames, ros2msg_schema, to_native
+from gr_robot_control.nodes.recorder import message_class
+from gr_robot_control.nodes.topic_taps import TopicTaps
 from rclpy.clock import Clock, ClockType
-from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message
 
 CLIENT_QOS = QoSProfile(depth=10)    # foxglove_bridge: reliable, volatile, keep last 10
 INBOX_MAX = 1000                     # client messages waiting for the executor
+FED_MAX = 5000                       # messages from the parent waiting for the executor
 REQUEST_TIMEOUT_S = 8.0
 # how long a parameter request waits for the parameter services of the nodes it names (or, for
 # "all", of every node seen, and at least until the server is this old) to be matched: a server
@@ -90,12 +94,13 @@ class _Listener(foxglove.websocket.ServerListener):
 
 
 class _Tap:
-    """One served topic: the raw subscription (on the tap node) and its channel."""
+    """One served topic: its channel, and its raw subscription (topic_taps.Tapped; None for a
+    topic the parent feeds)."""
 
-    def __init__(self, topic, type_name, sub, channel, latched):
+    def __init__(self, topic, type_name, tapped, channel, latched):
         self.topic = topic
         self.type_name = type_name
-        self.sub = sub
+        self.tapped = tapped
         self.channel = channel
         self.latched = latched
         self.last: bytes | None = None
@@ -112,15 +117,18 @@ class FoxgloveServer(Node):
         c = self.config = self.params.config
         if _STANDALONE and c.nice_increment:
             os.nice(c.nice_increment)    # the viewer yields the CPU to the control loop
-        self._exclude = re.compile(c.exclude) if c.exclude else None
         self._client_topics = re.compile(c.client_topics)
+        self._clock_channel = None
         # the tap node: subscriptions no executor waits on (taken by the poll timer)
-        self._taps_node = Node('foxglove_server_taps', context=self.context,
-                               namespace=self.get_namespace(), start_parameter_services=False,
-                               use_global_arguments=False)
+        self._topic_taps = TopicTaps(
+            self, exclude=c.exclude, max_rate_hz=c.max_rate_hz, depth=c.subscription_depth,
+            # served from the link's time instead (see below)
+            skip=lambda topic: topic == '/clock' and self._clock_channel is not None)
         self._taps: dict[str, _Tap] = {}
         self._by_channel: dict[int, _Tap] = {}
-        self._skipped: set[str] = set()
+        self._fed: collections.deque = collections.deque()     # frames from the parent
+        self._fed_taps: dict[int, _Tap] = {}
+        self.fed_dropped = 0
         self._resend: collections.deque = collections.deque()
         self._resend_due: set[int] = set()
         self._inbox: collections.deque = collections.deque()
@@ -147,12 +155,11 @@ class FoxgloveServer(Node):
                 supported_encodings=['cdr'] if c.client_publish else None,
                 context=self._ctx, message_backlog_size=c.send_queue_messages)
         except Exception as exc:  # noqa: B902 - the SDK's error type: port in use, bad address
-            self._taps_node.destroy_node()
+            self._topic_taps.destroy()
             raise RuntimeError(f'Foxglove server cannot listen on {c.host}:{c.port}: '
                                f'{exc}') from None
         self.port = self.server.port
         self._link = _ParentLink.from_env(self)    # a child of gr-bringup (nodes/foxglove_link)
-        self._clock_channel = None
         self._clock_sent_ns = -1
         if self._link is not None and self._link.sim_clock:
             # the sim time arrives through the link: no /clock subscription, which would make
@@ -187,21 +194,12 @@ class FoxgloveServer(Node):
     # -- discovery ----------------------------------------------------------------------------
     def _discover(self) -> None:
         try:
-            seen = set()
-            for topic, types in self.get_topic_names_and_types():
-                seen.add(topic)
-                if topic in self._taps or topic in self._skipped:
-                    continue
-                if self._exclude is not None and self._exclude.search(topic):
-                    continue
-                if topic == '/clock' and self._clock_channel is not None:
-                    continue   # served from the link's time (see __init__)
-                if len(types) != 1:
-                    self._skip(topic, f'has several types {types}')
-                    continue
-                self._serve(topic, types[0])
-            for topic in [t for t in self._taps if t not in seen]:
-                self._unserve(topic)
+            if self._link is None:     # (a child of gr-bringup: the parent taps the topics)
+                new, gone = self._topic_taps.discover()
+                for tapped in new:
+                    self._serve(tapped)
+                for tapped in gone:
+                    self._unserve(tapped.topic)
             if self._rounds:   # (not in __init__: attach_nodes has not named ours yet)
                 for fqn in self.remote_nodes():    # matched before a client asks
                     self.param_client(fqn)
@@ -210,41 +208,78 @@ class FoxgloveServer(Node):
             self.get_logger().error(f'graph discovery failed: {exc!r}',
                                     throttle_duration_sec=5.0)
 
-    def _skip(self, topic: str, why: str) -> None:
-        self._skipped.add(topic)
-        self.get_logger().warning(f'not serving {topic}: {why}')
-
-    def _serve(self, topic: str, type_name: str) -> None:
-        infos = self.get_publishers_info_by_topic(topic)
-        if not infos:
-            return   # picked up once it has a publisher (its QoS decides ours)
-        offers = [profile_from_rclpy(i.qos_profile) for i in infos]
+    def _serve(self, tapped) -> None:
+        """A channel for a tapped topic (topic_taps.Tapped)."""
         try:
-            cls = message_class(type_name)
-            name, encoding, data = ros2msg_schema(type_name)
-        except (ImportError, AttributeError, ValueError, OSError) as exc:
-            self._skip(topic, f'type {type_name} is not installed ({exc})')
+            name, encoding, data = ros2msg_schema(tapped.type_name)
+        except (ValueError, OSError) as exc:
+            self._topic_taps.skip(tapped.topic, f'type {tapped.type_name} has no installed '
+                                  f'definition ({exc})')
             return
-        qos = subscription_qos(offers, self.config.subscription_depth)
-        latched = qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
-        if not latched:
-            # a viewer needs no acknowledgements: no reliable-reader traffic for the graph's
-            # publishers (a latched topic needs reliable to get the publisher's history)
-            qos.reliability = ReliabilityPolicy.BEST_EFFORT
-        sub = self._taps_node.create_subscription(cls, topic, _never_called, qos, raw=True)
+        self._add_channel(tapped.topic, tapped.type_name, tapped, tapped.latched, name,
+                          encoding, data)
+
+    def _add_channel(self, topic, type_name, tapped, latched, name, encoding, data) -> _Tap:
         channel = foxglove.Channel(topic, message_encoding='cdr', context=self._ctx,
                                    schema=foxglove.Schema(name=name, encoding=encoding,
                                                           data=data.encode()))
-        tap = _Tap(topic, type_name, sub, channel, latched)
+        tap = _Tap(topic, type_name, tapped, channel, latched)
         self._taps[topic] = tap
         self._by_channel[channel.id()] = tap
         self.get_logger().info(f'serving {topic} [{name}]{" (latched)" if latched else ""}')
+        return tap
 
     def _unserve(self, topic: str) -> None:
-        tap = self._taps.pop(topic)
+        tap = self._taps.pop(topic, None)
+        if tap is None:
+            return
         self._by_channel.pop(tap.channel.id(), None)
         tap.channel.close()
-        self._taps_node.destroy_subscription(tap.sub)
+        if tap.tapped is not None and tap.topic in self._topic_taps.taps:
+            self._topic_taps.drop(tap.topic)
+
+    # -- topics fed by the parent (a child of gr-bringup) -------------------------------------
+    def feed(self, kind: bytes, value) -> None:
+        """A frame from the parent (the link's reader thread): queued for the executor; a
+        message beyond FED_MAX waiting is dropped (counted), topics never are."""
+        if kind == LinkFrames.MESSAGE and len(self._fed) >= FED_MAX:
+            self.fed_dropped += 1
+            return
+        self._fed.append((kind, value))
+
+    def _serve_fed(self) -> None:
+        while self._fed:
+            kind, value = self._fed.popleft()
+            if kind == LinkFrames.MESSAGE:
+                tap_id, t_ns, data = value
+                tap = self._fed_taps.get(tap_id)
+                if tap is None:
+                    continue     # a topic this process could not serve
+                if tap.latched:
+                    tap.last = data
+                if tap.channel.has_sinks():
+                    tap.channel.log(data, log_time=t_ns)
+                    self.forwarded += 1
+            elif kind == LinkFrames.ADVERTISE:
+                tap_id, doc = value
+                self._feed_topic(tap_id, str(doc['topic']), str(doc['type']),
+                                 bool(doc['latched']))
+            elif kind == LinkFrames.UNADVERTISE:
+                tap = self._fed_taps.pop(value, None)
+                if tap is not None:
+                    self._unserve(tap.topic)
+
+    def _feed_topic(self, tap_id: int, topic: str, type_name: str, latched: bool) -> None:
+        if topic in self._taps:
+            self._unserve(topic)
+        try:
+            name, encoding, data = ros2msg_schema(type_name)
+        except (ValueError, OSError) as exc:
+            self.get_logger().warning(f'not serving {topic}: type {type_name} has no installed '
+                                      f'definition ({exc})')
+            return
+        self._fed_taps[tap_id] = self._add_channel(topic, type_name, None, latched, name,
+                                                   encoding, data)
 
     # -- forwarding ---------------------------------------------------------------------------
     def _poll(self) -> None:
@@ -261,9 +296,11 @@ class FoxgloveServer(Node):
                 self._clock_sent_ns = now_ns
                 if self._clock_channel.has_sinks():
                     self._clock_channel.log(_clock_cdr(now_ns), log_time=now_ns)
+            self._serve_fed()
             self._resend_latched(now_ns)
             for tap in list(self._taps.values()):
-                self._forward(tap, now_ns)
+                if tap.tapped is not None:
+                    self._forward(tap, now_ns)
         except Exception as exc:  # noqa: B902 - a viewer problem never reaches the graph
             self.get_logger().error(f'forwarding failed: {exc!r}', throttle_duration_sec=5.0)
 
@@ -290,17 +327,7 @@ class FoxgloveServer(Node):
             return     # nobody watches: the keep-last history simply overwrites
         fresh = sinks and not tap.had_sinks and not tap.latched
         tap.had_sinks = sinks
-        sub = tap.sub
-        got = []
-        try:
-            with sub.handle:
-                for _ in range(self.config.subscription_depth):
-                    m = sub.handle.take_message(sub.msg_type, True)
-                    if m is None:
-                        break
-                    got.append(m[0])
-        except InvalidHandle:
-            return
+        got = self._topic_taps.take(tap.tapped)
         if fresh:
             got = got[-1:]     # a new watcher gets the newest, not the backlog of no one
         if tap.latched and got:
@@ -427,7 +454,7 @@ class FoxgloveServer(Node):
             return []
         out = []
         mine = set(self._graph_nodes) | {self.get_fully_qualified_name(),
-                                         self._taps_node.get_fully_qualified_name()}
+                                         self._topic_taps.node.get_fully_qualified_name()}
         # by service name, not by the node that hosts it: gr-bringup's link node hosts the
         # parameter services of in-process nodes started without their own (nodes/foxglove_link)
         services = {s for s, _ in self.get_service_names_and_types()}
@@ -456,7 +483,7 @@ class FoxgloveServer(Node):
         if self._link is not None:
             self._link.report_counters(self, force=True)
         try:
-            self._taps_node.destroy_node()
+            self._topic_taps.destroy()
         finally:
             super().destroy_node()
 
@@ -575,10 +602,6 @@ class _Answer:
         self.done.set()
 
 
-def _never_called(_msg) -> None:   # the tap node is never spun
-    pass
-
-
 def _clock_cdr(t_ns: int) -> bytes:
     from rclpy.serialization import serialize_message
     from rosgraph_msgs.msg import Clock as ClockMsg
@@ -588,14 +611,16 @@ def _clock_cdr(t_ns: int) -> bytes:
 
 
 class _ParentLink:
-    """The child's end of gr-bringup's link (nodes/foxglove_link.py): stdin carries the graph's
-    time (one decimal nanosecond count a line) and ends when the parent ends, however it ends
-    (EOF: then this process stops as on SIGTERM); the report pipe carries one JSON object a line
-    back: {"port": N} once listening, the counters about once a second."""
+    """The child's end of gr-bringup's link (nodes/foxglove_link.py): stdin carries frames
+    (core/live_view.LinkFrames: the graph's time, the topics the parent taps and their messages)
+    and ends when the parent ends, however it ends (EOF: then this process stops as on SIGTERM);
+    the report pipe carries one JSON object a line back: {"port": N} once listening, the
+    counters about once a second."""
 
     REPORT_PERIOD_S = 1.0
 
-    def __init__(self, report_fd: int, sim_clock: bool):
+    def __init__(self, node: 'FoxgloveServer', report_fd: int, sim_clock: bool):
+        self.node = node
         self.sim_clock = sim_clock
         self.time_ns: int | None = None
         self._report_fd = report_fd
@@ -608,17 +633,20 @@ class _ParentLink:
         fd = os.environ.get(LINK_REPORT_FD_ENV)
         if not _STANDALONE or not fd:
             return None
-        link = cls(int(fd), os.environ.get(LINK_CLOCK_ENV) == '1')
+        link = cls(node, int(fd), os.environ.get(LINK_CLOCK_ENV) == '1')
         link.send({'port': node.port})
         return link
 
     def _read(self) -> None:
-        stdin = sys.stdin.buffer
-        for line in stdin:
-            try:
-                self.time_ns = int(line)
-            except ValueError:
-                pass
+        try:
+            for kind, value in read_frames(sys.stdin.buffer):
+                if kind == LinkFrames.TIME:
+                    self.time_ns = value
+                else:
+                    self.node.feed(kind, value)
+        except (ValueError, OSError) as exc:    # out of step with the parent: a bug of ours
+            print(f'foxglove_server: the link from gr-bringup broke: {exc!r}', file=sys.stderr,
+                  flush=True)
         os.kill(os.getpid(), signal.SIGTERM)    # the parent is gone: the clean stop path
 
     def send(self, obj: dict) -> None:
@@ -632,7 +660,7 @@ class _ParentLink:
         if force or t - self._reported_at >= self.REPORT_PERIOD_S:
             self._reported_at = t
             self.send({'forwarded': node.forwarded, 'client_messages': node.client_messages,
-                       'client_dropped': node.client_dropped})
+                       'client_dropped': node.client_dropped, 'fed_dropped': node.fed_dropped})
 
 
 LINK_REPORT_FD_ENV = 'GR_FOXGLOVE_REPORT_FD'
@@ -708,7 +736,8 @@ class ReplayViewer:
         self.nodes = [FoxgloveServer(parameter_overrides=[
             sim_time, Parameter('host', value=args.foxglove_host),
             Parameter('port', value=int(args.foxglove_port)),
-            Parameter('client_publish', value=bool(args.foxglove_client_publish))])]
+            Parameter('client_publish', value=bool(args.foxglove_client_publish)),
+            Parameter('max_rate_hz', value=float(getattr(args, 'foxglove_max_rate_hz', 0.0)))])]
         self.server = self.nodes[0]
         from gr_robot_control.nodes.prediction_markers import PredictionMarkers
         for topic in bag_topics:
