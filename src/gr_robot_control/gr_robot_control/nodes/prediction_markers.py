@@ -21,6 +21,9 @@ import math
 import sys
 
 from geometry_msgs.msg import Point
+# imported when the node starts, not at the run's start, where geodesic_xy would import them:
+# 0.8 s of scipy (signal, integrate) under the GIL the control loop runs on
+from gr_membrane_model.core import dynamics, orbits  # noqa: F401
 from gr_membrane_model.core.paths import resolve_config
 from gr_membrane_model.nodes.plant import load_membrane_named
 from gr_membrane_model.nodes.ros_params import quiet_sub, run_node, SchemaParameters
