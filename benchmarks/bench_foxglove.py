@@ -4,19 +4,22 @@ every topic, against the same run without the server (goal: p99 latency and RTF 
     python benchmarks/bench_foxglove.py [--quick]
 
 1. pose→cmd latency, as bench_control measures it (mocap/pose at 240 Hz with θ flipping every
-   100 ms; state and controller each in their own process; latency of a flip = first cmd_vel
-   with the new sign − publish time of the first flipped pose), with a foxglove_server process
-   and a client (the npm @foxglove/ws-protocol client, node) subscribed to every channel, against
-   the same graph without them. The server process runs at its default nice_increment (10: it
-   yields the CPU to the control graph); the client at normal priority. Runs alternate ABBA
-   (base, served, served, base, ...) so a change in the machine's load, or a warm second run,
-   hits both.
+   100 ms; state and controller each in their own process, the controller as the hardware graph
+   runs it: `trigger: event`, a command on every fresh estimate; latency of a flip = first
+   cmd_vel with the new sign − publish time of the first flipped pose), with a foxglove_server
+   process (its defaults: max_rate_hz 50, nice_increment 10) and a client (the npm
+   @foxglove/ws-protocol client, node) subscribed to every channel, against the same graph
+   without them. Runs alternate ABBA (base, served, served, base, ...) so a change in the
+   machine's load, or a warm second run, hits both.
 2. The in-process sim real-time factor (gr-bringup's Bringup, lockstep, 240 Hz mocap, 100 Hz
    control, x8 requested) served as `gr-bringup sim --foxglove` serves it (markers included, the
-   server in its child process: nodes/foxglove_link.py) with the client subscribed to every
-   channel, against the same run without the server. Alternating, as above. `--in-process`: the
-   server in the sim's own process and executor instead (serve(in_process=True), the design the
-   child replaced), for comparison.
+   taps in the sim's process, the server in its child: nodes/foxglove_link.py) with the client
+   subscribed to every channel, against the same run without the server. Every run is a fresh
+   process; ABBA-alternating pairs. This machine's CPU speed drifts by up to ±25 % over tens of
+   seconds (a fixed Python loop, alone, takes 1.0-1.6 s), more than the effect, so the figure is
+   the median over the pairs of served / base (each pair minutes apart at most), beside the
+   ratio of the means. `--in-process`: the server in the sim's own process and executor instead
+   (serve(in_process=True)), for comparison.
 """
 from __future__ import annotations
 
@@ -75,8 +78,11 @@ def latency_run(seconds: float, st_path: str, served: bool, node: str) -> dict:
     from geometry_msgs.msg import TwistStamped
     procs = bench_control.Procs()
     procs.node('state', 'gr_tracking_bridge.nodes.state')
+    # as the hardware graph runs it (graph.py): a command on every fresh estimate; no lead (the
+    # 180° flips are not motions a prediction should extrapolate), as bench_control
     procs.node('controller', 'gr_robot_control.nodes.controller', '-p',
-               f'spacetime:={st_path}', '-p', 'state_timeout_s:=0.5')
+               f'spacetime:={st_path}', '-p', 'state_timeout_s:=0.5', '-p', 'trigger:=event',
+               '-p', 'lead_s:=0.0')
     log = None
     if served:
         log = tempfile.NamedTemporaryFile('w+', suffix='.log', delete=False)
@@ -159,11 +165,13 @@ def rtf_run(sim_seconds: float, st_path: str, served: bool, node: str,
         child = getattr(server, 'pid', None) if served else None
         load = os.getloadavg()[0]
         t0_sim, t0, cpu0 = plant.sim.t_s, time.perf_counter(), _own_cpu_s()
+        main0 = time.thread_time()
         child0 = bench_control._cpu_s(child) if child else 0.0
         b.spin_until(lambda: plant.sim.t_s - t0_sim >= sim_seconds, 300.0)
         sim = plant.sim.t_s - t0_sim
         rtf = sim / (time.perf_counter() - t0)
         cpu_per_sim_s = (_own_cpu_s() - cpu0) / sim
+        main_cpu_per_sim_s = (time.thread_time() - main0) / sim
         child_cpu_per_sim_s = (bench_control._cpu_s(child) - child0) / sim if child else 0.0
         if child:
             time.sleep(1.2)     # the child's next counter report
@@ -175,8 +183,23 @@ def rtf_run(sim_seconds: float, st_path: str, served: bool, node: str,
             client.wait(timeout=10)
         b.shutdown()
     return {'rtf': rtf, 'forwarded': forwarded, 'cpu_per_sim_s': cpu_per_sim_s,
+            'main_thread_cpu_per_sim_s': main_cpu_per_sim_s,
             'server_process_cpu_per_sim_s': child_cpu_per_sim_s,
             'lockstep_timeouts': timeouts, 'load_average_1min': load}
+
+
+def rtf_in_child(sim_seconds: float, st_path: str, served: bool, in_process: bool) -> dict:
+    """rtf_run in a fresh process of its own (this script, --rtf-child): no run inherits the
+    previous one's contexts, threads or heap."""
+    cmd = [sys.executable, str(Path(__file__).resolve()), '--rtf-child',
+           'served' if served else 'base', '--st', st_path, '--seconds', str(sim_seconds)]
+    if in_process:
+        cmd.append('--in-process')
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    for line in out.stdout.splitlines():
+        if line.startswith('{"rtf_child"'):
+            return json.loads(line)['rtf_child']
+    raise RuntimeError(f'rtf run failed ({out.returncode}):\n{out.stderr[-3000:]}')
 
 
 def _own_cpu_s() -> float:
@@ -192,18 +215,28 @@ def _mean(xs) -> float:
 
 
 def main(argv=None) -> int:
+    nan = float('nan')
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--quick', action='store_true')
     ap.add_argument('--rtf-only', action='store_true', help='skip the latency runs')
     ap.add_argument('--in-process', action='store_true',
                     help='RTF runs with the server in the sim process (the old design)')
-    ap.add_argument('--reps', type=int, default=None, help='alternating pairs (default 4)')
+    ap.add_argument('--reps', type=int, default=None,
+                    help='alternating pairs (default 4 latency, 8 RTF)')
+    ap.add_argument('--rtf-child', choices=['base', 'served'], help=argparse.SUPPRESS)
+    ap.add_argument('--st', help=argparse.SUPPRESS)
+    ap.add_argument('--seconds', type=float, default=15.0, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
-    from closed_loop_support import write_spacetime
     node = node_client()
+    if a.rtf_child:
+        r = rtf_run(a.seconds, a.st, a.rtf_child == 'served', node, in_process=a.in_process)
+        print(json.dumps({'rtf_child': r}), flush=True)
+        return 0
+    from closed_loop_support import write_spacetime
     st_path = str(write_spacetime(Path(tempfile.mkdtemp()) / 'bench_st.yaml'))
     seconds = 10.0 if a.quick else 15.0
     reps = a.reps or (2 if a.quick else 4)
+    rtf_reps = a.reps or (2 if a.quick else 8)
     lat = {'base': [], 'served': []}
     rtf = {'base': [], 'served': []}
     extra = {'client_counts': [], 'forwarded': [], 'cpu_percent': [], 'p99_pairs_ms': []}
@@ -219,11 +252,16 @@ def main(argv=None) -> int:
                 extra['client_counts'].append(r['client_counts'])
         extra['p99_pairs_ms'].append(pair)
     cps = {'base': [], 'served': []}
-    for order in orders:
-        for served in order:
-            r = rtf_run(seconds, st_path, served, node, in_process=a.in_process)
+    main_cps = {'base': [], 'served': []}
+    rtf_pairs = []
+    for i in range(rtf_reps):
+        pair = {}
+        for served in ((False, True) if i % 2 == 0 else (True, False)):
+            r = rtf_in_child(seconds, st_path, served, a.in_process)
+            pair['served' if served else 'base'] = r['rtf']
             rtf['served' if served else 'base'].append(r['rtf'])
             cps['served' if served else 'base'].append(r['cpu_per_sim_s'])
+            main_cps['served' if served else 'base'].append(r['main_thread_cpu_per_sim_s'])
             if served:
                 extra['forwarded'].append(r['forwarded'])
                 extra.setdefault('server_process_cpu_s_per_sim_s', []).append(
@@ -233,7 +271,12 @@ def main(argv=None) -> int:
                 {'served': served, 'load': r['load_average_1min'], 'rtf': r['rtf']})
             print(f"rtf run served={served}: x{r['rtf']:.3f} load {r['load_average_1min']:.2f}",
                   flush=True)
+        rtf_pairs.append(pair)
     extra['cpu_s_per_sim_s'] = cps
+    extra['main_thread_cpu_s_per_sim_s'] = main_cps
+    extra['rtf_pairs'] = rtf_pairs
+    pair_ratios = sorted(q['served'] / q['base'] for q in rtf_pairs)
+    extra['rtf_pair_ratios'] = pair_ratios
     p = benchlib.percentile
     g = [x * 1e3 for x in lat['served']]
     e = [x * 1e3 for x in lat['base']]
@@ -242,23 +285,30 @@ def main(argv=None) -> int:
     cps_s, cps_b = _mean(cps['served']), _mean(cps['base'])
     child_cps = _mean(extra.get('server_process_cpu_s_per_sim_s', []))
     where = 'in the sim process' if a.in_process else 'in its child process'
+    pair_median = benchlib.percentile(pair_ratios, 50)
     rtf_figures = [
-        benchlib.figure(f'in-process sim RTF, server {where} + 1 client on every topic',
-                        rtf_s, 'sim s / wall s', baseline='same run, no server',
-                        baseline_value=rtf_b, goal='≥ 0.90 × baseline', met=rtf_s >= 0.9 * rtf_b),
+        benchlib.figure(f'in-process sim RTF, server {where} + 1 client on every topic: median '
+                        f'over {len(pair_ratios)} ABBA pairs of served / base', pair_median,
+                        'ratio', goal='≥ 0.90', met=pair_median >= 0.90,
+                        pair_ratio_range=[pair_ratios[0], pair_ratios[-1]]),
+        benchlib.figure(f'in-process sim RTF, server {where} + 1 client on every topic (mean)',
+                        rtf_s, 'sim s / wall s', baseline='same runs, no server (mean)',
+                        baseline_value=rtf_b),
         # CPU per sim second does not depend on the share of the machine the run gets: it is
         # the cost a loaded machine turns into a lower RTF
         benchlib.figure(f'sim process CPU per sim second, server {where} + 1 client',
                         cps_s, 'CPU s / sim s', baseline='same run, no server',
-                        baseline_value=cps_b, goal='≤ 1.10 × baseline (RTF within 10 % on an '
-                        'idle core)', met=cps_s <= 1.10 * cps_b),
+                        baseline_value=cps_b),
+        benchlib.figure(f'sim main thread CPU per sim second, server {where} + 1 client',
+                        _mean(main_cps['served']), 'CPU s / sim s', baseline='same run, no server',
+                        baseline_value=_mean(main_cps['base'])),
         benchlib.figure('CPU per sim second of the sim and the server process together',
                         cps_s + child_cps, 'CPU s / sim s', baseline='same run, no server',
                         baseline_value=cps_b),
     ]
     if a.rtf_only:
         for f in rtf_figures:
-            print(f"{f['metric']}: {f['value']:.4g} vs {f['baseline_value']:.4g} "
+            print(f"{f['metric']}: {f['value']:.4g} vs {f.get('baseline_value', nan):.4g} "
                   f"(ratio {f.get('ratio', float('nan')):.3f}) met={f.get('met')}")
         print(json.dumps({'rtf_runs': rtf, **extra}))
         return 0
@@ -280,7 +330,7 @@ def main(argv=None) -> int:
                           rtf_runs=rtf, load_average=os.getloadavg(),
                           seconds_per_run=seconds, alternating_pairs=reps, **extra)
     for f in figures:
-        print(f"{f['metric']}: {f['value']:.4g} vs {f['baseline_value']:.4g} "
+        print(f"{f['metric']}: {f['value']:.4g} vs {f.get('baseline_value', nan):.4g} "
               f"(ratio {f.get('ratio', float('nan')):.3f}) met={f.get('met')}")
     return 0
 
