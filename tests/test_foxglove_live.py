@@ -392,7 +392,8 @@ def test_estop_from_a_client_stops_the_robot_and_garbage_changes_nothing(
     cmds = [(m['header']['stamp']['sec'] + 1e-9 * m['header']['stamp']['nanosec'],
              m['twist']['linear']['x']) for m in messages(evs, f'{NS}/cmd_vel')]
     before = [v for t, v in cmds if t < t_estop - 0.2]
-    assert before and max(before) > 0.05, 'the robot did not drive before the e-stop'
+    # driving: the prescribed v(r) of the spacetime at the start radius (~0.05 m/s here), not 0
+    assert before and max(before) > 0.02, 'the robot did not drive before the e-stop'
     assert 'client message dropped' in log, 'garbage CDR was not dropped and counted'
     assert 'client advertise dropped' in log, 'an unknown type was not refused'
     # the garbage changed nothing: commands kept flowing at the control rate until the e-stop
