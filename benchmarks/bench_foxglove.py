@@ -219,6 +219,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--quick', action='store_true')
     ap.add_argument('--rtf-only', action='store_true', help='skip the latency runs')
+    ap.add_argument('--latency-only', action='store_true',
+                    help='skip the RTF runs (prints the latency figures, writes no JSON)')
     ap.add_argument('--in-process', action='store_true',
                     help='RTF runs with the server in the sim process (the old design)')
     ap.add_argument('--reps', type=int, default=None,
@@ -251,6 +253,13 @@ def main(argv=None) -> int:
             if served:
                 extra['client_counts'].append(r['client_counts'])
         extra['p99_pairs_ms'].append(pair)
+    if a.latency_only:
+        p = benchlib.percentile
+        g, e = [x * 1e3 for x in lat['served']], [x * 1e3 for x in lat['base']]
+        print(f'latency p50 {p(g, 50):.3f} vs {p(e, 50):.3f} ms, p99 {p(g, 99):.3f} vs '
+              f'{p(e, 99):.3f} ms (ratio {p(g, 99) / p(e, 99):.3f}); pairs '
+              f'{extra["p99_pairs_ms"]}; cpu {extra["cpu_percent"]}')
+        return 0
     cps = {'base': [], 'served': []}
     main_cps = {'base': [], 'served': []}
     rtf_pairs = []

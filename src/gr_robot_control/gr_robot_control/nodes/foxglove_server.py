@@ -14,10 +14,10 @@ foxglove_bridge publishes them.
 
 Never in the graph's way:
 - messages are taken by a tap node that no executor spins (nodes/topic_taps.py): the graph's
-  executor pays no wake-up per message; a wall timer takes what has arrived every poll_period_s
-  (with max_rate_hz, the newest message of each topic at most that often) and hands it to the
-  server (foxglove-sdk), which queues it per client (send_queue_messages, oldest dropped: a slow
-  or stalled client loses its own messages);
+  executor pays no wake-up per message; a thread of this node (no executor wakes for it) takes
+  what has arrived every poll_period_s (with max_rate_hz, the newest message of each topic at
+  most that often) and hands it to the server (foxglove-sdk), which queues it per client
+  (send_queue_messages, oldest dropped: a slow or stalled client loses its own messages);
 - as gr-bringup's child (nodes/foxglove_link.py) it subscribes to nothing: the topics and their
   messages arrive on its stdin, taken in the graph's process, where a tap costs the publisher an
   in-process delivery instead of one to another process;
@@ -169,10 +169,17 @@ class FoxgloveServer(Node):
                 '/clock', message_encoding='cdr', context=self._ctx,
                 schema=foxglove.Schema(name=name, encoding=encoding, data=data.encode()))
         wall = Clock(clock_type=ClockType.STEADY_TIME)
+        # the taps and channels: discovery (executor) and forwarding (the poll thread)
+        self._lock = threading.Lock()
         self._discover()
-        self._poll_timer = self.create_timer(c.poll_period_s, self._poll, clock=wall)
         self._discovery_timer = self.create_timer(c.discovery_period_s, self._discover,
                                                   clock=wall)
+        # forwarding on a thread of its own: an executor wake-up every poll period (wait set
+        # of the node's services, timers and parameter clients) cost more than the forwarding
+        self._poll_stop = threading.Event()
+        self._poller = threading.Thread(target=self._poll_loop, name='foxglove-poll',
+                                        daemon=True)
+        self._poller.start()
         self.get_logger().info(
             f'Foxglove WebSocket server on ws://{c.host}:{self.port} (client publishing '
             f'{"ON: clients can publish to the graph" if c.client_publish else "off"}, '
@@ -195,11 +202,12 @@ class FoxgloveServer(Node):
     def _discover(self) -> None:
         try:
             if self._link is None:     # (a child of gr-bringup: the parent taps the topics)
-                new, gone = self._topic_taps.discover()
-                for tapped in new:
-                    self._serve(tapped)
-                for tapped in gone:
-                    self._unserve(tapped.topic)
+                with self._lock:
+                    new, gone = self._topic_taps.discover()
+                    for tapped in new:
+                        self._serve(tapped)
+                    for tapped in gone:
+                        self._unserve(tapped.topic)
             if self._rounds:   # (not in __init__: attach_nodes has not named ours yet)
                 for fqn in self.remote_nodes():    # matched before a client asks
                     self.param_client(fqn)
@@ -282,6 +290,19 @@ class FoxgloveServer(Node):
                                                    encoding, data)
 
     # -- forwarding ---------------------------------------------------------------------------
+    def _poll_loop(self) -> None:
+        period = self.config.poll_period_s
+        while not self._poll_stop.wait(period):
+            try:
+                if not self.context.ok():
+                    return
+                with self._lock:
+                    self._poll()
+            except Exception:  # noqa: B902 - shutting down under it (the context, the server)
+                if self._poll_stop.is_set() or not self.context.ok():
+                    return
+                raise
+
     def _poll(self) -> None:
         link = self._link
         now_ns = self.get_clock().now().nanoseconds
@@ -474,6 +495,10 @@ class FoxgloveServer(Node):
 
     # -- shutdown -----------------------------------------------------------------------------
     def destroy_node(self):
+        stop = getattr(self, '_poll_stop', None)
+        if stop is not None:
+            stop.set()
+            self._poller.join(timeout=2.0)
         try:
             self.server.stop()
         except Exception:  # noqa: B902 - already stopped
