@@ -28,7 +28,7 @@ GIL) on the same domain and namespace. What it serves is tapped here, in the gra
   node's own validation applies either way;
 - the child dies with this process: stdin ends when this process ends, however it ends (also
   SIGKILL), and the child also asked for SIGTERM on its parent's death (prctl PDEATHSIG);
-  destroy_node (Bringup.shutdown) closes stdin and sends SIGTERM, SIGKILL after 1 s;
+  destroy_node (Bringup.shutdown) sends SIGTERM, SIGKILL after 1 s, then closes stdin;
 - serve() returns at once (a port in use is a RuntimeError there, as in process: checked by a
   bind before the start); the port the child listens on comes back through a report pipe
   ({"port": N}, then the counters once a second): `FoxgloveLink.port` waits for it.
@@ -262,12 +262,10 @@ class FoxgloveLink(Node):
 
     # -- shutdown -----------------------------------------------------------------------------
     def _stop_child(self) -> None:
-        """EOF and SIGTERM (the child's clean stop, as for a Ctrl-C), then SIGKILL after
-        STOP_WAIT_S: the exit budget of gr-bringup (2 s) leaves no longer wait."""
-        try:
-            self.proc.stdin.close()
-        except OSError:
-            pass
+        """SIGTERM (the child's clean stop, as for a Ctrl-C), then SIGKILL after STOP_WAIT_S:
+        the exit budget of gr-bringup (2 s) leaves no longer wait. Its stdin is closed only
+        after the frame thread ended (destroy_node): closed under a thread about to write, the
+        descriptor's number could already belong to a file opened meanwhile."""
         for step in (self.proc.terminate, self.proc.kill):
             try:
                 step()
@@ -283,9 +281,14 @@ class FoxgloveLink(Node):
         stop = getattr(self, '_stop', None)
         if stop is not None:
             stop.set()
-        self._stop_child()     # (a writer blocked on a full pipe ends with the child)
+        self._stop_child()     # (a writer blocked on a full pipe ends with the child: EPIPE)
         if stop is not None:
             self._feeder.join(timeout=1.0)
+        if getattr(self, '_feeder', None) is None or not self._feeder.is_alive():
+            try:
+                self.proc.stdin.close()
+            except OSError:
+                pass
         if getattr(self, '_taps', None) is not None:
             self._taps.destroy()
         if getattr(self, '_reader', None) is not None:
