@@ -214,13 +214,8 @@ def _full_name(info) -> str:
     return f'{ns}/{info.node_name}'
 
 
-def find_mismatches(node) -> list[Mismatch]:
-    """Every peer endpoint on this node's topics that none of its endpoints there matches.
-
-    Both sides' profiles are the graph's (as DDS uses them: an unset duration reads infinite),
-    not the profile the node asked for (where an unset duration is 0).
-    """
-    me = node.get_fully_qualified_name()
+def node_topics(node) -> list[tuple[str, str]]:
+    """Sorted (kind, topic) of the node's endpoints, kind 'subscription' or 'publisher'."""
     topics: set[tuple[str, str]] = set()
     for kind, ents in (('subscription', node.subscriptions), ('publisher', node.publishers)):
         for ent in list(ents):
@@ -228,8 +223,18 @@ def find_mismatches(node) -> list[Mismatch]:
                 topics.add((kind, ent.topic_name))
             except Exception:  # noqa: B902 - destroyed meanwhile
                 continue
+    return sorted(topics)
+
+
+def find_mismatches(node) -> list[Mismatch]:
+    """Every peer endpoint on this node's topics that none of its endpoints there matches.
+
+    Both sides' profiles are the graph's (as DDS uses them: an unset duration reads infinite),
+    not the profile the node asked for (where an unset duration is 0).
+    """
+    me = node.get_fully_qualified_name()
     out: list[Mismatch] = []
-    for kind, topic in sorted(topics):
+    for kind, topic in node_topics(node):
         if topic in IGNORED_TOPICS:
             continue
         if kind == 'subscription':
@@ -287,13 +292,9 @@ class QosWatch:
         from the graph cache, no endpoint info."""
         node = self._node
         try:
-            topics = set()
-            for kind, ents in (('s', node.subscriptions), ('p', node.publishers)):
-                for ent in list(ents):
-                    topics.add((kind, ent.topic_name))
             return tuple((k, t, node.count_publishers(t), node.count_subscribers(t))
-                         for k, t in sorted(topics))
-        except Exception:  # noqa: B902 - an entity destroyed meanwhile: check in full
+                         for k, t in node_topics(node))
+        except Exception:  # noqa: B902 - the graph query raced a shutdown: check in full
             return None
 
     def check(self) -> list[Mismatch]:
