@@ -124,6 +124,29 @@ def test_orientation_is_on_the_surface_and_yaw_is_the_heading():
         assert math.acos(R[2, 2]) == pytest.approx(gamma, abs=1e-12)   # tilt = slope
 
 
+def test_truth_is_shared_within_a_tick_and_fresh_after_a_tick_or_a_command():
+    """truth() is evaluated once per (time, state, command): mocap, ground truth and the IMU
+    of a tick share it, and nothing stale survives a tick or a new command."""
+    mem = load_membrane(resolve_config('membranes', 'lab_spandex'))
+    sim = PlantSim(PlantConfig(initial_x_m=0.5, initial_yaw_rad=1.0, initial_v_mps=0.1), mem)
+    a = sim.truth()
+    assert sim.truth() is a                       # same tick: one evaluation
+    sim.mocap()
+    assert sim.truth() is a
+    sim.set_command(0.2, 0.5, 0.0)
+    b = sim.truth()
+    assert b is not a and b == a     # re-evaluated; the command acts through the motors
+    sim.tick()
+    c = sim.truth()
+    assert c.t_s > b.t_s and (c.x_m, c.y_m) != (b.x_m, b.y_m)
+    fresh = PlantSim(PlantConfig(initial_x_m=0.5, initial_yaw_rad=1.0, initial_v_mps=0.1), mem)
+    fresh.set_command(0.2, 0.5, 0.0)
+    fresh.tick()
+    assert fresh.truth() == c                     # the cached sample is the computed one
+    with pytest.raises(AttributeError):
+        c.x_m = 0.0                               # shared: frozen
+
+
 def test_imu_at_rest_on_a_flat_floor_reads_gravity():
     sim = PlantSim(PlantConfig(), flat_floor())
     sim.imu(0.005)

@@ -165,7 +165,7 @@ def quaternion_xyzw(R: np.ndarray) -> tuple[float, float, float, float]:
     return tuple(q)
 
 
-@dataclass
+@dataclass(frozen=True)
 class TruthSample:
     t_s: float
     x_m: float
@@ -199,6 +199,8 @@ class PlantSim:
         self._prev_world_vel = None
         self._prev_R = None
         self._flat = membrane.is_flat
+        self._truth_key = None
+        self._truth: TruthSample | None = None
 
     # --- commands -------------------------------------------------------------------------
     def set_command(self, v_mps: float, omega_radps: float, stamp_s: float) -> bool:
@@ -289,13 +291,21 @@ class PlantSim:
 
     # --- outputs --------------------------------------------------------------------------
     def truth(self) -> TruthSample:
+        # a pure function of (t, state, command): mocap(), sim/ground_truth and the IMU of one
+        # tick share one evaluation (~60 µs of numpy; ground truth at 100 Hz beside 240 Hz
+        # mocap cost a served sim ~5 % of its speed)
+        key = (self.t_ns, self.cmd, self.y.tobytes())
+        if key == self._truth_key:
+            return self._truth
         x, y, yaw, v, w = self.y
         r = math.hypot(x, y)
         R = rotation_matrix(self.membrane, x, y, yaw, self._flat)
         d = self._rhs(self.y, *self.cmd, (1.0, 1.0))
-        return TruthSample(self.t_s, float(x), float(y), float(self.membrane.z_m(r)),
-                           math.atan2(math.sin(yaw), math.cos(yaw)), float(v), float(d[2]),
-                           quaternion_xyzw(R))
+        self._truth = TruthSample(self.t_s, float(x), float(y), float(self.membrane.z_m(r)),
+                                  math.atan2(math.sin(yaw), math.cos(yaw)), float(v),
+                                  float(d[2]), quaternion_xyzw(R))
+        self._truth_key = key
+        return self._truth
 
     def mocap(self) -> list[tuple[float, float, float, float, tuple]]:
         """Mocap samples due now: (capture t, x, y, z, quaternion); noise, latency, dropouts."""
