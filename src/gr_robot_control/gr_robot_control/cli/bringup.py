@@ -43,6 +43,7 @@ EXECUTORS = ('single', 'multi', 'events')
 # geodesic (scipy, ~1 s of CPU) when the run starts and whenever the spacetime changes; on the
 # side executor thread the control loop keeps its period meanwhile (the GIL switches every 5 ms)
 ASIDE_NODES = ('prediction_markers',)
+SIDE_IDLE_S = 0.5          # the side executor's wait when nothing happens
 RECORDER_BATCH_S = 0.005   # the recorder's executor thread sleeps this long between callbacks
 
 
@@ -149,7 +150,10 @@ class Bringup:
             from rclpy.exceptions import InvalidHandle
             while self.context.ok() and not self._side_stop.is_set():
                 try:
-                    ex.spin_once(timeout_sec=0.05)
+                    # idle (markers, the viewer's link): each wake-up rebuilds the wait set
+                    # of every node here (hosted parameter services: dozens), so wake for
+                    # work or for shutdown (ex.wake()), not 20 times a second
+                    ex.spin_once(timeout_sec=SIDE_IDLE_S)
                 except InvalidHandle:
                     # an entity destroyed by another thread while this executor waited on it
                     # (a node of this thread's torn down on the way out, a subscription
@@ -215,6 +219,7 @@ class Bringup:
         if self._side is not None:     # stop the recorder's executor thread first
             self._side_stop.set()
             side, thread = self._side
+            side.wake()
             thread.join(timeout=5.0)
             aside = side.get_nodes()
             for node in aside:
