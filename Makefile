@@ -10,7 +10,7 @@ RUN := source ./env.sh &&
 help:
 	@echo 'make setup  venv with pinned deps + colcon build of ros_ws (idempotent)'
 	@echo 'make demo   closed-loop Schwarzschild simulation, results in runs/demo/'
-	@echo 'make test   every package test and system test (pytest)'
+	@echo 'make test   every package test and system test (pytest: 2 workers, then the serial ones)'
 	@echo 'make bench  benchmarks, JSON and SUMMARY.md in benchmarks/results/'
 	@echo 'make soak   30 min accelerated sim with recording (SOAK_ARGS=--quick: 2 min)'
 	@echo 'make lint   flake8 with ament_flake8 settings'
@@ -24,7 +24,7 @@ demo: setup
 	    --spacetime schwarzschild_strong --imu-rate-hz 100 --state-source tilt --orbits 3 --no-record
 
 test: setup
-	@$(RUN) python -m pytest $(PYTEST_ARGS)
+	@$(RUN) python tools/run_tests.py $(PYTEST_ARGS)
 
 bench: setup
 	@$(RUN) python -m pip install --quiet --disable-pip-version-check \

@@ -7,6 +7,26 @@ import pytest
 from ros_harness import DomainLease, InProcessGraph, NodeProcess, stop_all
 
 
+# The serial phase of `make test` (tools/run_tests.py runs the rest on two workers first):
+# - timing-bound multi-process tests: their bounds (a stop within a control period after kill -9,
+#   exit within 2 s of a signal, e-stop latency, 5 ms playback timing, a late joiner's e-stop
+#   race) are the product's, measured on a machine that is not also running another test;
+# - test_lint.py: it starts flake8 when collected (each parallel worker would start one).
+SERIAL_FILES = frozenset({
+    'test_bag_play_split_errors.py', 'test_closed_loop_processes.py',
+    'test_estop_any_publisher.py', 'test_estop_settle.py', 'test_fault_injection.py',
+    'test_fault_recovery.py', 'test_foxglove_link.py', 'test_foxglove_live.py',
+    'test_hardware_launch_loopback.py', 'test_lint.py', 'test_signal_shutdown.py',
+    'test_vehicle_link.py', 'test_vehicle_speed_loop_delay.py',
+})
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.path.name in SERIAL_FILES:
+            item.add_marker(pytest.mark.serial)
+
+
 @pytest.fixture(autouse=True)
 def ros_domain_id(monkeypatch):
     """Every test runs on a ROS_DOMAIN_ID of its own, with loopback-only discovery."""

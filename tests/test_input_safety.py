@@ -35,7 +35,7 @@ from gr_tracking_bridge.core.natnet.bridge_config import BridgeConfig, EmulatorC
 from gr_tracking_bridge.core.state_estimator import StateConfig
 from gr_tracking_bridge.core.tilt.params import TiltFilterParams
 import pytest
-from ros_harness import ros_env
+from ros_harness import DomainLease, ros_env
 import yaml
 
 ENV = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'PYTHONUNBUFFERED': '1'}
@@ -379,13 +379,17 @@ NODE_BAD_PARAMS = [
 ]
 
 
-def test_nodes_with_a_bad_params_file_exit_1_with_one_fatal_line(tmp_path):
+def test_nodes_with_a_bad_params_file_exit_1_with_one_fatal_line(tmp_path, request):
     """All started at once (each is a separate process); each must exit by itself with 1."""
     procs = []
+    # a domain each (the test's own plus leased ones: pytest -n runs other tests meanwhile)
+    leases = [DomainLease() for _ in NODE_BAD_PARAMS]
+    for lease in leases:
+        request.addfinalizer(lease.release)
     for i, (module, params, what) in enumerate(NODE_BAD_PARAMS):
         pf = tmp_path / f'bad_{i}.yaml'
         pf.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}))
-        env = {**ros_env(200 + i), 'PYTHONUNBUFFERED': '1'}
+        env = {**ros_env(leases[i].domain_id), 'PYTHONUNBUFFERED': '1'}
         env['RECORD_DIR'] = str(tmp_path)
         procs.append((module, what, subprocess.Popen(
             [sys.executable, '-m', module, '--ros-args', '--params-file', str(pf),
