@@ -167,9 +167,13 @@ def rtf_run(sim_seconds: float, st_path: str, served: bool, node: str,
         t0_sim, t0, cpu0 = plant.sim.t_s, time.perf_counter(), _own_cpu_s()
         main0 = time.thread_time()
         child0 = bench_control._cpu_s(child) if child else 0.0
+        fwd0 = server.forwarded if served else 0     # (the child reports once a second)
         b.spin_until(lambda: plant.sim.t_s - t0_sim >= sim_seconds, 300.0)
         sim = plant.sim.t_s - t0_sim
-        rtf = sim / (time.perf_counter() - t0)
+        wall = time.perf_counter() - t0
+        rtf = sim / wall
+        # what the client got meanwhile: the link thread yields to a saturated control loop
+        viewer_rate = (server.forwarded - fwd0) / wall if served else 0.0
         cpu_per_sim_s = (_own_cpu_s() - cpu0) / sim
         main_cpu_per_sim_s = (time.thread_time() - main0) / sim
         child_cpu_per_sim_s = (bench_control._cpu_s(child) - child0) / sim if child else 0.0
@@ -182,7 +186,9 @@ def rtf_run(sim_seconds: float, st_path: str, served: bool, node: str,
             client.terminate()
             client.wait(timeout=10)
         b.shutdown()
-    return {'rtf': rtf, 'forwarded': forwarded, 'cpu_per_sim_s': cpu_per_sim_s,
+    return {'rtf': rtf, 'forwarded': forwarded,
+            'viewer_messages_per_s': viewer_rate,
+            'cpu_per_sim_s': cpu_per_sim_s,
             'main_thread_cpu_per_sim_s': main_cpu_per_sim_s,
             'server_process_cpu_per_sim_s': child_cpu_per_sim_s,
             'lockstep_timeouts': timeouts, 'load_average_1min': load}
@@ -273,6 +279,7 @@ def main(argv=None) -> int:
             main_cps['served' if served else 'base'].append(r['main_thread_cpu_per_sim_s'])
             if served:
                 extra['forwarded'].append(r['forwarded'])
+                extra.setdefault('viewer_messages_per_s', []).append(r['viewer_messages_per_s'])
                 extra.setdefault('server_process_cpu_s_per_sim_s', []).append(
                     r['server_process_cpu_per_sim_s'])
             extra.setdefault('lockstep_timeouts', []).append(r['lockstep_timeouts'])
@@ -311,6 +318,9 @@ def main(argv=None) -> int:
         benchlib.figure(f'sim main thread CPU per sim second, server {where} + 1 client',
                         _mean(main_cps['served']), 'CPU s / sim s', baseline='same run, no server',
                         baseline_value=_mean(main_cps['base'])),
+        benchlib.figure('messages per wall second the client received during the RTF runs '
+                        '(the sim saturating its core; the link thread yields to it)',
+                        _mean(extra.get('viewer_messages_per_s', [])), 'messages / s'),
         benchlib.figure('CPU per sim second of the sim and the server process together',
                         cps_s + child_cps, 'CPU s / sim s', baseline='same run, no server',
                         baseline_value=cps_b),
