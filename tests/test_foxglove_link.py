@@ -137,3 +137,50 @@ def test_fast_mode_nodes_parameters_are_served_with_their_validation(
     assert vals['set1'] == {f'{NS}/controller.r_soft_m': 0.9,            # accepted
                             f'{NS}/controller.control_rate_hz': 100.0}   # rejected by the node
     assert 'rejected' in proc.stderr() + proc.stdout()
+
+
+def test_a_stopped_server_process_never_holds_up_the_control_loop(
+        ros_domain_id, monkeypatch, node_client):  # noqa: F811 - the fixture
+    """SIGSTOP the server child while the link sends every message (max_rate_hz 0) through a
+    small pipe and buffer: the link drops what the child cannot take, the sim keeps its pace and
+    the controller its commands; SIGCONT: the buffer drains, the stream is whole (the child
+    still serves a client the state)."""
+    from gr_robot_control.cli.bringup import Bringup
+    from gr_robot_control.core.graph import GraphOptions
+    from gr_robot_control.nodes import foxglove_link
+    from gr_robot_control.nodes.foxglove_server import serve
+    monkeypatch.setattr(foxglove_link, 'PIPE_BYTES', 64 * 1024)
+    monkeypatch.setattr(foxglove_link, 'PENDING_MAX', 64 * 1024)
+    rtf = 2.0
+    b = Bringup(GraphOptions(spacetime='flat', namespace='gr', real_time_factor=rtf,
+                             plant={'initial_x_m': 0.3, 'initial_v_mps': 0.1}),
+                parameter_services=False)
+    try:
+        nodes = b.start()
+        plant, ctrl = nodes['plant'], nodes['controller']
+        link = serve(b, port=0, max_rate_hz=0.0)
+        port = link.port
+        b.spin_until(None, 2.0)               # every topic tapped and flowing
+        assert link.sent > 0 and link.dropped == 0
+        os.kill(link.pid, signal.SIGSTOP)
+        try:
+            t_sim, n_cmd, t_wall = plant.sim.t_s, ctrl.commands, time.monotonic()
+            b.spin_until(None, 4.0)
+            wall = time.monotonic() - t_wall
+            sim_s, cmds = plant.sim.t_s - t_sim, ctrl.commands - n_cmd
+        finally:
+            os.kill(link.pid, signal.SIGCONT)
+        assert link.dropped > 0, 'the pipe never filled: the test proves nothing'
+        # the pace and the commands of an unserved run (x2, 100 Hz control), within slack for
+        # a loaded machine; a blocked loop would have stood still
+        assert sim_s >= 0.6 * rtf * wall, (sim_s, wall)
+        assert cmds >= 0.6 * 100.0 * sim_s, (cmds, sim_s)
+        b.spin_until(lambda: link.pending_bytes == 0, 10.0)
+        assert link.pending_bytes == 0 and link.proc.poll() is None
+        client = Client(node_client, {'url': f'ws://127.0.0.1:{port}', 'subscribe': '*',
+                                      'duration_s': 2.5})
+        b.spin_until(lambda: client.proc.poll() is not None, 30.0)
+        counts = events(client.result(), 'summary')[0]['counts']
+        assert counts.get(f'{NS}/state/odom', 0) > 10, counts
+    finally:
+        b.shutdown()

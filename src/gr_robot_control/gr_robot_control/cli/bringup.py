@@ -86,6 +86,8 @@ class Bringup:
                                 else bool(recorder_thread))
         self._side = None             # (executor, thread) of the recorder
         self._side_stop = threading.Event()
+        self._pumps: list[tuple[Callable[[], None], float]] = []
+        self._pump_due = 0.0
         self.nodes = {}
         self.specs = describe(opts)
         self.stop_requested = False
@@ -201,12 +203,28 @@ class Bringup:
         if plant is not None and self.opts.sim_time and hasattr(plant, 'drive_clocks'):
             plant.drive_clocks([node])
 
+    def add_pump(self, pump: Callable[[], None], period_s: float) -> None:
+        """Run pump() from the control loop between two callbacks, at most every period_s of
+        wall time (the Foxglove link's cycle: a loop that saturates its core holds the GIL a
+        thread would wait for). pump() must return at once and never raise."""
+        self._pumps.append((pump, float(period_s)))
+
+    def _run_pumps(self) -> None:
+        now = time.monotonic()
+        if now < self._pump_due:
+            return
+        self._pump_due = now + min(period for _p, period in self._pumps)
+        for pump, _period in self._pumps:
+            pump()
+
     def spin_until(self, done: Callable[[], bool] | None = None,
                    timeout_s: float | None = None) -> bool:
         """Spin until done() (True) or the wall timeout (False)."""
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         while self.context.ok() and not self.stop_requested:
             self.executor.spin_once(timeout_sec=0.05)
+            if self._pumps:
+                self._run_pumps()
             if done is not None and done():
                 return True
             if deadline is not None and time.monotonic() > deadline:
@@ -215,6 +233,7 @@ class Bringup:
 
     def shutdown(self) -> None:
         import rclpy
+        self._pumps.clear()
         aside = []
         if self._side is not None:     # stop the recorder's executor thread first
             self._side_stop.set()

@@ -15,8 +15,15 @@ GIL) on the same domain and namespace. What it serves is tapped here, in the gra
   in-process keep-last-1 tap ~5 µs and no transport, and the rate limit bounds the takes by
   the wall clock, not by the sim's speed; no executor runs it, so neither the control loop nor
   the recorder's side executor waits for it, nor it for them;
-- a stalled child never blocks the graph: that thread alone blocks on the full pipe, and the
-  taps' keep-last histories simply overwrite meanwhile;
+- who runs the link: a cycle (`pump()`) is due every poll period; this node's thread runs it,
+  and so does Bringup's control loop between two callbacks (Bringup.add_pump) when it is due:
+  a control loop that saturates its core holds the GIL, and a thread that has to win it back
+  twice a cycle got ~8 cycles a second, the app a few updates a second per topic; run inline,
+  the cycle costs the loop ~0.1 ms and needs no hand-over. A lock makes one run at a time;
+- a stalled child never blocks the graph: the pipe is non-blocking, what it cannot take waits
+  in a buffer of at most PENDING_MAX bytes, and past that new messages are dropped (counted in
+  `dropped`; the (un)advertisements, the time and latched topics' messages are always kept),
+  while the taps' keep-last histories simply overwrite;
 - the e-stop and other client channels: the child publishes them over DDS (reliable, volatile,
   depth 10), an e-stop publisher like any other;
 - the graph's time: the link thread sends the sim time every TIME_PERIOD_S; the child
@@ -52,6 +59,7 @@ TIME_PERIOD_S = 0.04      # the graph's time to the child (server time, /clock) 
 START_TIMEOUT_S = 60.0    # the child imports rclpy and foxglove: seconds on a loaded machine
 STOP_WAIT_S = 1.0
 PIPE_BYTES = 1 << 20          # the pipe's buffer (Linux F_SETPIPE_SZ), where allowed
+PENDING_MAX = 4 << 20         # bytes waiting beyond a full pipe (a stalled child): then drop
 
 
 def _check_bind(host: str, port: int) -> None:
@@ -132,7 +140,17 @@ class FoxgloveLink(Node):
             fcntl.fcntl(self.proc.stdin.fileno(), 1031, PIPE_BYTES)    # F_SETPIPE_SZ
         except (ImportError, OSError):
             pass     # the default 64 KiB
-        self.sent = 0       # frames written to the child
+        self.sent = 0       # frames written (or queued) to the child
+        self.dropped = 0    # messages dropped for a child that did not read
+        self._fd = self.proc.stdin.fileno()
+        os.set_blocking(self._fd, False)
+        self._pending = bytearray()
+        self._pump_lock = threading.Lock()
+        self._closed = False          # the child's stdin is gone: nothing runs a cycle any more
+        self._last_pump = -1e18
+        self._pumper = 0             # the thread that ran the last cycle
+        self._next_discovery = 0.0
+        self._last_time = 0.0
         self._tap_ids: dict[str, int] = {}
         self._next_id = 1
         c = self.config
@@ -165,6 +183,15 @@ class FoxgloveLink(Node):
                                              f'did not start within {START_TIMEOUT_S:g} s')
                                + ' (its log above)')
         return self._port
+
+    @property
+    def pending_bytes(self) -> int:
+        """Frames waiting for the child to read (a stalled child: up to PENDING_MAX)."""
+        return len(self._pending)
+
+    @property
+    def period_s(self) -> float:
+        return self._period_s
 
     @property
     def pid(self) -> int:
@@ -220,52 +247,87 @@ class FoxgloveLink(Node):
             frames.append(LinkFrames.advertise(tap_id, tap.topic, tap.type_name, tap.latched))
         return frames
 
-    def _take(self, now_ns: int) -> list[bytes]:
-        frames = []
+    def _take(self, now_ns: int) -> tuple[list[bytes], list[bytes]]:
+        """(frames of latched topics, of the others) taken now."""
+        kept, frames = [], []
         try:
             for tap in list(self._taps.taps.values()):
                 tap_id = self._tap_ids.get(tap.topic)
                 if tap_id is not None:
-                    frames += [LinkFrames.message(tap_id, now_ns, data)
-                               for data in self._taps.take(tap)]
+                    (kept if tap.latched else frames).extend(
+                        LinkFrames.message(tap_id, now_ns, data)
+                        for data in self._taps.take(tap))
         except Exception as exc:  # noqa: B902 - a viewer problem never reaches the graph
             self.get_logger().error(f'viewer tap failed: {exc!r}', throttle_duration_sec=5.0)
-        return frames
+        return kept, frames
+
+    def pump(self) -> None:
+        """One cycle if one is due: new and gone topics (each discovery_period_s), the graph's
+        time (sim time), the taps' messages, down the child's stdin without blocking. Called by
+        this node's thread and by Bringup's control loop (whichever comes first; see the module
+        doc); never raises."""
+        if self._closed or not self._pump_lock.acquire(blocking=False):
+            return
+        try:
+            now = time.monotonic()
+            if self._closed or now - self._last_pump < 0.9 * self._period_s:
+                return
+            self._last_pump, self._pumper = now, threading.get_ident()
+            keep = []
+            if now >= self._next_discovery:
+                self._next_discovery = now + self.config.discovery_period_s
+                keep += self._discover()
+            now_ns = self.get_clock().now().nanoseconds
+            if self.sim_time and now - self._last_time >= TIME_PERIOD_S:
+                self._last_time = now
+                keep.append(LinkFrames.time(now_ns))
+            latched, frames = self._take(now_ns)
+            self._send(keep + latched, frames)
+        except Exception as exc:  # noqa: B902 - the viewer never reaches the graph
+            self.get_logger().error(f'viewer link failed: {exc!r}', throttle_duration_sec=5.0)
+        finally:
+            self._pump_lock.release()
+
+    def _send(self, keep: list[bytes], frames: list[bytes]) -> None:
+        """Queue `keep` always and `frames` while the queue is under PENDING_MAX; write what the
+        pipe takes now."""
+        pending = self._pending
+        for f in keep:
+            pending += f
+        self.sent += len(keep)
+        if frames:
+            if len(pending) + sum(len(f) for f in frames) <= PENDING_MAX:
+                for f in frames:
+                    pending += f
+                self.sent += len(frames)
+            else:
+                self.dropped += len(frames)
+        try:
+            while pending:
+                del pending[:os.write(self._fd, pending)]
+        except BlockingIOError:
+            pass          # the child reads it later
+        except (OSError, ValueError):
+            self._closed = True     # the child is gone (stopped by a signal of its own)
+            pending.clear()
 
     def _write_frames(self) -> None:
-        """Every poll period: new and gone topics (each discovery_period_s), the graph's time
-        (sim time), the taps' messages, down the child's stdin. Blocks on a full pipe (this
-        thread only); ends with the child."""
-        fd = self.proc.stdin.fileno()
-        next_discovery = 0.0
-        last_time = 0.0
-        while not self._stop.wait(self._period_s):
-            now = time.monotonic()
-            frames = []
-            if now >= next_discovery:
-                next_discovery = now + self.config.discovery_period_s
-                frames += self._discover()
-            now_ns = self.get_clock().now().nanoseconds
-            if self.sim_time and now - last_time >= TIME_PERIOD_S:
-                last_time = now
-                frames.append(LinkFrames.time(now_ns))
-            frames += self._take(now_ns)
-            if not frames:
-                continue
-            data = memoryview(b''.join(frames))
-            try:
-                while data:
-                    data = data[os.write(fd, data):]
-            except (OSError, ValueError):
-                return      # the child is gone (stopped by a signal of its own)
-            self.sent += len(frames)
+        """The link's own thread: a cycle every poll period, until the child is gone. While the
+        control loop runs the cycles (a busy loop), it wakes only to see that they go on: each
+        wake-up would take the GIL from that loop."""
+        me, period, wait_s = threading.get_ident(), self._period_s, self._period_s
+        while not self._stop.wait(wait_s) and not self._closed:
+            self.pump()
+            # the loop ran the last cycle: look again when 4 periods passed without one
+            wait_s = period if self._pumper == me else \
+                max(period, self._last_pump + 4 * period - time.monotonic())
 
     # -- shutdown -----------------------------------------------------------------------------
     def _stop_child(self) -> None:
         """SIGTERM (the child's clean stop, as for a Ctrl-C), then SIGKILL after STOP_WAIT_S:
-        the exit budget of gr-bringup (2 s) leaves no longer wait. Its stdin is closed only
-        after the frame thread ended (destroy_node): closed under a thread about to write, the
-        descriptor's number could already belong to a file opened meanwhile."""
+        the exit budget of gr-bringup (2 s) leaves no longer wait. Its stdin is closed after
+        (destroy_node), under the cycle's lock with `_closed` set: closed under a cycle about to
+        write, the descriptor's number could already belong to a file opened meanwhile."""
         for step in (self.proc.terminate, self.proc.kill):
             try:
                 step()
@@ -281,10 +343,13 @@ class FoxgloveLink(Node):
         stop = getattr(self, '_stop', None)
         if stop is not None:
             stop.set()
-        self._stop_child()     # (a writer blocked on a full pipe ends with the child: EPIPE)
+        self._stop_child()
         if stop is not None:
             self._feeder.join(timeout=1.0)
-        if getattr(self, '_feeder', None) is None or not self._feeder.is_alive():
+        lock = getattr(self, '_pump_lock', None)
+        if lock is not None:
+            with lock:               # no cycle writes from here on, in any thread
+                self._closed = True
             try:
                 self.proc.stdin.close()
             except OSError:

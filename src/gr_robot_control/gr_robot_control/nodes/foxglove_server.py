@@ -737,6 +737,7 @@ def serve(bringup, host: str | None = None, port: int | None = None,
         if not bringup.parameter_services:
             link.host_parameters(bringup.nodes)
         bringup.add_node(link, aside=True)     # never in the control loop's executor
+        bringup.add_pump(link.pump, link.period_s)   # the link's cycle, between callbacks
         bringup.nodes['foxglove_server'] = link   # Bringup.shutdown stops the child
         return link
     node = FoxgloveServer(context=bringup.context, namespace=bringup.opts.namespace,
