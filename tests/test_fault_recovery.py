@@ -284,7 +284,11 @@ def test_kill_9_of_the_plant_stops_the_commands_and_a_restarted_plant_is_driven_
         '-p', f'spacetime:={st}', '-p', f'state_timeout_s:={TIMEOUT_S}',
         '-p', f'stop_ramp_s:={RAMP_S}'])
     cmds, truth = _cmd_probe(ros_graph, 'plant_kill_probe')
-    ros_graph.wait_for(lambda: _moving_since(truth, 0.0) or not plant.alive(), 60.0, 'orbiting')
+    # orbiting, and the probe hears the controller: a probe matched late (a missed discovery
+    # announcement, up to 3 s) heard its first command 2.3 s after the kill once, a stop that
+    # had come in time
+    ros_graph.wait_for(lambda: (_moving_since(truth, 0.0) and _moving_since(cmds, 0.0))
+                       or not plant.alive(), 60.0, 'orbiting, commands heard')
     # the motor driver died: no more poses, so the controller ramps to zero on stale state
     _plant2, t_restart = _kill_then_restart(
         ros_graph, plant, ctrl, cmds,
