@@ -172,7 +172,7 @@ def rtf_run(sim_seconds: float, st_path: str, served: bool, node: str,
         sim = plant.sim.t_s - t0_sim
         wall = time.perf_counter() - t0
         rtf = sim / wall
-        # what the client got meanwhile: the link thread yields to a saturated control loop
+        # what the client got meanwhile (the link's cycles in a saturated control loop)
         viewer_rate = (server.forwarded - fwd0) / wall if served else 0.0
         cpu_per_sim_s = (_own_cpu_s() - cpu0) / sim
         main_cpu_per_sim_s = (time.thread_time() - main0) / sim
@@ -319,7 +319,7 @@ def main(argv=None) -> int:
                         _mean(main_cps['served']), 'CPU s / sim s', baseline='same run, no server',
                         baseline_value=_mean(main_cps['base'])),
         benchlib.figure('messages per wall second the client received during the RTF runs '
-                        '(the sim saturating its core; the link thread yields to it)',
+                        '(the sim saturating its core)',
                         _mean(extra.get('viewer_messages_per_s', [])), 'messages / s'),
         benchlib.figure('CPU per sim second of the sim and the server process together',
                         cps_s + child_cps, 'CPU s / sim s', baseline='same run, no server',
