@@ -19,11 +19,11 @@ GIL) on the same domain and namespace. What it serves is tapped here, in the gra
   and so does Bringup's control loop between two callbacks (Bringup.add_pump) when it is due:
   a control loop that saturates its core holds the GIL, and a thread that has to win it back
   twice a cycle got ~8 cycles a second, the app a few updates a second per topic; run inline,
-  the cycle costs the loop ~0.1 ms and needs no hand-over. A lock makes one run at a time;
+  the cycle costs the loop ~0.25 ms and needs no hand-over. A lock makes one run at a time;
 - a stalled child never blocks the graph: the pipe is non-blocking, what it cannot take waits
   in a buffer of at most PENDING_MAX bytes, and past that new messages are dropped (counted in
-  `dropped`; the (un)advertisements, the time and latched topics' messages are always kept),
-  while the taps' keep-last histories simply overwrite;
+  `dropped`; the (un)advertisements are always kept, the time and the latched topics' messages
+  up to twice that), while the taps' keep-last histories simply overwrite;
 - the e-stop and other client channels: the child publishes them over DDS (reliable, volatile,
   depth 10), an e-stop publisher like any other;
 - the graph's time: the link thread sends the sim time every TIME_PERIOD_S; the child
@@ -278,30 +278,33 @@ class FoxgloveLink(Node):
                 self._next_discovery = now + self.config.discovery_period_s
                 keep += self._discover()
             now_ns = self.get_clock().now().nanoseconds
+            latched, frames = self._take(now_ns)
             if self.sim_time and now - self._last_time >= TIME_PERIOD_S:
                 self._last_time = now
-                keep.append(LinkFrames.time(now_ns))
-            latched, frames = self._take(now_ns)
-            self._send(keep + latched, frames)
+                latched.insert(0, LinkFrames.time(now_ns))   # before the messages it stamps
+            self._send(keep, latched, frames)
         except Exception as exc:  # noqa: B902 - the viewer never reaches the graph
             self.get_logger().error(f'viewer link failed: {exc!r}', throttle_duration_sec=5.0)
         finally:
             self._pump_lock.release()
 
-    def _send(self, keep: list[bytes], frames: list[bytes]) -> None:
-        """Queue `keep` always and `frames` while the queue is under PENDING_MAX; write what the
-        pipe takes now."""
+    def _send(self, keep: list[bytes], latched: list[bytes], frames: list[bytes]) -> None:
+        """Queue the (un)advertisements always (one per topic), the time and the latched
+        topics' messages while the queue is under 2 × PENDING_MAX, the others under
+        PENDING_MAX; write what the pipe takes now."""
         pending = self._pending
         for f in keep:
             pending += f
         self.sent += len(keep)
-        if frames:
-            if len(pending) + sum(len(f) for f in frames) <= PENDING_MAX:
-                for f in frames:
+        for group, limit in ((latched, 2 * PENDING_MAX), (frames, PENDING_MAX)):
+            if not group:
+                continue
+            if len(pending) + sum(len(f) for f in group) <= limit:
+                for f in group:
                     pending += f
-                self.sent += len(frames)
+                self.sent += len(group)
             else:
-                self.dropped += len(frames)
+                self.dropped += len(group)
         try:
             while pending:
                 del pending[:os.write(self._fd, pending)]
