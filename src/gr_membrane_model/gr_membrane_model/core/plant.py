@@ -292,8 +292,8 @@ class PlantSim:
     # --- outputs --------------------------------------------------------------------------
     def truth(self) -> TruthSample:
         # a pure function of (t, state, command): mocap(), sim/ground_truth and the IMU of one
-        # tick share one evaluation (~60 µs of numpy; ground truth at 100 Hz beside 240 Hz
-        # mocap cost a served sim ~5 % of its speed)
+        # tick share one evaluation (~60 µs of numpy; a viewer's tap on the 100 Hz ground truth
+        # cost a saturated sim up to ~5 % of its speed, this evaluation included)
         key = (self.t_ns, self.cmd, self.y.tobytes())
         if key == self._truth_key:
             return self._truth
