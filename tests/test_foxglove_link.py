@@ -161,7 +161,8 @@ def test_a_stopped_server_process_never_holds_up_the_control_loop(
         link = serve(b, port=0, max_rate_hz=0.0)
         port = link.port
         b.spin_until(None, 2.0)               # every topic tapped and flowing
-        assert link.sent > 0 and link.dropped == 0
+        assert link.sent > 0
+        dropped = link.dropped       # (0 unless the niced child fell behind already)
         os.kill(link.pid, signal.SIGSTOP)
         try:
             t_sim, n_cmd, t_wall = plant.sim.t_s, ctrl.commands, time.monotonic()
@@ -170,7 +171,7 @@ def test_a_stopped_server_process_never_holds_up_the_control_loop(
             sim_s, cmds = plant.sim.t_s - t_sim, ctrl.commands - n_cmd
         finally:
             os.kill(link.pid, signal.SIGCONT)
-        assert link.dropped > 0, 'the pipe never filled: the test proves nothing'
+        assert link.dropped > dropped, 'the pipe never filled: the test proves nothing'
         # the pace and the commands of an unserved run (x2, 100 Hz control), within slack for
         # a loaded machine; a blocked loop would have stood still
         assert sim_s >= 0.6 * rtf * wall, (sim_s, wall)
