@@ -290,21 +290,21 @@ class FoxgloveLink(Node):
 
     def _send(self, keep: list[bytes], latched: list[bytes], frames: list[bytes]) -> None:
         """Queue the (un)advertisements always (one per topic), the time and the latched
-        topics' messages while the queue is under 2 × PENDING_MAX, the others under
-        PENDING_MAX; write what the pipe takes now."""
+        topics' messages while the queue stays under 2 × PENDING_MAX, the others under
+        PENDING_MAX (frame by frame); write what the pipe takes now."""
         pending = self._pending
         for f in keep:
             pending += f
         self.sent += len(keep)
         for group, limit in ((latched, 2 * PENDING_MAX), (frames, PENDING_MAX)):
-            if not group:
-                continue
-            if len(pending) + sum(len(f) for f in group) <= limit:
-                for f in group:
+            for f in group:
+                # whole frames only; one larger than the limit still goes to a child that
+                # keeps up (an empty queue)
+                if not pending or len(pending) + len(f) <= limit:
                     pending += f
-                self.sent += len(group)
-            else:
-                self.dropped += len(group)
+                    self.sent += 1
+                else:
+                    self.dropped += 1
         try:
             while pending:
                 del pending[:os.write(self._fd, pending)]
