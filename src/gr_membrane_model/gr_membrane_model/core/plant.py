@@ -199,8 +199,7 @@ class PlantSim:
         self._prev_world_vel = None
         self._prev_R = None
         self._flat = membrane.is_flat
-        self._truth_key = None
-        self._truth: TruthSample | None = None
+        self._truth: tuple | None = None      # (key, TruthSample) of the last evaluation
 
     # --- commands -------------------------------------------------------------------------
     def set_command(self, v_mps: float, omega_radps: float, stamp_s: float) -> bool:
@@ -291,21 +290,22 @@ class PlantSim:
 
     # --- outputs --------------------------------------------------------------------------
     def truth(self) -> TruthSample:
-        # a pure function of (t, state, command): mocap(), sim/ground_truth and the IMU of one
-        # tick share one evaluation (~60 µs of numpy; a viewer's tap on the 100 Hz ground truth
-        # cost a saturated sim up to ~5 % of its speed, this evaluation included)
+        # a pure function of (t, state, command): mocap() and sim/ground_truth (and the IMU
+        # model's yaw rate) of one tick share one evaluation (~60 µs of numpy; a viewer's tap on
+        # the 100 Hz ground truth cost a saturated sim up to ~5 % of its speed, this included)
         key = (self.t_ns, self.cmd, self.y.tobytes())
-        if key == self._truth_key:
-            return self._truth
+        cached = self._truth
+        if cached is not None and cached[0] == key:
+            return cached[1]
         x, y, yaw, v, w = self.y
         r = math.hypot(x, y)
         R = rotation_matrix(self.membrane, x, y, yaw, self._flat)
         d = self._rhs(self.y, *self.cmd, (1.0, 1.0))
-        self._truth = TruthSample(self.t_s, float(x), float(y), float(self.membrane.z_m(r)),
-                                  math.atan2(math.sin(yaw), math.cos(yaw)), float(v),
-                                  float(d[2]), quaternion_xyzw(R))
-        self._truth_key = key
-        return self._truth
+        sample = TruthSample(self.t_s, float(x), float(y), float(self.membrane.z_m(r)),
+                             math.atan2(math.sin(yaw), math.cos(yaw)), float(v), float(d[2]),
+                             quaternion_xyzw(R))
+        self._truth = (key, sample)     # one assignment: a reader never pairs key and sample
+        return sample
 
     def mocap(self) -> list[tuple[float, float, float, float, tuple]]:
         """Mocap samples due now: (capture t, x, y, z, quaternion); noise, latency, dropouts."""
