@@ -383,9 +383,10 @@ def test_nodes_with_a_bad_params_file_exit_1_with_one_fatal_line(tmp_path, reque
     """All started at once (each is a separate process); each must exit by itself with 1."""
     procs = []
     # a domain each (the test's own plus leased ones: pytest -n runs other tests meanwhile)
-    leases = [DomainLease() for _ in NODE_BAD_PARAMS]
-    for lease in leases:
-        request.addfinalizer(lease.release)
+    leases = []
+    for _ in NODE_BAD_PARAMS:
+        leases.append(DomainLease())
+        request.addfinalizer(leases[-1].release)
     for i, (module, params, what) in enumerate(NODE_BAD_PARAMS):
         pf = tmp_path / f'bad_{i}.yaml'
         pf.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}))
