@@ -20,6 +20,7 @@ GIL) on the same domain and namespace. What it serves is tapped here, in the gra
   a control loop that saturates its core holds the GIL, and a thread that has to win it back
   twice a cycle got ~8 cycles a second, the app a few updates a second per topic; run inline,
   the cycle costs the loop ~0.25 ms and needs no hand-over. A lock makes one run at a time;
+  topic discovery (graph queries, a subscription per new topic) runs on the thread only;
 - a stalled child never blocks the graph: the pipe is non-blocking, what it cannot take waits
   in a buffer of at most PENDING_MAX bytes, and past that new messages are dropped (counted in
   `dropped`; the (un)advertisements are always kept, the time and the latched topics' messages
@@ -262,21 +263,26 @@ class FoxgloveLink(Node):
         return kept, frames
 
     def pump(self) -> None:
-        """One cycle if one is due: new and gone topics (each discovery_period_s), the graph's
-        time (sim time), the taps' messages, down the child's stdin without blocking. Called by
-        this node's thread and by Bringup's control loop (whichever comes first; see the module
-        doc); never raises."""
+        """One cycle if one is due: the graph's time (sim time), the taps' messages, down the
+        child's stdin without blocking. Called by this node's thread and by Bringup's control
+        loop (whichever comes first; see the module doc); never raises. New and gone topics
+        (each discovery_period_s: graph queries, a subscription per new topic) only on this
+        node's thread, whether or not a cycle is due: never on the control loop."""
         if self._closed or not self._pump_lock.acquire(blocking=False):
             return
         try:
             now = time.monotonic()
-            if self._closed or now - self._last_pump < 0.9 * self._period_s:
+            if self._closed:
+                return
+            keep = []
+            if now >= self._next_discovery and threading.get_ident() == self._feeder.ident:
+                self._next_discovery = now + self.config.discovery_period_s
+                keep = self._discover()
+            if now - self._last_pump < 0.9 * self._period_s:
+                if keep:
+                    self._send(keep, [], [])
                 return
             self._last_pump, self._pumper = now, threading.get_ident()
-            keep = []
-            if now >= self._next_discovery:
-                self._next_discovery = now + self.config.discovery_period_s
-                keep += self._discover()
             now_ns = self.get_clock().now().nanoseconds
             latched, frames = self._take(now_ns)
             if self.sim_time and now - self._last_time >= TIME_PERIOD_S:
