@@ -108,6 +108,7 @@ class Tap:
         source.node.create_subscription(reply_type, reply_topic, self._on_reply, qos)
         self.flip_t = None
         self.latencies = []
+        self.censored = 0        # flips with no reply by the next flip (censor=True)
         self.reply_ns = []
         self.diag = []           # (stamp ns, commands published) of the controller, recording
 
@@ -158,7 +159,10 @@ class FlipSource:
     graph's state node and the echo chain's first node read the same topic, so both see the
     same frames at the same moments); each Tap times its chain's replies."""
 
-    def __init__(self, node, out_topic, rate_hz=240.0):
+    def __init__(self, node, out_topic, rate_hz=240.0, flip_every_s=0.1, censor=False):
+        """censor: a flip whose reply has not come by the next flip keeps its wait so far as a
+        lower bound (counted in Tap.censored) instead of being lost; then a shorter flip_every_s
+        (more flips, a steadier p99) cannot drop the slowest replies from the tail."""
         from rclpy.qos import qos_profile_sensor_data
         from geometry_msgs.msg import PoseStamped
         from diagnostic_msgs.msg import DiagnosticArray
@@ -170,7 +174,8 @@ class FlipSource:
         self.taps = {}
         self.sign = 1.0
         self.i = 0
-        self.flip_every = max(1, int(round(rate_hz * 0.1)))      # every 100 ms
+        self.flip_every = max(2, int(round(rate_hz * flip_every_s)))
+        self.censor = censor
         self.recording = False
         self.sent_ns = []        # stamps of the poses sent while recording
 
@@ -184,6 +189,9 @@ class FlipSource:
             self.sign = -self.sign
             t = time.perf_counter()
             for tap in self.taps.values():
+                if self.censor and tap.flip_t is not None:
+                    tap.latencies.append(t - tap.flip_t)
+                    tap.censored += 1
                 tap.flip_t = t
         m = self.PoseStamped()
         now = self.node.get_clock().now()

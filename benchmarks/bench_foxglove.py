@@ -3,14 +3,22 @@ every topic, against the same run without the server (goal: p99 latency and RTF 
 
     python benchmarks/bench_foxglove.py [--quick]
 
-1. pose→cmd latency, as bench_control measures it (mocap/pose at 240 Hz with θ flipping every
-   100 ms; state and controller each in their own process, the controller as the hardware graph
-   runs it: `trigger: event`, a command on every fresh estimate; latency of a flip = first
-   cmd_vel with the new sign − publish time of the first flipped pose), with a foxglove_server
-   process (its defaults: max_rate_hz 50, nice_increment 10) and a client (the npm
-   @foxglove/ws-protocol client, node) subscribed to every channel, against the same graph
-   without them. Runs alternate ABBA (base, served, served, base, ...) so a change in the
-   machine's load, or a warm second run, hits both.
+1. pose→cmd latency of two graphs (`--kinds`), each against a copy of itself without the
+   server, fed in turns (benchmarks/latency_lanes.py: both copies run at once in two ROS
+   domains, the pose stream goes to one at a time, 1 s each, the last 0.7 s measured; the copy
+   not fed idles). Poses at 240 Hz with θ flipping every 25 ms; the latency of a flip = first
+   cmd_vel with the new sign − send time of the first flipped pose (a flip unanswered at the
+   next one is kept as a lower bound, "censored"). The controller as the hardware graph runs
+   it: `trigger: event`, a command on every fresh estimate, no lead.
+   - `bringup`: `gr-bringup hardware` (natnet_bridge, state, controller in one process, as the
+     pip setup runs the real vehicle), NatNet 4.1 frames from the emulator on 127.0.0.1 →
+     cmd_vel, with `--foxglove` (taps and markers in that process, the server its child) and
+     the client (the npm @foxglove/ws-protocol client, node) subscribed to every channel.
+   - `processes`: the state and controller processes (the launch file's graph), mocap/pose →
+     cmd_vel, with a standalone foxglove_server process over DDS (its defaults: max_rate_hz 50,
+     nice_increment 10) and the client.
+   The figure is the pooled p99 of each condition; beside it, a bootstrap over segments of the
+   ratio (5-95 %). `--aa`: no server in either copy, the design's own noise.
 2. The in-process sim real-time factor (gr-bringup's Bringup, lockstep, 240 Hz mocap, 100 Hz
    control, x8 requested) served as `gr-bringup sim --foxglove` serves it (markers included, the
    taps in the sim's process, the server in its child: nodes/foxglove_link.py) with the client
@@ -45,6 +53,11 @@ import benchlib  # noqa: E402
 
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_DOMAIN_ID', '78')
+# θ flips every 25 ms (bench_control: 100 ms): 40 latency samples a second, so that a
+# condition's p99 is not the few slowest of a few hundred; a flip still unanswered at the next
+# one keeps its wait so far (a lower bound, counted as censored) instead of leaving the tail
+FLIP_EVERY_S = 0.025
+SEGMENT_S, SETTLE_S = 1.0, 0.3     # latency_lanes: each lane fed 1 s in turn, 0.7 s measured
 PORT_RE = re.compile(r'ws://127\.0\.0\.1:(\d+)')
 
 
@@ -73,52 +86,69 @@ def client_counts(proc: subprocess.Popen) -> dict:
     return {}
 
 
-def latency_run(seconds: float, st_path: str, served: bool, node: str) -> dict:
-    import rclpy
-    from geometry_msgs.msg import TwistStamped
-    procs = bench_control.Procs()
-    procs.node('state', 'gr_tracking_bridge.nodes.state')
-    # as the hardware graph runs it (graph.py): a command on every fresh estimate; no lead (the
-    # 180° flips are not motions a prediction should extrapolate), as bench_control
-    procs.node('controller', 'gr_robot_control.nodes.controller', '-p',
-               f'spacetime:={st_path}', '-p', 'state_timeout_s:=0.5', '-p', 'trigger:=event',
-               '-p', 'lead_s:=0.0')
-    log = None
-    if served:
-        log = tempfile.NamedTemporaryFile('w+', suffix='.log', delete=False)
-        env = dict(os.environ, PYTHONUNBUFFERED='1')
-        procs.procs['foxglove'] = subprocess.Popen(
-            [sys.executable, '-m', 'gr_robot_control.nodes.foxglove_server', '--ros-args',
-             '-r', '__ns:=/bench', '-p', 'port:=0'], env=env, stdout=log, stderr=log,
-            start_new_session=True)
-    rclpy.init()
-    client = None
+def lanes_latency(kind: str, seconds: float, st_path: str, node: str, aa: bool = False) -> dict:
+    """pose→cmd latency of two copies of the graph, one with the server and the client on every
+    channel, fed in turns (latency_lanes.py). kind 'bringup': `gr-bringup hardware`
+    (natnet_bridge, state, controller in one process, as the pip setup runs the real vehicle;
+    Motive → cmd_vel) with and without `--foxglove` (taps and markers in that process, the
+    server its child). kind 'processes': the state and controller processes (the launch file's
+    graph; mocap/pose → cmd_vel) with and without a standalone foxglove_server process over
+    DDS. aa: no server in either lane (the design's own noise: the ratio should be 1)."""
+    from latency_lanes import alternate, Lane
+    domain = int(os.environ['ROS_DOMAIN_ID'])
+    lanes, client = [], None
     try:
-        src_node = rclpy.create_node('bench_source', namespace='/bench')
-        src = bench_control.FlipSource(src_node, 'mocap/pose')
-        tap = src.tap('graph', 'cmd_vel', TwistStamped, echo=False)
-        bench_control._spin_source(src, 6.0, src_node)       # discovery and warm-up
-        counts = {}
-        if served:
-            port = _port(Path(log.name))
-            bench_control._spin_source(src, 2.0, src_node)   # the server subscribes
-            client = start_client(node, port, seconds + 4.0)
-            bench_control._spin_source(src, 2.0, src_node)
-        else:
-            bench_control._spin_source(src, 4.0, src_node)   # the same warm-up
-        tap.latencies.clear()
-        c0 = _cpu(procs, client)
-        bench_control._spin_source(src, seconds, src_node)
-        c1 = _cpu(procs, client)
-        lat = list(tap.latencies)
-        cpu = {n: 100.0 * (c1[n] - c0[n]) / seconds for n in c1 if n in c0}
+        for name, d in (('base', domain), ('served', domain + 1)):
+            lane = Lane(name, d, kind, FLIP_EVERY_S)
+            lanes.append(lane)
+            served = name == 'served' and not aa
+            if kind == 'bringup':
+                cmd = [str(ROOT / '.bin' / 'gr-bringup'), 'hardware', '--spacetime', st_path,
+                       '--namespace', 'bench', '--server-address', '127.0.0.1',
+                       '--local-interface', '127.0.0.1', '--transport', 'unicast',
+                       '--command-port', str(lane.natnet_port()),
+                       # no lead: the 180° flips are not motions to extrapolate (bench_control)
+                       '--controller', 'lead_s=0.0']
+                log = lane.start('bringup', cmd + (['--foxglove', '--foxglove-port', '0']
+                                                   if served else []))
+            else:
+                ros = [sys.executable, '-m']
+                lane.start('state', ros + ['gr_tracking_bridge.nodes.state', '--ros-args',
+                                           '-r', '__ns:=/bench'])
+                # as the hardware graph runs it (graph.py): a command on every fresh estimate
+                lane.start('controller', ros + [
+                    'gr_robot_control.nodes.controller', '--ros-args', '-r', '__ns:=/bench',
+                    '-p', f'spacetime:={st_path}', '-p', 'state_timeout_s:=0.5',
+                    '-p', 'trigger:=event', '-p', 'lead_s:=0.0'])
+                if served:    # its defaults: max_rate_hz 50, nice_increment 10
+                    log = lane.start('foxglove', ros + [
+                        'gr_robot_control.nodes.foxglove_server', '--ros-args',
+                        '-r', '__ns:=/bench', '-p', 'port:=0'])
+        for lane in lanes:               # start-up, discovery, first commands: each alone
+            lane.set_active(True)
+            t_end = time.monotonic() + 60.0
+            while not lane.tap.latencies and time.monotonic() < t_end:
+                time.sleep(0.2)
+            lane.set_active(False)
+            if not lane.tap.latencies:
+                raise RuntimeError(f'{kind} {lane.name}: no commands; logs: {lane.logs}')
+        if not aa:
+            client = start_client(node, _port(log), 1e6)      # until its SIGTERM
+        for lane in lanes[::-1]:         # the server taps every topic, the client subscribes
+            lane.set_active(True)
+            time.sleep(4.0)
+            lane.set_active(False)
+        r = alternate(lanes, seconds, SEGMENT_S, SETTLE_S)
         if client is not None:
-            counts = client_counts(client)
-        src_node.destroy_node()
+            client.terminate()
+            r['served']['client_counts'] = client_counts(client)
+            client = None
     finally:
-        rclpy.try_shutdown()
-        procs.stop()
-    return {'latency_s': lat, 'client_counts': counts, 'cpu_percent': cpu}
+        if client is not None:
+            client.kill()
+        for lane in lanes:
+            lane.stop()
+    return r
 
 
 def _cpu(procs, client) -> dict:
@@ -220,6 +250,55 @@ def _mean(xs) -> float:
     return sum(xs) / len(xs) if xs else float('nan')
 
 
+LATENCY_KINDS = ('bringup', 'processes')
+GRAPHS = {'bringup': 'gr-bringup hardware (one process), --foxglove + 1 client on every topic',
+          'processes': 'state + controller processes, a foxglove_server process + 1 client on '
+                       'every topic'}
+
+
+def summarize_latency(r: dict) -> dict:
+    """Pooled percentiles per condition, and a bootstrap over segments (each lane's segments
+    resampled with replacement, 2000 times) of the p99 ratio: its 5-95 % interval."""
+    import random
+    p = benchlib.percentile
+    segs = {n: [[x * 1e3 for x in seg] for seg in r[n]['segments_s']] for n in r}
+    pooled = {n: [x for seg in segs[n] for x in seg] for n in segs}
+    g, e = pooled['served'], pooled['base']
+    rng = random.Random(0)
+    ratios = []
+    for _ in range(2000):
+        pick = {n: [x for _ in segs[n] for x in rng.choice(segs[n])] for n in segs}
+        ratios.append(p(pick['served'], 99) / p(pick['base'], 99))
+    ratios.sort()
+    summary = {'p50_ms': [p(g, 50), p(e, 50)], 'p90_ms': [p(g, 90), p(e, 90)],
+               'p99_ms': [p(g, 99), p(e, 99)], 'p99_ratio': p(g, 99) / p(e, 99),
+               'p99_ratio_5_95': [ratios[100], ratios[1899]],
+               'samples': [len(g), len(e)], 'segments': [len(segs['served']), len(segs['base'])],
+               'censored': [r['served']['censored'], r['base']['censored']],
+               'cpu_percent': {n: r[n]['cpu_percent'] for n in r},
+               'client_messages': sum(v for k, v in r['served'].get('client_counts', {}).items()
+                                      if not k.startswith('__'))}
+    return {'summary': summary, 'latency_ms': segs}
+
+
+def latency_figures(kind: str, lat: dict) -> list:
+    s = lat['summary']
+    cpu = s['cpu_percent']['served']
+    server = cpu.get('bringup.child', cpu.get('foxglove', float('nan')))
+    return [
+        benchlib.figure(f'pose→cmd latency p50, {GRAPHS[kind]}', s['p50_ms'][0], 'ms',
+                        baseline='the same graph, no server, fed in turns',
+                        baseline_value=s['p50_ms'][1], samples=s['samples']),
+        benchlib.figure(f'pose→cmd latency p99, {GRAPHS[kind]}', s['p99_ms'][0], 'ms',
+                        baseline='the same graph, no server, fed in turns',
+                        baseline_value=s['p99_ms'][1], goal='≤ 1.10 × baseline',
+                        met=s['p99_ratio'] <= 1.10, samples=s['samples'],
+                        ratio_bootstrap_5_95=s['p99_ratio_5_95'], censored=s['censored']),
+        benchlib.figure(f'CPU of the Foxglove server process, {kind} graph at 240 Hz', server,
+                        '% of one core'),
+    ]
+
+
 def main(argv=None) -> int:
     nan = float('nan')
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -227,14 +306,27 @@ def main(argv=None) -> int:
     ap.add_argument('--rtf-only', action='store_true', help='skip the latency runs')
     ap.add_argument('--latency-only', action='store_true',
                     help='skip the RTF runs (prints the latency figures, writes no JSON)')
+    ap.add_argument('--aa', action='store_true',
+                    help="latency: no server in either lane (the design's noise floor)")
+    ap.add_argument('--segment-s', type=float, default=None, help=argparse.SUPPRESS)
+    ap.add_argument('--settle-s', type=float, default=None, help=argparse.SUPPRESS)
+    ap.add_argument('--kinds', default='bringup,processes',
+                    help='latency: the graphs measured (bringup, processes)')
     ap.add_argument('--in-process', action='store_true',
                     help='RTF runs with the server in the sim process (the old design)')
     ap.add_argument('--reps', type=int, default=None,
-                    help='alternating pairs (default 4 latency, 8 RTF)')
+                    help='RTF: alternating pairs of runs (default 8)')
+    ap.add_argument('--latency-seconds', type=float, default=120.0,
+                    help='latency: seconds of alternating segments per graph kind (half each '
+                         'condition; default 120)')
     ap.add_argument('--rtf-child', choices=['base', 'served'], help=argparse.SUPPRESS)
     ap.add_argument('--st', help=argparse.SUPPRESS)
     ap.add_argument('--seconds', type=float, default=15.0, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
+    global LATENCY_KINDS, SEGMENT_S, SETTLE_S
+    LATENCY_KINDS = tuple(k for k in a.kinds.split(',') if k)
+    SEGMENT_S = a.segment_s or SEGMENT_S
+    SETTLE_S = a.settle_s or SETTLE_S
     node = node_client()
     if a.rtf_child:
         r = rtf_run(a.seconds, a.st, a.rtf_child == 'served', node, in_process=a.in_process)
@@ -243,28 +335,15 @@ def main(argv=None) -> int:
     from closed_loop_support import write_spacetime
     st_path = str(write_spacetime(Path(tempfile.mkdtemp()) / 'bench_st.yaml'))
     seconds = 10.0 if a.quick else 15.0
-    reps = a.reps or (2 if a.quick else 4)
     rtf_reps = a.reps or (2 if a.quick else 8)
-    lat = {'base': [], 'served': []}
     rtf = {'base': [], 'served': []}
-    extra = {'client_counts': [], 'forwarded': [], 'cpu_percent': [], 'p99_pairs_ms': []}
-    orders = [(False, True) if i % 2 == 0 else (True, False) for i in range(reps)]
-    for order in ([] if a.rtf_only else orders):   # ABBA: neither condition always runs second
-        pair = []
-        for served in order:
-            r = latency_run(seconds, st_path, served, node)
-            lat['served' if served else 'base'] += r['latency_s']
-            pair.append((served, benchlib.percentile([x * 1e3 for x in r['latency_s']], 99)))
-            extra['cpu_percent'].append({'served': served, **r['cpu_percent']})
-            if served:
-                extra['client_counts'].append(r['client_counts'])
-        extra['p99_pairs_ms'].append(pair)
+    extra = {'forwarded': []}
+    latency = {}
+    for kind in ([] if a.rtf_only else LATENCY_KINDS):
+        r = lanes_latency(kind, 40.0 if a.quick else a.latency_seconds, st_path, node, a.aa)
+        latency[kind] = summarize_latency(r)
+        print(f"latency {kind}: {json.dumps(latency[kind]['summary'])}", flush=True)
     if a.latency_only:
-        p = benchlib.percentile
-        g, e = [x * 1e3 for x in lat['served']], [x * 1e3 for x in lat['base']]
-        print(f'latency p50 {p(g, 50):.3f} vs {p(e, 50):.3f} ms, p99 {p(g, 99):.3f} vs '
-              f'{p(e, 99):.3f} ms (ratio {p(g, 99) / p(e, 99):.3f}); pairs '
-              f'{extra["p99_pairs_ms"]}; cpu {extra["cpu_percent"]}')
         return 0
     cps = {'base': [], 'served': []}
     main_cps = {'base': [], 'served': []}
@@ -293,10 +372,6 @@ def main(argv=None) -> int:
     extra['rtf_pairs'] = rtf_pairs
     pair_ratios = sorted(q['served'] / q['base'] for q in rtf_pairs)
     extra['rtf_pair_ratios'] = pair_ratios
-    p = benchlib.percentile
-    g = [x * 1e3 for x in lat['served']]
-    e = [x * 1e3 for x in lat['base']]
-    p99, p99_base = p(g, 99), p(e, 99)
     rtf_s, rtf_b = _mean(rtf['served']), _mean(rtf['base'])
     cps_s, cps_b = _mean(cps['served']), _mean(cps['base'])
     child_cps = _mean(extra.get('server_process_cpu_s_per_sim_s', []))
@@ -331,23 +406,16 @@ def main(argv=None) -> int:
                   f"(ratio {f.get('ratio', float('nan')):.3f}) met={f.get('met')}")
         print(json.dumps({'rtf_runs': rtf, **extra}))
         return 0
-    figures = [
-        benchlib.figure('pose→cmd latency p50 with foxglove_server + 1 client on every topic',
-                        p(g, 50), 'ms', baseline='same graph, no server', baseline_value=p(e, 50),
-                        samples=len(g)),
-        benchlib.figure('pose→cmd latency p99 with foxglove_server + 1 client on every topic',
-                        p99, 'ms', baseline='same graph, no server p99', baseline_value=p99_base,
-                        goal='≤ 1.10 × baseline', met=p99 <= 1.10 * p99_base, samples=len(g)),
-        *rtf_figures,
-        benchlib.figure('CPU of the foxglove_server process (latency runs, 240 Hz graph)',
-                        _mean([c['foxglove'] for c in extra['cpu_percent'] if 'foxglove' in c]),
-                        '% of one core', baseline='the controller process, same runs',
-                        baseline_value=_mean([c['controller'] for c in extra['cpu_percent']
-                                              if c['served']])),
-    ]
-    benchlib.write_result('foxglove', figures, latency_ms={'served': g, 'base': e},
+    figures = []
+    for kind, lat in latency.items():
+        figures += latency_figures(kind, lat)
+    figures += rtf_figures
+    benchlib.write_result('foxglove', figures,
+                          latency={k: {n: v for n, v in lat.items() if n != 'summary'}
+                                   for k, lat in latency.items()},
                           rtf_runs=rtf, load_average=os.getloadavg(),
-                          seconds_per_run=seconds, alternating_pairs=reps, **extra)
+                          rtf_seconds_per_run=seconds, latency_segment_s=SEGMENT_S,
+                          latency_settle_s=SETTLE_S, flip_every_s=FLIP_EVERY_S, **extra)
     for f in figures:
         print(f"{f['metric']}: {f['value']:.4g} vs {f.get('baseline_value', nan):.4g} "
               f"(ratio {f.get('ratio', float('nan')):.3f}) met={f.get('met')}")

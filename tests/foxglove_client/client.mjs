@@ -164,7 +164,10 @@ if (plan.flood) {
   }, (plan.flood.every_s ?? 0.1) * 1000);
 }
 
-setTimeout(() => {
+let finished = false;
+function finish() {
+  if (finished) return;
+  finished = true;
   out({ event: "summary", counts, stalled, elapsed_s: (Date.now() - t0) / 1000,
         last_time: lastTime });
   if (stalled) {
@@ -173,4 +176,6 @@ setTimeout(() => {
     client.close();
   }
   setTimeout(() => process.exit(0), 100);
-}, (plan.duration_s ?? 5) * 1000);
+}
+setTimeout(finish, (plan.duration_s ?? 5) * 1000);
+process.on("SIGTERM", finish);   // the summary, now (a benchmark that ends its run)
