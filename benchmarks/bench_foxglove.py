@@ -17,8 +17,10 @@ every topic, against the same run without the server (goal: p99 latency and RTF 
    - `processes`: the state and controller processes (the launch file's graph), mocap/pose →
      cmd_vel, with a standalone foxglove_server process over DDS (its defaults: max_rate_hz 50,
      nice_increment 10) and the client.
-   The figure is the pooled p99 of each condition; beside it, a bootstrap over segments of the
-   ratio (5-95 %). `--aa`: no server in either copy, the design's own noise.
+   Counterbalanced: half the seconds with the served copy second (started, fed, ROS domain),
+   half with it first. The figure is the pooled p99 of each condition; beside it, a bootstrap
+   over segments of the ratio (5-95 %). `--aa`: no server in either copy, the design's own
+   noise.
 2. The in-process sim real-time factor (gr-bringup's Bringup, lockstep, 240 Hz mocap, 100 Hz
    control, x8 requested) served as `gr-bringup sim --foxglove` serves it (markers included, the
    taps in the sim's process, the server in its child: nodes/foxglove_link.py) with the client
@@ -86,20 +88,22 @@ def client_counts(proc: subprocess.Popen) -> dict:
     return {}
 
 
-def lanes_latency(kind: str, seconds: float, st_path: str, node: str, aa: bool = False) -> dict:
+def lanes_latency(kind: str, seconds: float, st_path: str, node: str, aa: bool = False,
+                  swap: bool = False) -> dict:
     """pose→cmd latency of two copies of the graph, one with the server and the client on every
     channel, fed in turns (latency_lanes.py). kind 'bringup': `gr-bringup hardware`
     (natnet_bridge, state, controller in one process, as the pip setup runs the real vehicle;
     Motive → cmd_vel) with and without `--foxglove` (taps and markers in that process, the
     server its child). kind 'processes': the state and controller processes (the launch file's
     graph; mocap/pose → cmd_vel) with and without a standalone foxglove_server process over
-    DDS. aa: no server in either lane (the design's own noise: the ratio should be 1)."""
+    DDS. aa: no server in either lane (the design's own noise: the ratio should be 1). swap:
+    the served lane is the first one started, fed first, in the lower domain."""
     from latency_lanes import alternate, Lane
     domain = int(os.environ['ROS_DOMAIN_ID'])
-    lanes, client = [], None
+    lanes, client, log = [], None, None
     try:
-        for name, d in (('base', domain), ('served', domain + 1)):
-            lane = Lane(name, d, kind, FLIP_EVERY_S)
+        for i, name in enumerate(('served', 'base') if swap else ('base', 'served')):
+            lane = Lane(name, domain + i, kind, FLIP_EVERY_S)
             lanes.append(lane)
             served = name == 'served' and not aa
             if kind == 'bringup':
@@ -109,8 +113,9 @@ def lanes_latency(kind: str, seconds: float, st_path: str, node: str, aa: bool =
                        '--command-port', str(lane.natnet_port()),
                        # no lead: the 180° flips are not motions to extrapolate (bench_control)
                        '--controller', 'lead_s=0.0']
-                log = lane.start('bringup', cmd + (['--foxglove', '--foxglove-port', '0']
+                out = lane.start('bringup', cmd + (['--foxglove', '--foxglove-port', '0']
                                                    if served else []))
+                log = out if served else log
             else:
                 ros = [sys.executable, '-m']
                 lane.start('state', ros + ['gr_tracking_bridge.nodes.state', '--ros-args',
@@ -256,6 +261,27 @@ GRAPHS = {'bringup': 'gr-bringup hardware (one process), --foxglove + 1 client o
                        'every topic'}
 
 
+def merge_lanes(runs: list[dict]) -> dict:
+    """One result per condition from several lanes_latency runs: segments, censored flips and
+    client counts summed, CPU averaged."""
+    out = {}
+    for name in ('base', 'served'):
+        rs = [r[name] for r in runs]
+        cpu = {}
+        for r in rs:
+            for k, v in r['cpu_percent'].items():
+                cpu.setdefault(k, []).append(v)
+        counts = {}
+        for r in rs:
+            for k, v in r.get('client_counts', {}).items():
+                counts[k] = counts.get(k, 0) + v
+        out[name] = {'segments_s': [seg for r in rs for seg in r['segments_s']],
+                     'censored': sum(r['censored'] for r in rs),
+                     'cpu_percent': {k: sum(v) / len(v) for k, v in cpu.items()},
+                     'client_counts': counts}
+    return out
+
+
 def summarize_latency(r: dict) -> dict:
     """Pooled percentiles per condition, and a bootstrap over segments (each lane's segments
     resampled with replacement, 2000 times) of the p99 ratio: its 5-95 % interval."""
@@ -340,8 +366,12 @@ def main(argv=None) -> int:
     extra = {'forwarded': []}
     latency = {}
     for kind in ([] if a.rtf_only else LATENCY_KINDS):
-        r = lanes_latency(kind, 40.0 if a.quick else a.latency_seconds, st_path, node, a.aa)
-        latency[kind] = summarize_latency(r)
+        # counterbalanced: half the time with the served copy started second, in the higher
+        # domain, fed second; half with the roles of the two lanes swapped (A/A runs showed the
+        # two lanes of the three-process graph ~10 % apart at p99 with no server in either)
+        half = (40.0 if a.quick else a.latency_seconds) / 2
+        runs = [lanes_latency(kind, half, st_path, node, a.aa, swap) for swap in (False, True)]
+        latency[kind] = summarize_latency(merge_lanes(runs))
         print(f"latency {kind}: {json.dumps(latency[kind]['summary'])}", flush=True)
     if a.latency_only:
         return 0

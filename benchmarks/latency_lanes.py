@@ -10,6 +10,10 @@ two conditions see the same machine within seconds of each other.
 
 A lane's first `settle_s` after it resumes is not measured (the controller comes back from its
 stale-state mode on the first estimates).
+
+The two lanes are not quite equal. In two A/A runs of the three-process graph (no server in
+either lane), the second lane's p99 came out 13-14 % lower, with the cause not found. So a
+caller counterbalances: half the time with the two conditions' lanes swapped (bench_foxglove).
 """
 from __future__ import annotations
 
