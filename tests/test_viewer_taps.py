@@ -107,6 +107,52 @@ def test_taps_take_the_newest_at_most_max_rate_or_every_message(ros_graph, max_r
         taps.destroy()
 
 
+def test_a_quiet_tap_is_looked_at_less_often_and_its_next_message_still_comes(ros_graph):
+    """A topic with nothing to take is looked at at most every IDLE_MAX_S after a few empty
+    looks (each look costs the GIL the control loop needs); its next message is taken within
+    IDLE_MAX_S of being sent, and a busy topic beside it keeps its rate."""
+    from gr_robot_control.nodes import topic_taps
+    from gr_robot_control.nodes.topic_taps import TopicTaps
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import UInt32
+    src = ros_graph.create_node('source')
+    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+    quiet, busy = (src.create_publisher(UInt32, name, qos) for name in ('quiet', 'busy'))
+    owner = ros_graph.create_node('viewer')
+    taps = TopicTaps(owner, max_rate_hz=50.0, exclude='^/rosout$')
+    looks = {'/quiet': 0, '/busy': 0}
+    try:
+        def tapped():
+            taps.discover()
+            return {'/quiet', '/busy'} <= set(taps.taps)
+        ros_graph.wait_for(tapped, 10.0, 'both topics tapped')
+        ros_graph.wait_for(lambda: quiet.get_subscription_count() > 0
+                           and busy.get_subscription_count() > 0, 10.0, 'taps matched')
+        got = {'/quiet': [], '/busy': []}
+        sent_at = None
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 2.0:       # the viewer's cycle: every 20 ms
+            busy.publish(UInt32(data=1))
+            if sent_at is None and time.monotonic() - t0 > 1.5:
+                quiet.publish(UInt32(data=7))
+                sent_at = time.monotonic()
+            for topic, tap in taps.taps.items():
+                if topic in looks:
+                    before = tap.due_s
+                    out = taps.take(tap)
+                    if out or tap.due_s != before:
+                        looks[topic] += 1
+                    got[topic] += [(time.monotonic(), d) for d in out]
+            time.sleep(0.02)
+        # ~100 cycles: the quiet tap was looked at far less often (20 ms, doubling, to 250 ms)
+        assert looks['/quiet'] <= 20, looks
+        assert len(got['/busy']) >= 60, len(got['/busy'])
+        assert len(got['/quiet']) == 1, got['/quiet']
+        assert got['/quiet'][0][0] - sent_at <= topic_taps.IDLE_MAX_S + 0.05
+    finally:
+        taps.destroy()
+
+
 def test_gr_bringup_server_process_subscribes_to_nothing(ros_domain_id, tmp_path):
     """The graph's process taps every topic; its server child only serves (fast mode)."""
     import rclpy

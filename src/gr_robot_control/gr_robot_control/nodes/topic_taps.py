@@ -12,6 +12,10 @@ message; the owner's wall timer takes what has arrived.
   at most that often: the publisher's delivery to the tap overwrites one sample in a history,
   whatever the topic's rate. 0: every message (keep last `depth`, all taken each time).
 - Latched taps: every message, always.
+- A tap found empty is looked at less often, up to IDLE_MAX_S apart, until it has a message
+  again: most topics of a graph are quiet (/rosout, /parameter_events, /diagnostics at 1 Hz,
+  latched ones), and each look costs ~15 µs of the GIL the control loop needs. A quiet topic's
+  next message then reaches the viewer up to IDLE_MAX_S late; nothing queued is lost.
 """
 from __future__ import annotations
 
@@ -25,6 +29,9 @@ from rclpy.exceptions import InvalidHandle
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
+IDLE_FIRST_S = 0.01     # after one empty look; doubled per further empty look
+IDLE_MAX_S = 0.25
+
 
 class Tapped:
     """One tapped topic: its raw subscription, and when it may be taken next."""
@@ -35,6 +42,7 @@ class Tapped:
         self.sub = sub
         self.latched = latched
         self.due_s = -1e18
+        self.empty = 0            # looks in a row that found nothing
 
 
 class TopicTaps:
@@ -111,10 +119,9 @@ class TopicTaps:
     def take(self, tap: Tapped, now_s: float | None = None) -> list[bytes]:
         """What `tap` holds now, oldest first (with max_rate_hz: the newest, if due)."""
         limited = self.max_rate_hz > 0 and not tap.latched
-        if limited:
-            now_s = time.monotonic() if now_s is None else now_s
-            if now_s < tap.due_s:
-                return []
+        now_s = time.monotonic() if now_s is None else now_s
+        if now_s < tap.due_s:
+            return []
         got = []
         sub = tap.sub
         try:
@@ -126,12 +133,20 @@ class TopicTaps:
                     got.append(m[0])
         except InvalidHandle:
             return []
-        if limited and got:
+        if not got:
+            # quiet: look again later, less often the longer it stays quiet (module doc)
+            tap.empty += 1
+            tap.due_s = now_s + min(IDLE_MAX_S, IDLE_FIRST_S * 2 ** min(tap.empty - 1, 10))
+            return got
+        tap.empty = 0
+        if limited:
             # on a schedule of one period: polls at the rate itself (jitter included) keep it;
             # after a pause (no message) the schedule restarts instead of bursting
             period = 1.0 / self.max_rate_hz
             tap.due_s = now_s + period if tap.due_s < -1e17 else \
                 max(tap.due_s + period, now_s - 0.5 * period)
+        else:
+            tap.due_s = now_s
         return got
 
     def destroy(self) -> None:
