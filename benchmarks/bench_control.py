@@ -83,15 +83,22 @@ class Procs:
         return {n: _cpu_s(p.pid) for n, p in self.procs.items() if p.poll() is None}
 
     def stop(self):
-        for p in self.procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in self.procs.values():
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
+        stop_all(self.procs.values(), 10.0)
         self.procs.clear()
+
+
+def stop_all(procs, timeout_s: float) -> None:
+    """SIGINT to every process still running, as Ctrl-C; SIGKILL to the process group of any
+    that has not exited timeout_s later."""
+    procs = list(procs)
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    for p in procs:
+        try:
+            p.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
 
 
 class Tap:

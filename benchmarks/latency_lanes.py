@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-import signal
 import subprocess
 import sys
 import tempfile
@@ -204,14 +203,7 @@ class Lane:
     def stop(self) -> None:
         import rclpy
         self.set_active(False)
-        for p in self.procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        for p in self.procs.values():
-            try:
-                p.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
+        bench_control.stop_all(self.procs.values(), 15.0)
         self._stop.set()
         self._spinner.join(timeout=2.0)
         self.source.stop()
