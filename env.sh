@@ -28,7 +28,9 @@ esac
 # Fast DDS over UDP, not shared memory: with SHM a SIGKILLed node stalls every reliable write
 # to it for about a second until Fast DDS drops the dead reader, so a crashed recorder or tilt
 # filter delayed the controller's stop by 1-3 s (tests/test_fault_recovery.py). Set your own
-# value before sourcing to override (e.g. DEFAULT for SHM + UDP).
+# value before sourcing to override (e.g. DEFAULT for SHM + UDP). Measured: under
+# ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST rmw_fastrtps picks its own transports and this has no
+# effect (shared memory stays on); see docs/closed_loop.md.
 export FASTDDS_BUILTIN_TRANSPORTS="${FASTDDS_BUILTIN_TRANSPORTS:-UDPv4}"
 export GR_ROBOT_ROOT="$_gr_root"
 unset _gr_root
