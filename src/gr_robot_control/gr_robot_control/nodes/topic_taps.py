@@ -15,7 +15,9 @@ message; the owner's wall timer takes what has arrived.
 - A tap found empty is looked at less often, up to IDLE_MAX_S apart, until it has a message
   again: most topics of a graph are quiet (/rosout, /parameter_events, /diagnostics at 1 Hz,
   latched ones), and each look costs ~15 µs of the GIL the control loop needs. A quiet topic's
-  next message then reaches the viewer up to IDLE_MAX_S late; nothing queued is lost.
+  next message then reaches the viewer up to IDLE_MAX_S late; nothing queued is lost. Not with
+  max_rate_hz 0 (every message): a topic back from quiet at more than depth / IDLE_MAX_S
+  would overflow its history in that wait.
 """
 from __future__ import annotations
 
@@ -134,9 +136,10 @@ class TopicTaps:
         except InvalidHandle:
             return []
         if not got:
-            # quiet: look again later, less often the longer it stays quiet (module doc)
-            tap.empty += 1
-            tap.due_s = now_s + min(IDLE_MAX_S, IDLE_FIRST_S * 2 ** min(tap.empty - 1, 10))
+            if limited or tap.latched:
+                # quiet: look again later, less often the longer it stays quiet (module doc)
+                tap.empty += 1
+                tap.due_s = now_s + min(IDLE_MAX_S, IDLE_FIRST_S * 2 ** min(tap.empty - 1, 10))
             return got
         tap.empty = 0
         if limited:
