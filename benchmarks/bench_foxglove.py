@@ -333,7 +333,8 @@ def main(argv=None) -> int:
     ap.add_argument('--latency-only', action='store_true',
                     help='skip the RTF runs (prints the latency figures, writes no JSON)')
     ap.add_argument('--aa', action='store_true',
-                    help="latency: no server in either lane (the design's noise floor)")
+                    help="latency: no server in either lane (the design's noise floor); "
+                         'implies --latency-only (no JSON)')
     ap.add_argument('--segment-s', type=float, default=None, help=argparse.SUPPRESS)
     ap.add_argument('--settle-s', type=float, default=None, help=argparse.SUPPRESS)
     ap.add_argument('--kinds', default='bringup,processes',
@@ -349,6 +350,7 @@ def main(argv=None) -> int:
     ap.add_argument('--st', help=argparse.SUPPRESS)
     ap.add_argument('--seconds', type=float, default=15.0, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
+    a.latency_only = a.latency_only or a.aa     # an A/A run is never written as the figures
     global LATENCY_KINDS, SEGMENT_S, SETTLE_S
     LATENCY_KINDS = tuple(k for k in a.kinds.split(',') if k)
     SEGMENT_S = a.segment_s or SEGMENT_S
