@@ -119,6 +119,14 @@ class Tap:
         self.reply_ns = []
         self.diag = []           # (stamp ns, commands published) of the controller, recording
 
+    def flip(self, t: float, censor: bool) -> None:
+        """The pose stream flipped at perf_counter time t. censor: a flip still unanswered
+        keeps its wait so far as a lower bound (counted in `censored`) instead of being lost."""
+        if censor and self.flip_t is not None:
+            self.latencies.append(t - self.flip_t)
+            self.censored += 1
+        self.flip_t = t
+
     def _on_reply(self, msg):
         if self.source.recording:
             self.reply_ns.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
@@ -196,10 +204,7 @@ class FlipSource:
             self.sign = -self.sign
             t = time.perf_counter()
             for tap in self.taps.values():
-                if self.censor and tap.flip_t is not None:
-                    tap.latencies.append(t - tap.flip_t)
-                    tap.censored += 1
-                tap.flip_t = t
+                tap.flip(t, self.censor)
         m = self.PoseStamped()
         now = self.node.get_clock().now()
         m.header.stamp = now.to_msg()

@@ -156,13 +156,6 @@ def lanes_latency(kind: str, seconds: float, st_path: str, node: str, aa: bool =
     return r
 
 
-def _cpu(procs, client) -> dict:
-    out = procs.cpu()
-    if client is not None and client.poll() is None:
-        out['client'] = bench_control._cpu_s(client.pid)
-    return out
-
-
 def _port(log: Path, timeout_s: float = 30.0) -> int:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

@@ -80,7 +80,8 @@ class NatNetFlips:
         self.i += 1
         if self.i % self.flip_every == 0:
             self.sign = -self.sign
-            _flip(self.tap_)
+            if self.tap_ is not None:
+                self.tap_.flip(time.perf_counter(), censor=True)
         return self._bodies[self.sign]
 
     def stop(self) -> None:
@@ -121,16 +122,6 @@ class PoseFlips:
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)
-
-
-def _flip(tap) -> None:
-    if tap is None:
-        return
-    t = time.perf_counter()
-    if tap.flip_t is not None:
-        tap.latencies.append(t - tap.flip_t)
-        tap.censored += 1
-    tap.flip_t = t
 
 
 class Lane:

@@ -43,8 +43,7 @@ def _run(args: list[str]) -> int:
 
 
 def _own_selection(argv: list[str]) -> bool:
-    return any(a in ('-m', '-n') or a.startswith(('-m', '-n', '--numprocesses'))
-               for a in argv)
+    return any(a.startswith(('-m', '-n', '--numprocesses')) for a in argv)
 
 
 def main(argv: list[str]) -> int:
