@@ -24,16 +24,18 @@ every topic, against the same run without the server (goal: p99 latency and RTF 
 2. The in-process sim real-time factor (gr-bringup's Bringup, lockstep, 240 Hz mocap, 100 Hz
    control, x8 requested) served as `gr-bringup sim --foxglove` serves it (markers included, the
    taps in the sim's process, the server in its child: nodes/foxglove_link.py) with the client
-   subscribed to every channel, against the same run without the server. Every run is a fresh
-   process; ABBA-alternating pairs. This machine's CPU speed drifts by up to ±25 % over tens of
-   seconds (a fixed Python loop, alone, takes 1.0-1.6 s), more than the effect, so the figure is
-   the median over the pairs of served / base (each pair minutes apart at most), beside the
-   ratio of the means. `--in-process`: the server in the sim's own process and executor instead
-   (serve(in_process=True)), for comparison.
+   subscribed to every channel, against the same sim without the server. This machine's CPU
+   speed drifts by up to ±25 % over tens of seconds, more than the effect, so both sims run at
+   once and take turns (benchmarks/rtf_lanes.py): the one not measured is stopped (SIGSTOP,
+   its whole process group), each runs 1.5 s in turn and the last 1.2 s is measured.
+   Counterbalanced as the latency is. The figure is the pooled served / base RTF, with a
+   bootstrap over windows (5-95 %). `--in-process`: the server in the sim's own process and
+   executor instead (serve(in_process=True)), for comparison.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 from pathlib import Path
@@ -50,7 +52,6 @@ CLIENT_DIR = ROOT / 'tests' / 'foxglove_client'
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(ROOT / 'tests'))
 
-import bench_control  # noqa: E402
 import benchlib  # noqa: E402
 
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -60,6 +61,7 @@ os.environ.setdefault('ROS_DOMAIN_ID', '78')
 # one keeps its wait so far (a lower bound, counted as censored) instead of leaving the tail
 FLIP_EVERY_S = 0.025
 SEGMENT_S, SETTLE_S = 1.0, 0.3     # latency_lanes: each lane fed 1 s in turn, 0.7 s measured
+RTF_WINDOW_S, RTF_SETTLE_S = 1.5, 0.3   # rtf_lanes: each sim runs 1.5 s in turn, 1.2 s measured
 PORT_RE = re.compile(r'ws://127\.0\.0\.1:(\d+)')
 
 
@@ -166,8 +168,10 @@ def _port(log: Path, timeout_s: float = 30.0) -> int:
     raise RuntimeError(f'foxglove_server did not start:\n{log.read_text()[-2000:]}')
 
 
-def rtf_run(sim_seconds: float, st_path: str, served: bool, node: str,
-            in_process: bool = False) -> dict:
+@contextlib.contextmanager
+def _rtf_graph(st_path: str, served: bool, node: str, in_process: bool = False):
+    """The RTF runs' sim (Bringup, lockstep, x8 asked), warmed up the same way served or not,
+    commanding: yields (bringup, plant, server or None)."""
     from gr_robot_control.cli.bringup import Bringup
     from gr_robot_control.core.graph import GraphOptions
     opts = GraphOptions(spacetime=st_path, real_time_factor=8.0, namespace='bench_rtf',
@@ -176,10 +180,9 @@ def rtf_run(sim_seconds: float, st_path: str, served: bool, node: str,
                                'imu_rate_hz': 0.0},
                         controller={'control_rate_hz': 100.0}, markers=served)
     b = Bringup(opts, parameter_services=False)   # the demo's fast in-process mode
-    client = None
+    client = server = None
     try:
         nodes = b.start()
-        plant = nodes['plant']
         # the same warm-up in both runs (discovery, first commands), then the measured window
         if served:
             from gr_robot_control.nodes.foxglove_server import serve
@@ -190,57 +193,103 @@ def rtf_run(sim_seconds: float, st_path: str, served: bool, node: str,
         else:
             b.spin_until(None, 3.5)
         b.spin_until(lambda: nodes['controller'].commands > 0, 30.0)
-        child = getattr(server, 'pid', None) if served else None
-        load = os.getloadavg()[0]
-        t0_sim, t0, cpu0 = plant.sim.t_s, time.perf_counter(), _own_cpu_s()
-        main0 = time.thread_time()
-        child0 = bench_control._cpu_s(child) if child else 0.0
-        fwd0 = server.forwarded if served else 0     # (the child reports once a second)
-        b.spin_until(lambda: plant.sim.t_s - t0_sim >= sim_seconds, 300.0)
-        sim = plant.sim.t_s - t0_sim
-        wall = time.perf_counter() - t0
-        rtf = sim / wall
-        # what the client got meanwhile (the link's cycles in a saturated control loop)
-        viewer_rate = (server.forwarded - fwd0) / wall if served else 0.0
-        cpu_per_sim_s = (_own_cpu_s() - cpu0) / sim
-        main_cpu_per_sim_s = (time.thread_time() - main0) / sim
-        child_cpu_per_sim_s = (bench_control._cpu_s(child) - child0) / sim if child else 0.0
-        if child:
-            time.sleep(1.2)     # the child's next counter report
-        forwarded = server.forwarded if served else 0
-        timeouts = plant.lockstep_timeouts
+        yield b, nodes['plant'], server
     finally:
         if client is not None:
             client.terminate()
             client.wait(timeout=10)
         b.shutdown()
-    return {'rtf': rtf, 'forwarded': forwarded,
-            'viewer_messages_per_s': viewer_rate,
-            'cpu_per_sim_s': cpu_per_sim_s,
-            'main_thread_cpu_per_sim_s': main_cpu_per_sim_s,
-            'server_process_cpu_per_sim_s': child_cpu_per_sim_s,
-            'lockstep_timeouts': timeouts, 'load_average_1min': load}
 
 
-def rtf_in_child(sim_seconds: float, st_path: str, served: bool, in_process: bool) -> dict:
-    """rtf_run in a fresh process of its own (this script, --rtf-child): no run inherits the
-    previous one's contexts, threads or heap."""
-    cmd = [sys.executable, str(Path(__file__).resolve()), '--rtf-child',
-           'served' if served else 'base', '--st', st_path, '--seconds', str(sim_seconds)]
-    if in_process:
-        cmd.append('--in-process')
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-    for line in out.stdout.splitlines():
-        if line.startswith('{"rtf_child"'):
-            return json.loads(line)['rtf_child']
-    raise RuntimeError(f'rtf run failed ({out.returncode}):\n{out.stderr[-3000:]}')
+def rtf_lane(st_path: str, served: bool, node: str, in_process: bool = False) -> None:
+    """A lane of rtf_lanes.py: the RTF runs' sim until SIGINT, printing `ready` once it
+    commands, then its progress every SAMPLE_PERIOD_S, and a summary at the end. The samples
+    are taken by the control loop between two callbacks (Bringup.add_pump): a thread of its own
+    would wait for the GIL of a saturated loop for ~0.35 s instead of 0.05."""
+    import threading
+    from rtf_lanes import SAMPLE_PERIOD_S
+    with _rtf_graph(st_path, served, node, in_process) as (b, plant, server):
+        b.handle_signals()
+        stat = f'/proc/self/task/{threading.main_thread().native_id}/schedstat'
+        due = [0.0]
+
+        def sample() -> None:
+            now = time.monotonic()
+            if now < due[0]:
+                return
+            due[0] = now + SAMPLE_PERIOD_S
+            with open(stat) as f:
+                ns = int(f.read().split()[0])
+            fwd = server.forwarded if server is not None else 0   # (reported each 1 s)
+            os.write(1, f's {now:.6f} {plant.sim.t_s:.6f} {ns} {fwd}\n'.encode())
+        b.add_pump(sample, SAMPLE_PERIOD_S)
+        print('ready', flush=True)
+        b.spin_until(None, None)
+        if server is not None:
+            time.sleep(1.2)     # the server child's next counter report
+        print(json.dumps({'rtf_lane': {
+            'forwarded': server.forwarded if server is not None else 0,
+            'lockstep_timeouts': plant.lockstep_timeouts, 'sim_s': plant.sim.t_s}}),
+            flush=True)
 
 
-def _own_cpu_s() -> float:
-    """CPU time of this process, every thread (executor, DDS, the SDK's server threads)."""
-    import resource
-    r = resource.getrusage(resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
+def lanes_rtf(half_s: float, st_path: str, in_process: bool) -> dict:
+    """The sim's RTF served and not, two sims run in turns (rtf_lanes.py), counterbalanced:
+    half the seconds with the served sim second (started, run, ROS domain), half first."""
+    import rtf_lanes
+    d0 = int(os.environ.get('ROS_DOMAIN_ID', '78'))
+    me = str(Path(__file__).resolve())
+    runs = []
+    for names in (('base', 'served'), ('served', 'base')):
+        cmds = {n: [sys.executable, me, '--rtf-lane', n, '--st', st_path]
+                + (['--in-process'] if in_process else []) for n in names}
+        runs.append(rtf_lanes.run(cmds, {n: d0 + i for i, n in enumerate(names)}, half_s,
+                                  RTF_WINDOW_S, RTF_SETTLE_S))
+    ws = {n: [w for r in runs for w in r[n]['windows']] for n in ('base', 'served')}
+    pooled = {n: rtf_lanes.pooled(ws[n]) for n in ws}
+    summary = {n: pooled[n] for n in ws}
+    summary['ratio'] = pooled['served']['rtf'] / pooled['base']['rtf']
+    summary['ratio_5_95'] = rtf_lanes.bootstrap_ratio(ws['served'], ws['base'])
+    summary['forwarded_per_s'] = _mean(r['served']['forwarded_per_s'] for r in runs)
+    summary['lockstep_timeouts'] = {n: [_lane_summary(r[n]['log_tail']).get('lockstep_timeouts')
+                                        for r in runs] for n in ws}
+    return {'summary': summary, 'windows': ws}
+
+
+def _lane_summary(text: str) -> dict:
+    for line in text.splitlines():
+        if line.startswith('{"rtf_lane"'):
+            return json.loads(line)['rtf_lane']
+    return {}
+
+
+def rtf_lane_figures(s: dict, in_process: bool) -> list:
+    where = 'in the sim process' if in_process else 'in its child process'
+    cpu = s['served']['cpu_percent']
+    return [
+        benchlib.figure(f'in-process sim RTF, server {where} + 1 client on every topic, '
+                        'served / base (two sims in turns, pooled)', s['ratio'], 'ratio',
+                        goal='≥ 0.90', met=s['ratio'] >= 0.90,
+                        ratio_bootstrap_5_95=s['ratio_5_95'],
+                        windows=[s['served']['windows'], s['base']['windows']]),
+        benchlib.figure(f'in-process sim RTF, server {where} + 1 client on every topic',
+                        s['served']['rtf'], 'sim s / wall s',
+                        baseline='the same sim, no server, run in turns',
+                        baseline_value=s['base']['rtf']),
+        # CPU per sim second: the cost a loaded machine turns into a lower RTF
+        benchlib.figure(f'sim main thread CPU per sim second, server {where} + 1 client',
+                        s['served']['main_cpu_s_per_sim_s'], 'CPU s / sim s',
+                        baseline='the same sim, no server',
+                        baseline_value=s['base']['main_cpu_s_per_sim_s']),
+        benchlib.figure('sim process CPU while it runs, server + 1 client', cpu['sim'],
+                        '% of one core', baseline='the same sim, no server',
+                        baseline_value=s['base']['cpu_percent']['sim']),
+        benchlib.figure('CPU of the server child and of the client while the sim saturates '
+                        'its core', cpu.get('server', float('nan')) + cpu.get('client', 0.0),
+                        '% of one core', server=cpu.get('server'), client=cpu.get('client')),
+        benchlib.figure('messages per second the server forwarded to the client while the sim '
+                        'saturates its core', s['forwarded_per_s'], 'messages / s'),
+    ]
 
 
 def _mean(xs) -> float:
@@ -334,14 +383,14 @@ def main(argv=None) -> int:
                     help='latency: the graphs measured (bringup, processes)')
     ap.add_argument('--in-process', action='store_true',
                     help='RTF runs with the server in the sim process (the old design)')
-    ap.add_argument('--reps', type=int, default=None,
-                    help='RTF: alternating pairs of runs (default 8)')
+    ap.add_argument('--rtf-seconds', type=float, default=120.0,
+                    help='RTF: seconds of alternating windows (half each condition; default '
+                         '120)')
     ap.add_argument('--latency-seconds', type=float, default=120.0,
                     help='latency: seconds of alternating segments per graph kind (half each '
                          'condition; default 120)')
-    ap.add_argument('--rtf-child', choices=['base', 'served'], help=argparse.SUPPRESS)
+    ap.add_argument('--rtf-lane', choices=['base', 'served'], help=argparse.SUPPRESS)
     ap.add_argument('--st', help=argparse.SUPPRESS)
-    ap.add_argument('--seconds', type=float, default=15.0, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     a.latency_only = a.latency_only or a.aa     # an A/A run is never written as the figures
     global LATENCY_KINDS, SEGMENT_S, SETTLE_S
@@ -349,16 +398,11 @@ def main(argv=None) -> int:
     SEGMENT_S = a.segment_s or SEGMENT_S
     SETTLE_S = a.settle_s or SETTLE_S
     node = node_client()
-    if a.rtf_child:
-        r = rtf_run(a.seconds, a.st, a.rtf_child == 'served', node, in_process=a.in_process)
-        print(json.dumps({'rtf_child': r}), flush=True)
+    if a.rtf_lane:
+        rtf_lane(a.st, a.rtf_lane == 'served', node, in_process=a.in_process)
         return 0
     from closed_loop_support import write_spacetime
     st_path = str(write_spacetime(Path(tempfile.mkdtemp()) / 'bench_st.yaml'))
-    seconds = 10.0 if a.quick else 15.0
-    rtf_reps = a.reps or (2 if a.quick else 8)
-    rtf = {'base': [], 'served': []}
-    extra = {'forwarded': []}
     latency = {}
     for kind in ([] if a.rtf_only else LATENCY_KINDS):
         # counterbalanced: half the time with the served copy started second, in the higher
@@ -370,66 +414,13 @@ def main(argv=None) -> int:
         print(f"latency {kind}: {json.dumps(latency[kind]['summary'])}", flush=True)
     if a.latency_only:
         return 0
-    cps = {'base': [], 'served': []}
-    main_cps = {'base': [], 'served': []}
-    rtf_pairs = []
-    for i in range(rtf_reps):
-        pair = {}
-        for served in ((False, True) if i % 2 == 0 else (True, False)):
-            r = rtf_in_child(seconds, st_path, served, a.in_process)
-            pair['served' if served else 'base'] = r['rtf']
-            rtf['served' if served else 'base'].append(r['rtf'])
-            cps['served' if served else 'base'].append(r['cpu_per_sim_s'])
-            main_cps['served' if served else 'base'].append(r['main_thread_cpu_per_sim_s'])
-            if served:
-                extra['forwarded'].append(r['forwarded'])
-                extra.setdefault('viewer_messages_per_s', []).append(r['viewer_messages_per_s'])
-                extra.setdefault('server_process_cpu_s_per_sim_s', []).append(
-                    r['server_process_cpu_per_sim_s'])
-            extra.setdefault('lockstep_timeouts', []).append(r['lockstep_timeouts'])
-            extra.setdefault('rtf_run_load_average_1min', []).append(
-                {'served': served, 'load': r['load_average_1min'], 'rtf': r['rtf']})
-            print(f"rtf run served={served}: x{r['rtf']:.3f} load {r['load_average_1min']:.2f}",
-                  flush=True)
-        rtf_pairs.append(pair)
-    extra['cpu_s_per_sim_s'] = cps
-    extra['main_thread_cpu_s_per_sim_s'] = main_cps
-    extra['rtf_pairs'] = rtf_pairs
-    pair_ratios = sorted(q['served'] / q['base'] for q in rtf_pairs)
-    extra['rtf_pair_ratios'] = pair_ratios
-    rtf_s, rtf_b = _mean(rtf['served']), _mean(rtf['base'])
-    cps_s, cps_b = _mean(cps['served']), _mean(cps['base'])
-    child_cps = _mean(extra.get('server_process_cpu_s_per_sim_s', []))
-    where = 'in the sim process' if a.in_process else 'in its child process'
-    pair_median = benchlib.percentile(pair_ratios, 50)
-    rtf_figures = [
-        benchlib.figure(f'in-process sim RTF, server {where} + 1 client on every topic: median '
-                        f'over {len(pair_ratios)} ABBA pairs of served / base', pair_median,
-                        'ratio', goal='≥ 0.90', met=pair_median >= 0.90,
-                        pair_ratio_range=[pair_ratios[0], pair_ratios[-1]]),
-        benchlib.figure(f'in-process sim RTF, server {where} + 1 client on every topic (mean)',
-                        rtf_s, 'sim s / wall s', baseline='same runs, no server (mean)',
-                        baseline_value=rtf_b),
-        # CPU per sim second does not depend on the share of the machine the run gets: it is
-        # the cost a loaded machine turns into a lower RTF
-        benchlib.figure(f'sim process CPU per sim second, server {where} + 1 client',
-                        cps_s, 'CPU s / sim s', baseline='same run, no server',
-                        baseline_value=cps_b),
-        benchlib.figure(f'sim main thread CPU per sim second, server {where} + 1 client',
-                        _mean(main_cps['served']), 'CPU s / sim s', baseline='same run, no server',
-                        baseline_value=_mean(main_cps['base'])),
-        benchlib.figure('messages per wall second the client received during the RTF runs '
-                        '(the sim saturating its core)',
-                        _mean(extra.get('viewer_messages_per_s', [])), 'messages / s'),
-        benchlib.figure('CPU per sim second of the sim and the server process together',
-                        cps_s + child_cps, 'CPU s / sim s', baseline='same run, no server',
-                        baseline_value=cps_b),
-    ]
+    rtf = lanes_rtf((40.0 if a.quick else a.rtf_seconds) / 2, st_path, a.in_process)
+    print(f"rtf: {json.dumps(rtf['summary'])}", flush=True)
+    rtf_figures = rtf_lane_figures(rtf['summary'], a.in_process)
     if a.rtf_only:
         for f in rtf_figures:
             print(f"{f['metric']}: {f['value']:.4g} vs {f.get('baseline_value', nan):.4g} "
                   f"(ratio {f.get('ratio', float('nan')):.3f}) met={f.get('met')}")
-        print(json.dumps({'rtf_runs': rtf, **extra}))
         return 0
     figures = []
     for kind, lat in latency.items():
@@ -438,9 +429,10 @@ def main(argv=None) -> int:
     benchlib.write_result('foxglove', figures,
                           latency={k: {n: v for n, v in lat.items() if n != 'summary'}
                                    for k, lat in latency.items()},
-                          rtf_runs=rtf, load_average=os.getloadavg(),
-                          rtf_seconds_per_run=seconds, latency_segment_s=SEGMENT_S,
-                          latency_settle_s=SETTLE_S, flip_every_s=FLIP_EVERY_S, **extra)
+                          rtf={k: v for k, v in rtf.items() if k != 'summary'},
+                          load_average=os.getloadavg(), rtf_window_s=RTF_WINDOW_S,
+                          rtf_settle_s=RTF_SETTLE_S, latency_segment_s=SEGMENT_S,
+                          latency_settle_s=SETTLE_S, flip_every_s=FLIP_EVERY_S)
     for f in figures:
         print(f"{f['metric']}: {f['value']:.4g} vs {f.get('baseline_value', nan):.4g} "
               f"(ratio {f.get('ratio', float('nan')):.3f}) met={f.get('met')}")
