@@ -1,6 +1,8 @@
 """The Foxglove server's child process (nodes/foxglove_link.py): it dies with its parent on every
 signal pattern, SIGKILL of the parent included, and in gr-demo's fast mode (nodes without
-parameter services) it still serves the nodes' parameters through their own validation.
+parameter services) it still serves the nodes' parameters through their own validation. A
+stopped child (SIGSTOP) never holds up the control loop, and the latched topics' newest
+messages reach it once it reads again.
 
 Real processes: `gr-bringup sim --foxglove` in its own process group, the child found in /proc
 by its parent pid; the npm Foxglove client for the parameters.
@@ -16,7 +18,7 @@ import time
 
 from process_support import apply_pattern, gr_command, Proc
 import pytest
-from test_foxglove_live import Client, events, node_client, NS, PORT_RE  # noqa: F401
+from test_foxglove_live import Client, events, messages, node_client, NS, PORT_RE  # noqa: F401
 
 HERE = Path(__file__).resolve().parent
 START = ['--plant', 'initial_x_m=0.3', 'initial_yaw_rad=1.5708', 'initial_v_mps=0.15']
@@ -183,5 +185,61 @@ def test_a_stopped_server_process_never_holds_up_the_control_loop(
         b.spin_until(lambda: client.proc.poll() is not None, 30.0)
         counts = events(client.result(), 'summary')[0]['counts']
         assert counts.get(f'{NS}/state/odom', 0) > 10, counts
+    finally:
+        b.shutdown()
+
+
+def test_a_latched_topic_keeps_its_newest_message_through_a_stalled_server_process(
+        ros_domain_id, monkeypatch, node_client):  # noqa: F811 - the fixture
+    """SIGSTOP the server child, then publish latched messages until the link's buffer refuses
+    them: the newest one is held, not dropped, and once the child reads again it is what a
+    client that subscribes later gets (the markers and spacetime after a stall). Fails if the
+    refused latched messages are dropped: the child then keeps an older one."""
+    import rclpy
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+    from gr_robot_control.cli.bringup import Bringup
+    from gr_robot_control.core.graph import GraphOptions
+    from gr_robot_control.nodes import foxglove_link
+    from gr_robot_control.nodes.foxglove_server import serve
+    monkeypatch.setattr(foxglove_link, 'PIPE_BYTES', 64 * 1024)
+    monkeypatch.setattr(foxglove_link, 'PENDING_MAX', 64 * 1024)
+    b = Bringup(GraphOptions(spacetime='flat', namespace='gr', real_time_factor=1.0,
+                             plant={'initial_x_m': 0.3, 'initial_v_mps': 0.1}),
+                parameter_services=False)
+    topic = f'{NS}/latched_note'
+    try:
+        b.start()
+        src = rclpy.create_node('latched_source', namespace='gr', context=b.context)
+        b.add_node(src)
+        pub = src.create_publisher(String, 'latched_note', QoSProfile(
+            depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+            reliability=ReliabilityPolicy.RELIABLE))
+        pub.publish(String(data='before'))
+        link = serve(b, port=0)
+        port = link.port
+        b.spin_until(None, 2.0)               # every topic tapped and flowing
+        pad = 'x' * 40000                     # 8 of them: well over 2 × PENDING_MAX
+        os.kill(link.pid, signal.SIGSTOP)
+        try:
+            dropped = link.dropped
+            for i in range(8):
+                pub.publish(String(data=f'{i} {pad}'))
+                b.spin_until(None, 0.1)
+            pub.publish(String(data=f'newest {pad}'))
+            b.spin_until(None, 0.5)
+            assert link.dropped > dropped, 'nothing refused: the test proves nothing'
+        finally:
+            os.kill(link.pid, signal.SIGCONT)
+        b.spin_until(lambda: link.pending_bytes == 0, 10.0)
+        assert link.pending_bytes == 0 and link.proc.poll() is None
+        b.spin_until(None, 0.5)               # the child takes the last frames in
+        client = Client(node_client, {'url': f'ws://127.0.0.1:{port}', 'subscribe': [topic],
+                                      'dump': [topic], 'truncate_strings_at': 40,
+                                      'duration_s': 2.0})
+        b.spin_until(lambda: client.proc.poll() is not None, 30.0)
+        got = messages(client.result(), topic)
+        assert got, 'the latched topic never reached the client'
+        assert got[-1]['data'].split()[0] == 'newest', [m['data'][:10] for m in got]
     finally:
         b.shutdown()

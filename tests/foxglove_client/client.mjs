@@ -6,7 +6,8 @@
 // Plan: {url, subscribe: ['/gr/state/odom', ...] | '*', dump: [topics to print decoded],
 //        duration_s, get_parameters: [names] | null, set_parameters: [{name, value}],
 //        set_parameters_at: [{at_s, parameters}], publish: [{topic, schemaName, at_s, message,
-//        garbage, repeat}], stall_after_s, resume_after_s, flood: {topic, every_s}}
+//        garbage, repeat}], stall_after_s, resume_after_s, flood: {topic, every_s},
+//        truncate_strings_at: N (a dumped string `data` longer than N: its first N characters)}
 // Output: one JSON object per line: {event: 'serverInfo' | 'advertise' | 'message' |
 //         'parameterValues' | 'published' | 'summary' | 'error', ...}.
 import wsProtocol from "@foxglove/ws-protocol";
@@ -35,6 +36,11 @@ const t0 = Date.now();
 let stalled = false;
 
 function summarize(topic, msg) {
+  const cut = plan.truncate_strings_at;
+  if (cut && typeof msg.data === "string" && msg.data.length > cut) {
+    // a long std_msgs/String: its head and length (a line of tens of KB can be cut at exit)
+    return { ...msg, data: msg.data.slice(0, cut), data_length: msg.data.length };
+  }
   if (msg.markers) {
     return {
       markers: msg.markers.map((m) => ({

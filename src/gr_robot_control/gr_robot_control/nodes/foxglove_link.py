@@ -24,7 +24,10 @@ GIL) on the same domain and namespace. What it serves is tapped here, in the gra
 - a stalled child never blocks the graph: the pipe is non-blocking, what it cannot take waits
   in a buffer of at most PENDING_MAX bytes, and past that new messages are dropped (counted in
   `dropped`; the (un)advertisements are always kept, the time and the latched topics' messages
-  up to twice that), while the taps' keep-last histories simply overwrite;
+  up to twice that), while the taps' keep-last histories simply overwrite. A latched topic's
+  message that finds even that full is held, the newest one per topic, and queued first once
+  there is room (a newer one queued meanwhile replaces it): after a stall the child, and every
+  client that connects later, still gets the newest markers and spacetime;
 - the e-stop and other client channels: the child publishes them over DDS (reliable, volatile,
   depth 10), an e-stop publisher like any other;
 - the graph's time: the link thread sends the sim time every TIME_PERIOD_S; the child
@@ -146,6 +149,7 @@ class FoxgloveLink(Node):
         self._fd = self.proc.stdin.fileno()
         os.set_blocking(self._fd, False)
         self._pending = bytearray()
+        self._held: dict[int, bytes] = {}   # tap id → its newest latched frame the queue refused
         self._pump_lock = threading.Lock()
         self._closed = False          # the child's stdin is gone: nothing runs a cycle any more
         self._last_pump = -1e18
@@ -187,8 +191,9 @@ class FoxgloveLink(Node):
 
     @property
     def pending_bytes(self) -> int:
-        """Frames waiting for the child to read (a stalled child: up to PENDING_MAX)."""
-        return len(self._pending)
+        """Frames waiting for the child to read (a stalled child: up to 2 × PENDING_MAX, and
+        the latched topics' held frames)."""
+        return len(self._pending) + sum(len(f) for f in list(self._held.values()))
 
     @property
     def period_s(self) -> float:
@@ -241,6 +246,7 @@ class FoxgloveLink(Node):
         for tap in gone:
             tap_id = self._tap_ids.pop(tap.topic, None)
             if tap_id is not None:
+                self._held.pop(tap_id, None)
                 frames.append(LinkFrames.unadvertise(tap_id))
         for tap in new:
             self._tap_ids[tap.topic] = tap_id = self._next_id
@@ -248,16 +254,20 @@ class FoxgloveLink(Node):
             frames.append(LinkFrames.advertise(tap_id, tap.topic, tap.type_name, tap.latched))
         return frames
 
-    def _take(self, now_ns: int) -> tuple[list[bytes], list[bytes]]:
-        """(frames of latched topics, of the others) taken now."""
+    def _take(self, now_ns: int) -> tuple[list[tuple[int, bytes]], list[bytes]]:
+        """((tap id, frame) of latched topics, frames of the others) taken now."""
         kept, frames = [], []
         try:
             for tap in list(self._taps.taps.values()):
                 tap_id = self._tap_ids.get(tap.topic)
-                if tap_id is not None:
-                    (kept if tap.latched else frames).extend(
-                        LinkFrames.message(tap_id, now_ns, data)
-                        for data in self._taps.take(tap))
+                if tap_id is None:
+                    continue
+                if tap.latched:
+                    kept.extend((tap_id, LinkFrames.message(tap_id, now_ns, data))
+                                for data in self._taps.take(tap))
+                else:
+                    frames.extend(LinkFrames.message(tap_id, now_ns, data)
+                                  for data in self._taps.take(tap))
         except Exception as exc:  # noqa: B902 - a viewer problem never reaches the graph
             self.get_logger().error(f'viewer tap failed: {exc!r}', throttle_duration_sec=5.0)
         return kept, frames
@@ -287,30 +297,44 @@ class FoxgloveLink(Node):
             latched, frames = self._take(now_ns)
             if self.sim_time and now - self._last_time >= TIME_PERIOD_S:
                 self._last_time = now
-                latched.insert(0, LinkFrames.time(now_ns))   # before the messages it stamps
+                latched.insert(0, (None, LinkFrames.time(now_ns)))   # before what it stamps
             self._send(keep, latched, frames)
         except Exception as exc:  # noqa: B902 - the viewer never reaches the graph
             self.get_logger().error(f'viewer link failed: {exc!r}', throttle_duration_sec=5.0)
         finally:
             self._pump_lock.release()
 
-    def _send(self, keep: list[bytes], latched: list[bytes], frames: list[bytes]) -> None:
-        """Queue the (un)advertisements always (one per topic), the time and the latched
-        topics' messages while the queue stays under 2 × PENDING_MAX, the others under
-        PENDING_MAX (frame by frame); write what the pipe takes now."""
+    def _send(self, keep: list[bytes], latched: list[tuple[int | None, bytes]],
+              frames: list[bytes]) -> None:
+        """Queue the (un)advertisements always (one per topic); the held latched frames, then
+        the time and the new latched ones, while the queue stays under 2 × PENDING_MAX (a
+        refused latched message is held instead, the newest per topic); the others under
+        PENDING_MAX (frame by frame, dropped when refused). Write what the pipe takes now."""
         pending = self._pending
         for f in keep:
             pending += f
         self.sent += len(keep)
-        for group, limit in ((latched, 2 * PENDING_MAX), (frames, PENDING_MAX)):
-            for f in group:
-                # whole frames only; one larger than the limit still goes to a child that
-                # keeps up (an empty queue)
-                if not pending or len(pending) + len(f) <= limit:
-                    pending += f
-                    self.sent += 1
-                else:
-                    self.dropped += 1
+        # whole frames only; one larger than the limit still goes to a child that keeps up (an
+        # empty queue)
+        held, self._held = self._held, {}
+        newer = {tap_id for tap_id, _f in latched}
+        self.dropped += sum(1 for tap_id in held if tap_id in newer)     # superseded
+        for tap_id, f in [(i, f) for i, f in held.items() if i not in newer] + latched:
+            if not pending or len(pending) + len(f) <= 2 * PENDING_MAX:
+                pending += f
+                self.sent += 1
+            elif tap_id is None:
+                self.dropped += 1       # the time: the next one follows in TIME_PERIOD_S
+            else:
+                if tap_id in self._held:
+                    self.dropped += 1   # an older one of the same cycle
+                self._held[tap_id] = f
+        for f in frames:
+            if not pending or len(pending) + len(f) <= PENDING_MAX:
+                pending += f
+                self.sent += 1
+            else:
+                self.dropped += 1
         try:
             while pending:
                 del pending[:os.write(self._fd, pending)]
