@@ -6,7 +6,7 @@ every topic, against the same run without the server (goal: p99 latency and RTF 
 1. pose→cmd latency of two graphs (`--kinds`), each against a copy of itself without the
    server, fed in turns (benchmarks/latency_lanes.py: both copies run at once in two ROS
    domains, the pose stream goes to one at a time, 1 s each, the last 0.7 s measured; the copy
-   not fed idles). Poses at 240 Hz with θ flipping every 25 ms; the latency of a flip = first
+   not fed idles). Poses at 240 Hz with θ flipping every 12.5 ms; the latency of a flip = first
    cmd_vel with the new sign − send time of the first flipped pose (a flip unanswered at the
    next one is kept as a lower bound, "censored"). The controller as the hardware graph runs
    it: `trigger: event`, a command on every fresh estimate, no lead.
@@ -56,10 +56,11 @@ import benchlib  # noqa: E402
 
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_DOMAIN_ID', '78')
-# θ flips every 25 ms (bench_control: 100 ms): 40 latency samples a second, so that a
-# condition's p99 is not the few slowest of a few hundred; a flip still unanswered at the next
-# one keeps its wait so far (a lower bound, counted as censored) instead of leaving the tail
-FLIP_EVERY_S = 0.025
+# θ flips every 12.5 ms, 3 poses at 240 Hz (bench_control: 100 ms): 80 latency samples a second,
+# so that a condition's p99 is not the few slowest of a few hundred (at 25 ms the p99 ratio's
+# bootstrap interval was ±12-17 % wide in 120 s, at 12.5 ms ±7 % for gr-bringup); a flip still
+# unanswered at the next one keeps its wait so far (a lower bound, counted as censored)
+FLIP_EVERY_S = 0.0125
 SEGMENT_S, SETTLE_S = 1.0, 0.3     # latency_lanes: each lane fed 1 s in turn, 0.7 s measured
 RTF_WINDOW_S, RTF_SETTLE_S = 1.5, 0.3   # rtf_lanes: each sim runs 1.5 s in turn, 1.2 s measured
 PORT_RE = re.compile(r'ws://127\.0\.0\.1:(\d+)')
@@ -379,24 +380,26 @@ def main(argv=None) -> int:
                          'implies --latency-only (no JSON)')
     ap.add_argument('--segment-s', type=float, default=None, help=argparse.SUPPRESS)
     ap.add_argument('--settle-s', type=float, default=None, help=argparse.SUPPRESS)
+    ap.add_argument('--flip-every-s', type=float, default=None, help=argparse.SUPPRESS)
     ap.add_argument('--kinds', default='bringup,processes',
                     help='latency: the graphs measured (bringup, processes)')
     ap.add_argument('--in-process', action='store_true',
                     help='RTF runs with the server in the sim process (the old design)')
-    ap.add_argument('--rtf-seconds', type=float, default=120.0,
+    ap.add_argument('--rtf-seconds', type=float, default=180.0,
                     help='RTF: seconds of alternating windows (half each condition; default '
-                         '120)')
-    ap.add_argument('--latency-seconds', type=float, default=120.0,
+                         '180)')
+    ap.add_argument('--latency-seconds', type=float, default=180.0,
                     help='latency: seconds of alternating segments per graph kind (half each '
-                         'condition; default 120)')
+                         'condition; default 180)')
     ap.add_argument('--rtf-lane', choices=['base', 'served'], help=argparse.SUPPRESS)
     ap.add_argument('--st', help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     a.latency_only = a.latency_only or a.aa     # an A/A run is never written as the figures
-    global LATENCY_KINDS, SEGMENT_S, SETTLE_S
+    global LATENCY_KINDS, SEGMENT_S, SETTLE_S, FLIP_EVERY_S
     LATENCY_KINDS = tuple(k for k in a.kinds.split(',') if k)
     SEGMENT_S = a.segment_s or SEGMENT_S
     SETTLE_S = a.settle_s or SETTLE_S
+    FLIP_EVERY_S = a.flip_every_s or FLIP_EVERY_S
     node = node_client()
     if a.rtf_lane:
         rtf_lane(a.st, a.rtf_lane == 'served', node, in_process=a.in_process)
