@@ -173,7 +173,8 @@ def run(cmds: dict[str, list[str]], domains: dict[str, int], seconds: float,
 def forwarded_rate(text: str, windows: list[dict]) -> float:
     """Messages a second the server forwarded while the lane ran (its count is reported once
     a second, so over the whole alternation, not per window)."""
-    ss = [s for s in samples(text) if windows and s[0] >= windows[0]['t_on']]
+    ss = [s for s in samples(text)
+          if windows and windows[0]['t_on'] <= s[0] <= windows[-1]['t1']]
     running = sum(w['t1'] - w['t_on'] for w in windows)
     return (ss[-1][3] - ss[0][3]) / running if len(ss) > 1 and running > 0 else 0.0
 
