@@ -52,6 +52,50 @@ def test_a_stream_cut_inside_a_frame_ends_and_a_foreign_frame_raises():
             list(read_frames(io.BytesIO(bad)))
 
 
+def _link_over_a_full_pipe(monkeypatch, pending_max: int):
+    """What FoxgloveLink._send works on, over a real pipe filled to the brim (a stalled child):
+    nothing it queues can be written, so the queue shows what the child would get, in order."""
+    from types import SimpleNamespace
+    from gr_robot_control.nodes import foxglove_link
+    monkeypatch.setattr(foxglove_link, 'PENDING_MAX', pending_max)
+    r, w = os.pipe()
+    os.set_blocking(w, False)
+    try:
+        while True:
+            os.write(w, b'\0' * 65536)
+    except BlockingIOError:
+        pass
+    link = SimpleNamespace(_pending=bytearray(), _held={}, sent=0, dropped=0, _fd=w,
+                           _closed=False)
+    return link, foxglove_link.FoxgloveLink._send, (r, w)
+
+
+def test_a_stalled_child_never_gets_a_latched_message_after_a_newer_one(monkeypatch):
+    """A latched topic's large message refused by a full queue, then a newer small one that fits,
+    in one cycle: the newer one is queued and the older one is dropped, not held (held, it went
+    out after the newer one the cycle after: a client then drew the stale markers)."""
+    link, send, fds = _link_over_a_full_pipe(monkeypatch, pending_max=1000)
+    try:
+        send(link, [], [], [b'x' * 900])                        # the stream fills the queue
+        send(link, [], [(1, b'A' * 1500), (1, b'B' * 10)], [])   # A refused, B fits
+        send(link, [], [], [])                                   # the next cycle
+        assert bytes(link._pending) == b'x' * 900 + b'B' * 10
+        assert link._held == {} and link.dropped == 1 and link.sent == 2
+        link._pending.clear()                                    # the child read it all
+        send(link, [], [], [])
+        assert bytes(link._pending) == b'', 'a stale latched message went out'
+        # a refused one with nothing newer is held, and queued once there is room
+        send(link, [], [], [b'x' * 900])
+        send(link, [], [(2, b'C' * 1500)], [])
+        assert link._held == {2: b'C' * 1500} and bytes(link._pending) == b'x' * 900
+        link._pending.clear()
+        send(link, [], [], [])
+        assert bytes(link._pending) == b'C' * 1500 and link._held == {}
+    finally:
+        for fd in fds:
+            os.close(fd)
+
+
 def test_max_rate_hz_is_validated_by_name():
     with pytest.raises(ValueError, match='max_rate_hz'):
         FoxgloveConfig(max_rate_hz=-1.0)

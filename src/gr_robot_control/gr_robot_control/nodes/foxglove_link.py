@@ -246,7 +246,8 @@ class FoxgloveLink(Node):
         for tap in gone:
             tap_id = self._tap_ids.pop(tap.topic, None)
             if tap_id is not None:
-                self._held.pop(tap_id, None)
+                if self._held.pop(tap_id, None) is not None:
+                    self.dropped += 1       # held for a topic that is gone
                 frames.append(LinkFrames.unadvertise(tap_id))
         for tap in new:
             self._tap_ids[tap.topic] = tap_id = self._next_id
@@ -323,6 +324,9 @@ class FoxgloveLink(Node):
             if not pending or len(pending) + len(f) <= 2 * PENDING_MAX:
                 pending += f
                 self.sent += 1
+                # one of this topic refused earlier in this call is older: never after this
+                if tap_id is not None and self._held.pop(tap_id, None) is not None:
+                    self.dropped += 1
             elif tap_id is None:
                 self.dropped += 1       # the time: the next one follows in TIME_PERIOD_S
             else:
