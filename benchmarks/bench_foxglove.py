@@ -208,7 +208,8 @@ def rtf_lane(st_path: str, served: bool, node: str, in_process: bool = False) ->
     are taken by the control loop between two callbacks (Bringup.add_pump): a thread of its own
     would wait for the GIL of a saturated loop for ~0.35 s instead of 0.05."""
     import threading
-    from rtf_lanes import SAMPLE_PERIOD_S
+    from rtf_lanes import die_with_parent, SAMPLE_PERIOD_S
+    die_with_parent()
     with _rtf_graph(st_path, served, node, in_process) as (b, plant, server):
         b.handle_signals()
         stat = f'/proc/self/task/{threading.main_thread().native_id}/schedstat'
@@ -252,16 +253,10 @@ def lanes_rtf(half_s: float, st_path: str, in_process: bool) -> dict:
     summary['ratio'] = pooled['served']['rtf'] / pooled['base']['rtf']
     summary['ratio_5_95'] = rtf_lanes.bootstrap_ratio(ws['served'], ws['base'])
     summary['forwarded_per_s'] = _mean(r['served']['forwarded_per_s'] for r in runs)
-    summary['lockstep_timeouts'] = {n: [_lane_summary(r[n]['log_tail']).get('lockstep_timeouts')
-                                        for r in runs] for n in ws}
+    # (a stop can cost the plant one on resume: its wait for a command is on the wall clock)
+    summary['lockstep_timeouts'] = {n: [r[n]['summary'].get('lockstep_timeouts') for r in runs]
+                                    for n in ws}
     return {'summary': summary, 'windows': ws}
-
-
-def _lane_summary(text: str) -> dict:
-    for line in text.splitlines():
-        if line.startswith('{"rtf_lane"'):
-            return json.loads(line)['rtf_lane']
-    return {}
 
 
 def rtf_lane_figures(s: dict, in_process: bool) -> list:

@@ -37,6 +37,21 @@ sys.path.insert(0, str(HERE))
 import benchlib  # noqa: E402
 
 SAMPLE_PERIOD_S = 0.05
+PARENT_ENV = 'GR_RTF_LANE_PARENT'
+
+
+def die_with_parent() -> None:
+    """In a lane's sim, first thing: SIGKILL when the process that started it dies, however
+    it dies (a stopped lane would otherwise stay, and the other spin on). The group's other
+    members, the server child and the client, then get SIGHUP and SIGCONT from the kernel (an
+    orphaned process group with stopped members)."""
+    import ctypes
+    parent = os.environ.get(PARENT_ENV)
+    if parent is None:
+        return
+    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)     # PR_SET_PDEATHSIG
+    if os.getppid() != int(parent):
+        os._exit(1)             # it died before the prctl
 
 
 class SimLane:
@@ -46,7 +61,8 @@ class SimLane:
         self.name = name
         self.out = Path(tempfile.NamedTemporaryFile('w+', suffix=f'.rtf.{name}.log',
                                                     delete=False).name)
-        env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), PYTHONUNBUFFERED='1')
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), PYTHONUNBUFFERED='1',
+                   **{PARENT_ENV: str(os.getpid())})
         with open(self.out, 'w') as f:
             self.proc = subprocess.Popen(cmd, env=env, stdout=f, stderr=subprocess.STDOUT,
                                          start_new_session=True)
@@ -153,21 +169,51 @@ def run(cmds: dict[str, list[str]], domains: dict[str, int], seconds: float,
         window_s: float, settle_s: float, ready_timeout_s: float = 90.0) -> dict:
     """Start a lane per condition, wait until each runs, alternate, stop: per condition its
     windows' figures and what its child printed last (its summary line)."""
-    lanes = [SimLane(name, domains[name], cmd) for name, cmd in cmds.items()]
-    texts = {}
+    lanes, texts = [], {}
+    term = signal.getsignal(signal.SIGTERM)
+    signal.signal(signal.SIGTERM, _exit_on_term)     # `timeout`, CI: stop the lanes first
     try:
+        for name, cmd in cmds.items():
+            lanes.append(SimLane(name, domains[name], cmd))
         deadline = time.monotonic() + ready_timeout_s
         while not all(lane.ready() for lane in lanes):
             if time.monotonic() > deadline:
                 raise RuntimeError('rtf lanes: not ready in time')
             time.sleep(0.2)
         alternate(lanes, seconds, window_s, settle_s)
+        for lane in lanes:
+            lane.ready()          # raises if the lane's sim ended meanwhile
     finally:
         for lane in lanes:
-            texts[lane.name] = lane.stop()
-    return {lane.name: {'windows': window_rates(texts[lane.name], lane.windows),
-                        'forwarded_per_s': forwarded_rate(texts[lane.name], lane.windows),
-                        'log_tail': texts[lane.name][-400:]} for lane in lanes}
+            try:
+                texts[lane.name] = lane.stop()
+            except Exception as exc:  # noqa: B902 - the other lane is stopped all the same
+                texts[lane.name] = f'stop failed: {exc!r}'
+        signal.signal(signal.SIGTERM, term)
+    out = {}
+    for lane in lanes:
+        ws = window_rates(texts[lane.name], lane.windows)
+        if len(ws) < 0.9 * len(lane.windows):
+            raise RuntimeError(f'rtf lane {lane.name}: {len(lane.windows) - len(ws)} of '
+                               f'{len(lane.windows)} windows without progress:\n'
+                               f'{texts[lane.name][-3000:]}')
+        out[lane.name] = {'windows': ws,
+                          'forwarded_per_s': forwarded_rate(texts[lane.name], lane.windows),
+                          'summary': lane_summary(texts[lane.name])}
+    return out
+
+
+def _exit_on_term(signum, _frame) -> None:
+    raise SystemExit(128 + signum)
+
+
+def lane_summary(text: str) -> dict:
+    """The lane's last line, `{"rtf_lane": {...}}` (forwarded, lockstep_timeouts, sim_s)."""
+    import json
+    for line in reversed(text.splitlines()):
+        if line.startswith('{"rtf_lane"'):
+            return json.loads(line)['rtf_lane']
+    return {}
 
 
 def forwarded_rate(text: str, windows: list[dict]) -> float:
