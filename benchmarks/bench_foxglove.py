@@ -248,10 +248,7 @@ def lanes_rtf(half_s: float, st_path: str, in_process: bool) -> dict:
         runs.append(rtf_lanes.run(cmds, {n: d0 + i for i, n in enumerate(names)}, half_s,
                                   RTF_WINDOW_S, RTF_SETTLE_S))
     ws = {n: [w for r in runs for w in r[n]['windows']] for n in ('base', 'served')}
-    pooled = {n: rtf_lanes.pooled(ws[n]) for n in ws}
-    summary = {n: pooled[n] for n in ws}
-    summary['ratio'] = pooled['served']['rtf'] / pooled['base']['rtf']
-    summary['ratio_5_95'] = rtf_lanes.bootstrap_ratio(ws['served'], ws['base'])
+    summary = rtf_lanes.summarize(ws)
     summary['forwarded_per_s'] = _mean(r['served']['forwarded_per_s'] for r in runs)
     # (a stop can cost the plant one on resume: its wait for a command is on the wall clock)
     summary['lockstep_timeouts'] = {n: [r[n]['summary'].get('lockstep_timeouts') for r in runs]

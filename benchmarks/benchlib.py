@@ -76,6 +76,23 @@ def process_cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
+def children(pid: int) -> list[int]:
+    """The pids of a process's children (those of its main thread; /proc/PID/task/PID/children),
+    [] once it is gone."""
+    try:
+        return [int(k) for k in Path(f'/proc/{pid}/task/{pid}/children').read_text().split()]
+    except (OSError, ValueError):
+        return []
+
+
+def turns(items: list, n: int) -> list:
+    """n turns of two (or more) items, A B B A A B ...: neither always follows the other."""
+    order = []
+    for i in range(n // 2):
+        order += items if i % 2 == 0 else items[::-1]
+    return order
+
+
 def udp_loopback_latency(n: int, payload: bytes = b'', period_s: float = 0.005) -> list[float]:
     """One-way latency [s] of n datagrams (payload + an 8-byte send time) between two sockets
     on 127.0.0.1, one every period_s: the floor under any UDP protocol on this machine."""

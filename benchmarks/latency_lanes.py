@@ -29,6 +29,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 import bench_control  # noqa: E402
+import benchlib  # noqa: E402
 
 
 class _GatedEmulator:
@@ -209,16 +210,9 @@ def cpu_s(lane: Lane) -> dict:
     for name, p in lane.procs.items():
         if p.poll() is None:
             out[name] = bench_control._cpu_s(p.pid)
-            for kid in _children(p.pid):
+            for kid in benchlib.children(p.pid):
                 out[f'{name}.child'] = out.get(f'{name}.child', 0.0) + bench_control._cpu_s(kid)
     return out
-
-
-def _children(pid: int) -> list[int]:
-    try:
-        return [int(k) for k in Path(f'/proc/{pid}/task/{pid}/children').read_text().split()]
-    except (OSError, ValueError):
-        return []
 
 
 def alternate(lanes: list[Lane], seconds: float, segment_s: float, settle_s: float,
@@ -228,9 +222,7 @@ def alternate(lanes: list[Lane], seconds: float, segment_s: float, settle_s: flo
     CPU each lane's processes used while it was fed."""
     n = max(2, int(round(seconds / segment_s)))
     cpu = {lane.name: {} for lane in lanes}
-    order = []
-    for i in range(n // 2):
-        order += lanes if i % 2 == 0 else lanes[::-1]
+    order = benchlib.turns(lanes, n)
     for lane in order:
         lane.set_active(True)
         time.sleep(settle_s)

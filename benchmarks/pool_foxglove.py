@@ -42,12 +42,11 @@ def pooled(runs: list[dict]) -> dict:
     ws = {n: [w for r in runs if 'rtf' in r for w in r['rtf']['windows'][n]]
           for n in ('served', 'base')}
     if ws['served'] and ws['base']:
-        p = {n: rtf_lanes.pooled(ws[n]) for n in ws}
-        out['rtf'] = {'ratio': p['served']['rtf'] / p['base']['rtf'],
-                      'ratio_5_95': rtf_lanes.bootstrap_ratio(ws['served'], ws['base']),
-                      'windows': [len(ws['served']), len(ws['base'])],
-                      'main_cpu_ratio': p['served']['main_cpu_s_per_sim_s']
-                      / p['base']['main_cpu_s_per_sim_s']}
+        s = rtf_lanes.summarize(ws)
+        out['rtf'] = {'ratio': s['ratio'], 'ratio_5_95': s['ratio_5_95'],
+                      'windows': [s['served']['windows'], s['base']['windows']],
+                      'main_cpu_ratio': s['served']['main_cpu_s_per_sim_s']
+                      / s['base']['main_cpu_s_per_sim_s']}
     return out
 
 

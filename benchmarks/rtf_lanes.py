@@ -85,14 +85,10 @@ class SimLane:
         """CPU s so far of the sim process and of its children by kind: `server` (the
         foxglove_server child, python), `client` (node)."""
         out = {'sim': benchlib.process_cpu_s(self.proc.pid)}
-        try:
-            kids = Path(f'/proc/{self.proc.pid}/task/{self.proc.pid}/children').read_text()
-        except OSError:
-            kids = ''
-        for kid in kids.split():
+        for kid in benchlib.children(self.proc.pid):
             try:
                 comm = Path(f'/proc/{kid}/comm').read_text().strip()
-                cpu = benchlib.process_cpu_s(int(kid))
+                cpu = benchlib.process_cpu_s(kid)
             except (OSError, ValueError):
                 continue
             kind = 'client' if comm.startswith('node') else 'server'
@@ -149,11 +145,7 @@ def alternate(lanes: list[SimLane], seconds: float, window_s: float, settle_s: f
     """Run the lanes in turns (A B B A ...) for `seconds` in all, the other stopped."""
     for lane in lanes:
         lane.signal(signal.SIGSTOP)
-    n = max(2, int(round(seconds / window_s)))
-    order = []
-    for i in range(n // 2):
-        order += lanes if i % 2 == 0 else lanes[::-1]
-    for lane in order:
+    for lane in benchlib.turns(lanes, max(2, int(round(seconds / window_s)))):
         lane.signal(signal.SIGCONT)
         t_on = time.monotonic()
         time.sleep(settle_s)
@@ -239,6 +231,15 @@ def pooled(ws: list[dict]) -> dict:
             'main_cpu_s_per_sim_s': cpu / sim if sim else nan,
             'cpu_percent': {k: 100.0 * v / span for k, v in procs.items()} if span else {},
             'windows': len(ws), 'wall_s': wall, 'sim_s': sim}
+
+
+def summarize(ws: dict[str, list[dict]]) -> dict:
+    """Per condition ('served', 'base') its pooled figures; the RTF ratio served / base and
+    its bootstrap interval."""
+    out = {n: pooled(ws[n]) for n in ('served', 'base')}
+    out['ratio'] = out['served']['rtf'] / out['base']['rtf']
+    out['ratio_5_95'] = bootstrap_ratio(ws['served'], ws['base'])
+    return out
 
 
 def bootstrap_ratio(served: list[dict], base: list[dict], n: int = 2000, seed: int = 0):
