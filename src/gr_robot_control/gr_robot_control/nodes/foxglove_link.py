@@ -263,12 +263,12 @@ class FoxgloveLink(Node):
                 tap_id = self._tap_ids.get(tap.topic)
                 if tap_id is None:
                     continue
+                taken = [LinkFrames.message(tap_id, now_ns, data)
+                         for data in self._taps.take(tap)]
                 if tap.latched:
-                    kept.extend((tap_id, LinkFrames.message(tap_id, now_ns, data))
-                                for data in self._taps.take(tap))
+                    kept.extend((tap_id, f) for f in taken)
                 else:
-                    frames.extend(LinkFrames.message(tap_id, now_ns, data)
-                                  for data in self._taps.take(tap))
+                    frames.extend(taken)
         except Exception as exc:  # noqa: B902 - a viewer problem never reaches the graph
             self.get_logger().error(f'viewer tap failed: {exc!r}', throttle_duration_sec=5.0)
         return kept, frames
