@@ -1,6 +1,8 @@
 """Membrane profiles, the elastic solver and the inverse design, by independent references."""
 import math
+import shlex
 
+from float_compare import assert_documents_match
 from gr_membrane_model.core import membrane as mem
 from gr_membrane_model.core.membrane_profile import (flat_floor, load_membrane,
                                                      MembraneFileError, MembraneProfile)
@@ -173,12 +175,16 @@ def test_lab_membrane_matches_the_paper_geometry_and_friction_experiment():
 
 @pytest.mark.parametrize('name', ['lab_spandex', 'flat_floor'])
 def test_shipped_membrane_files_regenerate_identically(name, tmp_path):
-    profile, description, extra = mem.shipped_membranes()[name]
-    out = mem.write_membrane_file(profile, tmp_path / f'{name}.yaml', description, extra)
-    fresh, shipped = load_membrane(out), load_membrane(resolve_config('membranes', name))
-    np.testing.assert_array_equal(fresh.r_table_m, shipped.r_table_m)
-    np.testing.assert_allclose(fresh.z_table_m, shipped.z_table_m, rtol=0, atol=1e-12)
-    assert fresh.k_coefficient == shipped.k_coefficient
+    shipped = load_membrane(resolve_config('membranes', name))
+    argv = shlex.split(shipped.params['membrane.provenance.command'])
+    assert argv[:3] == ['python', '-m', 'gr_membrane_model.core.membrane'], argv
+    argv[argv.index('--out') + 1] = str(tmp_path)
+    assert mem.main(argv[3:]) == 0
+    fresh = load_membrane(tmp_path / f'{name}.yaml')
+    # every text and table length exactly; the floats within 1e-12 relative (z within 1e-12 m
+    # of its zero at the rim): another CPU's numpy kernels differ in the last bits
+    assert_documents_match(dict(fresh.params), dict(shipped.params), rtol=1e-12, atol=1e-12)
+    assert fresh.k_coefficient == shipped.k_coefficient   # a literal of the file, not computed
 
 
 def test_flat_floor_file_gives_no_turning():

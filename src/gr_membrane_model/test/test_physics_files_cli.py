@@ -7,6 +7,7 @@ import shlex
 import subprocess
 import sys
 
+from float_compare import assert_documents_match
 from gr_membrane_model.cli import orbit as orbit_cli
 from gr_membrane_model.cli import spacetime as spacetime_cli
 from gr_membrane_model.core.orbits import metric_of_tables
@@ -28,16 +29,21 @@ OFFDIAGONAL = 'kerr_slow_equatorial'
 def test_shipped_spacetime_regenerates_identically_from_its_recorded_command(name, tmp_path):
     path = resolve_config('spacetimes', name)
     shipped = load_spacetime(path)
-    command = shipped.params['spacetime.provenance.command']
-    argv = shlex.split(command)[1:]
+    argv_shipped = shlex.split(shipped.params['spacetime.provenance.command'])
+    argv = argv_shipped[1:]
     out = tmp_path / 'regen.yaml'
     i = argv.index('-o')
     argv[i + 1] = str(out)
     assert spacetime_cli.main(argv) == 0
-    regen = load_spacetime(out)
-    np.testing.assert_array_equal(regen.r_table_m, shipped.r_table_m)
-    np.testing.assert_allclose(regen.v_table_mps, shipped.v_table_mps, rtol=1e-13)
-    np.testing.assert_allclose(regen.k_table_mps2, shipped.k_table_mps2, rtol=1e-12, atol=1e-15)
+    regen = dict(load_spacetime(out).params)
+    # the command it recorded is the shipped one but for its -o path
+    regen_argv = shlex.split(regen.pop('spacetime.provenance.command'))
+    regen_argv[regen_argv.index('-o') + 1] = argv_shipped[argv_shipped.index('-o') + 1]
+    assert regen_argv == argv_shipped
+    expected = {k: v for k, v in shipped.params.items() if k != 'spacetime.provenance.command'}
+    # every text, kind and table length exactly; the floats within 1e-12 relative (k within
+    # 1e-15 m/s² near its zeros): another CPU's numpy kernels differ in the last bits
+    assert_documents_match(regen, expected, rtol=1e-12, atol=1e-15)
 
 
 @pytest.mark.parametrize('name', SHIPPED)

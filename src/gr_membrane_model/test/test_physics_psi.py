@@ -95,7 +95,9 @@ def test_psi_option_changes_nothing_where_psi_is_one_and_r_zero_still_works(pape
     a = simulate_geodesic(paper.metric, 0.3, th, paper.v_mps(0.3), n_orbits=3, rtol=1e-11)
     b = simulate_geodesic(paper.metric, 0.3, th, paper.v_mps(0.3), n_orbits=3, rtol=1e-11,
                           psi=True)
-    assert np.array_equal(b.x_m, a.x_m) and np.array_equal(b.y_m, a.y_m)
+    # (another code path: equal to rounding, not bit for bit; docs/testing.md, "Floats")
+    np.testing.assert_allclose(b.x_m, a.x_m, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(b.y_m, a.y_m, rtol=0, atol=1e-12)
     # the general Ψ form itself reduces to the flat one where Ψ² = 1, (Ψ²)' = 0
     s = np.array([0.0, 0.21, -0.13, 1.3, 0.05, 0.17])
     np.testing.assert_allclose(geodesic_rhs_psi(paper.metric)(0.0, s),
@@ -119,15 +121,18 @@ def test_psi_option_changes_nothing_where_psi_is_one_and_r_zero_still_works(pape
 # ------------------------------------------------------------------ the vehicle with Ψ
 
 
-def test_vehicle_on_a_flat_floor_reproduces_the_flat_law_exactly(paper):
+def test_vehicle_on_a_flat_floor_reproduces_the_flat_law(paper):
     th = math.radians(70)
     a = simulate_vehicle(paper, 0.3, th, t_end_s=30.0, n_samples=500)
     b = simulate_vehicle(paper, 0.3, th, t_end_s=30.0, n_samples=500, membrane=flat_floor())
-    assert np.array_equal(a.x_m, b.x_m) and np.array_equal(a.y_m, b.y_m)
+    # (the membrane's zero terms are another code path: equal to rounding, not bit for bit)
+    np.testing.assert_allclose(b.x_m, a.x_m, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(b.y_m, a.y_m, rtol=0, atol=1e-12)
     r0, hd = np.array([0.25, 0.35]), np.radians([70.0, 100.0])
     ba = simulate_vehicle_batch(paper, r0, hd, t_end_s=10.0, n_samples=11)
     bb = simulate_vehicle_batch(paper, r0, hd, t_end_s=10.0, n_samples=11, membrane=flat_floor())
-    assert np.array_equal(ba['x_m'], bb['x_m']) and np.array_equal(ba['y_m'], bb['y_m'])
+    np.testing.assert_allclose(bb['x_m'], ba['x_m'], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(bb['y_m'], ba['y_m'], rtol=0, atol=1e-12)
 
 
 def test_vehicle_keeps_the_surface_speed_v_of_r(paper):
