@@ -1,7 +1,10 @@
 """Fixtures shared by every package test and system test (see tests/ros_harness.py)."""
 from __future__ import annotations
 
+import functools
 import os
+from pathlib import Path
+import re
 
 import pytest
 from ros_harness import DomainLease, InProcessGraph, NodeProcess, stop_all
@@ -21,10 +24,37 @@ SERIAL_FILES = frozenset({
 })
 
 
+# What makes a test module need ROS: an import of rclpy, of a message package or of the
+# harnesses that start nodes (`--ros-free` keeps the others: tools/run_tests.py's portability
+# phase runs them again under the other numpy dispatch, docs/testing.md "Floats")
+ROS_IMPORT = re.compile(r'^\s*(?:from|import)\s+(?:rclpy|\w+_msgs|ros_harness|controller_probe|'
+                        r'process_support|closed_loop_support|launch_stand_in)\b', re.M)
+ROS_FIXTURES = frozenset({'ros_graph', 'node_process'})
+
+
+def pytest_addoption(parser):
+    parser.addoption('--ros-free', action='store_true',
+                     help='only the tests whose module imports no ROS and that use no ROS '
+                          'fixture (ros_graph, node_process)')
+
+
+@functools.lru_cache(maxsize=None)
+def _imports_ros(path: Path) -> bool:
+    return bool(ROS_IMPORT.search(path.read_text()))
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.path.name in SERIAL_FILES:
             item.add_marker(pytest.mark.serial)
+    if config.getoption('--ros-free'):
+        keep, drop = [], []
+        for item in items:
+            ros = _imports_ros(item.path) or bool(ROS_FIXTURES & set(item.fixturenames))
+            (drop if ros else keep).append(item)
+        if drop:
+            config.hook.pytest_deselected(items=drop)
+            items[:] = keep
 
 
 @pytest.fixture(autouse=True)

@@ -5,11 +5,16 @@
 1. every test not marked `serial`, on TEST_JOBS pytest-xdist workers (default 2; whole files per
    worker, `--dist loadfile`, so a module's fixtures stay in one process): unit tests, physics,
    lockstep sims and anything whose result does not depend on the machine's load;
-2. the `serial` tests (conftest.SERIAL_FILES: timing-bound multi-process tests, lint) alone.
+2. portability: the ROS-free package tests (src/*/test, `--ros-free`) again, with numpy's
+   AVX-512 kernels switched off (NPY_DISABLE_CPU_FEATURES=PORTABLE_DISPATCH), so a float
+   compared bit for bit across kernels fails here and not on the next machine's CPU
+   (docs/testing.md, "Floats"); on a CPU without AVX-512 both runs take the same kernels. Only
+   in a whole run (no PYTEST_ARGS); `make test-portability` runs it alone;
+3. the `serial` tests (conftest.SERIAL_FILES: timing-bound multi-process tests, lint) alone.
 
-Both phases run even if the first fails (not after an interrupt); the exit code is the first
-failure's. A phase that selects nothing (PYTEST_ARGS naming one file) is not a failure; both
-selecting nothing is pytest's 5. TEST_JOBS=1, or PYTEST_ARGS with a marker expression (`-m`) or
+Every phase runs even if an earlier one fails (not after an interrupt); the exit code is the
+first failure's. A phase that selects nothing (PYTEST_ARGS naming one file) is not a failure;
+all selecting nothing is pytest's 5. TEST_JOBS=1, or PYTEST_ARGS with a marker expression (`-m`) or
 a worker count (`-n`) of their own: one plain pytest run with those arguments.
 Ctrl-C reaches pytest (same process group), which tears its tests down; this script waits.
 """
@@ -25,12 +30,17 @@ import time
 ROOT = Path(__file__).resolve().parents[1]
 NO_TESTS = 5       # pytest's exit code when nothing was selected
 INTERRUPTED = 2    # pytest's exit code after Ctrl-C
+# numpy's names for the AVX-512 dispatch targets (numpy 2.4: X86_V4 and the two AVX512 groups)
+PORTABLE_DISPATCH = 'X86_V4 AVX512_ICL AVX512_SPR'
+PACKAGE_TESTS = sorted(str(p.relative_to(ROOT)) for p in (ROOT / 'src').glob('*/test'))
 
 
-def _run(args: list[str]) -> int:
-    print('+ pytest ' + ' '.join(args), flush=True)
+def _run(args: list[str], env: dict | None = None) -> int:
+    print('+ ' + ''.join(f'{k}="{v}" ' for k, v in (env or {}).items()) + 'pytest '
+          + ' '.join(args), flush=True)
     t0 = time.monotonic()
-    proc = subprocess.Popen([sys.executable, '-m', 'pytest', *args], cwd=ROOT)
+    proc = subprocess.Popen([sys.executable, '-m', 'pytest', *args], cwd=ROOT,
+                            env={**os.environ, **(env or {})})
     # the terminal's Ctrl-C goes to pytest too: let it tear its tests down (node processes,
     # Foxglove children, domain leases) instead of being killed by our own KeyboardInterrupt
     old = signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -46,25 +56,44 @@ def _own_selection(argv: list[str]) -> bool:
     return any(a.startswith(('-m', '-n', '--numprocesses')) for a in argv)
 
 
-def main(argv: list[str]) -> int:
+def portability(jobs: int, argv: list[str]) -> int:
+    """The ROS-free package tests under the other numpy dispatch (phase 2)."""
+    return _run(['-n', str(jobs), '--dist', 'loadfile', '-m', 'not serial', '--ros-free',
+                 *PACKAGE_TESTS, *argv],
+                env={'NPY_DISABLE_CPU_FEATURES': PORTABLE_DISPATCH})
+
+
+def _jobs() -> int | None:
     raw = os.environ.get('TEST_JOBS', '2') or '2'
     try:
-        jobs = int(raw)
+        return int(raw)
     except ValueError:
         print(f'run_tests: TEST_JOBS must be an integer, got {raw!r}', file=sys.stderr)
+        return None
+
+
+def main(argv: list[str]) -> int:
+    jobs = _jobs()
+    if jobs is None:
         return 2
+    if argv[:1] == ['--portability']:
+        return portability(max(jobs, 1), argv[1:])
     if jobs <= 1 or _own_selection(argv):
         return _run(argv)
     t0 = time.monotonic()
-    first = _run(['-n', str(jobs), '--dist', 'loadfile', '-m', 'not serial',
-                  '--ignore=tests/test_lint.py', *argv])
-    if first == INTERRUPTED:
-        return first
-    second = _run(['-m', 'serial', *argv])
-    print(f'make test: both phases in {time.monotonic() - t0:.0f} s', flush=True)
-    if first == NO_TESTS and second == NO_TESTS:
+    codes = [_run(['-n', str(jobs), '--dist', 'loadfile', '-m', 'not serial',
+                   '--ignore=tests/test_lint.py', *argv])]
+    if codes[-1] == INTERRUPTED:
+        return INTERRUPTED
+    if not argv:
+        codes.append(portability(jobs, argv))
+        if codes[-1] == INTERRUPTED:
+            return INTERRUPTED
+    codes.append(_run(['-m', 'serial', *argv]))
+    print(f'make test: {len(codes)} phases in {time.monotonic() - t0:.0f} s', flush=True)
+    if all(c == NO_TESTS for c in codes):
         return NO_TESTS
-    return next((c for c in (first, second) if c not in (0, NO_TESTS)), 0)
+    return next((c for c in codes if c not in (0, NO_TESTS)), 0)
 
 
 if __name__ == '__main__':
