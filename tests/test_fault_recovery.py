@@ -84,6 +84,21 @@ def test_a_tilt_controller_falls_back_on_mocap_while_the_tilt_estimate_is_silent
     assert s.switches == 2
 
 
+def test_a_fallback_hands_over_only_on_an_estimate_it_trusts():
+    s = _selector(fallback_source='tilt')             # fallback_max_sigma_r_m 0.05 by default
+    s.accept('mocap', 1.0)
+    t = 1.0 + 0.5 * TIMEOUT_S + 0.001
+    # the tilt filter's start (σ_r 0.3 m), a broken covariance: no hand-over, nothing fed
+    assert not s.accept('tilt', t, 0.3) and not s.accept('tilt', t, math.nan)
+    assert s.active == 'mocap' and s.untrusted == 2 and s.switches == 0
+    assert s.accept('tilt', t + 0.01, 0.004) and s.active == 'tilt'    # converged: it drives
+    assert not s.accept('tilt', t + 0.02, 0.08)                        # diverged: fed no more
+    assert s.accept('tilt', t + 0.03, None)           # a source that reports no σ is trusted
+    anything = _selector(fallback_source='tilt', fallback_max_sigma_r_m=0.0)
+    anything.accept('mocap', 1.0)
+    assert anything.accept('tilt', t, 0.3)
+
+
 def test_without_a_fallback_tilt_never_feeds_a_mocap_controller():
     s = _selector()
     s.accept('mocap', 1.0)
@@ -113,15 +128,18 @@ def _controller(tmp_path, **cfg) -> Controller:
     return Controller(config, law, load_robot(resolve_config('robots', 'lab_vehicle')))
 
 
-def _dropout(c: Controller, tilt: bool) -> list[tuple[float, object]]:
-    """1 s of mocap, 0.5 s without (tilt at 100 Hz if `tilt`), then mocap again; 100 Hz steps."""
+def _dropout(c: Controller, tilt: bool, tilt_estimate=lambda t: (0.31, 0.005),
+             dropout_s: float = 0.5) -> list[tuple[float, object]]:
+    """1 s of mocap, dropout_s without (tilt at 100 Hz if `tilt`, its (r, σ_r) at t from
+    tilt_estimate), then mocap again until 2.5 s; 100 Hz steps."""
     out = []
     for i in range(250):
         t = 10.0 + 0.01 * i
-        mocap = not (1.0 <= t - 10.0 < 1.5)
+        mocap = not (1.0 <= t - 10.0 < 1.0 + dropout_s)
         for src, on in (('mocap', mocap), ('tilt', tilt)):
-            if on and c.selector.accept(src, t):
-                c.update_state(t, 0.3 if src == 'mocap' else 0.31, math.pi / 2, 0.15, 0.0)
+            r, sigma = (0.3, 0.001) if src == 'mocap' else tilt_estimate(t)
+            if on and c.selector.accept(src, t, sigma):
+                c.update_state(t, r, math.pi / 2, 0.15, 0.0)
         out.append((t, c.step(t)))
     return out
 
@@ -143,6 +161,29 @@ def test_controller_without_a_fresh_fallback_stops_then_resumes(tmp_path):
     assert zero and zero[0] - 10.99 <= TIMEOUT_S + RAMP_S + 0.02
     assert run[-1][1].mode is Mode.RUN and run[-1][1].v_mps > 0.0
     assert c.selector.switches == 0
+
+
+def test_an_unconverged_fallback_stops_the_robot_without_latching_then_drives_once_trusted(
+        tmp_path):
+    """The failure of a loaded run: the tilt filter had not converged when mocap died (r̂ = 0.66 m
+    beyond the table's 0.54 m, σ_r ≈ 0.3 m); driving on it latched the table geofence for good.
+    An untrusted fallback feeds nothing: the stale stop, then the hand-over once σ_r is small."""
+    c = _controller(tmp_path, fallback_source='tilt')
+    assert not c.law.contains(0.66)
+    converged_at = 10.0 + 1.6                 # 0.6 s into a 1.2 s mocap dropout
+
+    def tilt(t):
+        return (0.66, 0.3) if t < converged_at else (0.305, 0.004)
+    run = _dropout(c, tilt=True, tilt_estimate=tilt, dropout_s=1.2)
+    assert c.safety.latched_reason == ''
+    stale = [cmd for t, cmd in run if 11.0 + TIMEOUT_S + RAMP_S + 0.02 <= t < converged_at]
+    assert stale and all(cmd.mode is Mode.STALE and cmd.v_mps == 0.0 for cmd in stale)
+    on_tilt = [cmd for t, cmd in run if converged_at + 0.1 <= t < 12.2]
+    # driving again from rest on tilt (the rate limiter's standing start)
+    assert on_tilt and all(cmd.mode is Mode.RUN and cmd.v_mps > 0.0 for cmd in on_tilt)
+    assert on_tilt[-1].v_mps > 0.05
+    assert c.selector.untrusted > 0 and c.selector.switches == 2   # to tilt, back to mocap
+    assert run[-1][1].mode is Mode.RUN and c.r_m == 0.3
 
 
 def test_switching_the_fallback_off_while_on_it_returns_to_mocap_only(tmp_path):
@@ -244,6 +285,13 @@ def _cmd_probe(ros_graph, name):
     probe.create_subscription(Odometry, 'sim/ground_truth', lambda m: truth.append(
         (time.time(), m.twist.twist.linear.x)), 10)
     return cmds, truth
+
+
+def _gaps(times, t0):
+    """The three longest gaps between arrivals from 0.5 s before t0: (gap, start - t0)."""
+    t = [x for x in times if x > t0 - 0.5]
+    return sorted(((round(b - a, 3), round(a - t0, 3)) for a, b in zip(t, t[1:])),
+                  reverse=True)[:3]
 
 
 def _moving_since(rows, t, v_min=0.05):
@@ -393,24 +441,58 @@ def test_kill_9_of_the_state_node_hands_a_mocap_controller_to_the_real_tilt_filt
     diag: list[tuple[float, dict, int]] = []
     ros_graph.create_node('fallback_diag').create_subscription(
         DiagnosticArray, '/diagnostics', lambda m: diag.extend(
-            (time.time(), {kv.key: kv.value for kv in s.values}, s.level)
+            (time.time(), {kv.key: kv.value for kv in s.values} | {'message': s.message},
+             s.level)
             for s in m.status if s.name == 'controller'), 10)
+    tilt_r: list[tuple[float, float, float]] = []      # (arrival, r̂, σ_r) of tilt/odom
+    true_r: list[float] = []
+    truth_t: list[float] = []
+    watch = ros_graph.create_node('fallback_tilt_watch', namespace='/gr')
+    watch.create_subscription(Odometry, 'tilt/odom', lambda m: tilt_r.append(
+        (time.time(), m.pose.pose.position.x, math.sqrt(max(m.pose.covariance[0], 0.0)))),
+        qos_profile_sensor_data)
+    watch.create_subscription(Odometry, 'sim/ground_truth', lambda m: (
+        true_r.append(math.hypot(m.pose.pose.position.x, m.pose.pose.position.y)),
+        truth_t.append(time.time())), 10)
+
+    def tilt_tracks() -> bool:
+        # the fallback is worth handing to only once it has converged on the robot (the
+        # controller refuses σ_r > fallback_max_sigma_r_m; a fixed sleep here let a starved
+        # tilt filter be killed into before it had, and the hand-over then had nothing to use)
+        return bool(tilt_r and true_r) and tilt_r[-1][2] <= 0.01 and \
+            abs(tilt_r[-1][1] - true_r[-1]) <= 0.02
     ros_graph.wait_for(lambda: _moving_since(cmds, 0.0) or not ctrl.alive(), 60.0, 'orbiting')
-    time.sleep(2.0)                          # the tilt filter has seen the robot move
+    ros_graph.wait_for(lambda: tilt_tracks() or not ctrl.alive(), 30.0,
+                       'the tilt estimate converged on the robot')
     state.kill()
     t_kill = time.time()
-    ros_graph.wait_for(lambda: any(t > t_kill + 0.5 and d['active_source'] == 'tilt'
-                                   for t, d, _l in diag) or not ctrl.alive(), 10.0,
-                       'diagnostics on the tilt fallback')
-    time.sleep(0.5)
-    after = [(s, v) for s, v in cmds if s > t_kill + 0.05]
+
+    def on_tilt_and_running():
+        return next((t for t, d, _l in diag if t > t_kill and d['active_source'] == 'tilt'
+                     and d['message'].startswith('run')), None)
+    ros_graph.wait_for(lambda: on_tilt_and_running() is not None or not ctrl.alive(), 10.0,
+                       'diagnostics: running on the tilt fallback')
+    t_run = on_tilt_and_running()
+    time.sleep(1.0)
+    # (shown on a failure: which input fell silent, when and for how long)
+    print('longest gaps after the kill [s, at s]: plant', _gaps(truth_t, t_kill),
+          'tilt/odom', _gaps([t for t, _r, _s in tilt_r], t_kill))
+    said = [(round(t - t_kill, 2), d['message'], d['r_m']) for t, d, _l in diag if t > t_kill]
+    # The plant stands in for both the mocap system and the IMU, in one process. Fast DDS's
+    # shared-memory transport (always on under ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) holds
+    # a writer to a SIGKILLed reader's port for its 1 s health check, so in some runs the
+    # plant's IMU, and with it tilt/odom, fell silent for 1.0 s at the kill (measured: the
+    # plant's ground truth and tilt/odom both 1.01-1.04 s). The controller then ramps to zero
+    # (the stale stop) and hands over once tilt/odom resumes: the documented behaviour of a
+    # silent fallback. On the vehicle the IMU is another process (vehicle_link) than the
+    # mocap path. Bounded here: running on tilt within 1 s + margin of the kill.
+    assert t_run - t_kill <= 2.5, said
+    after = [(s, v) for s, v in cmds if s > t_run]
     trace = [(round(s - t_kill, 3), round(v, 3)) for s, v in after if not v > 0.02][:40]
     assert len(after) > 20 and all(math.isfinite(v) for s, v in after)
-    # Driving on tilt: no stop at the hand-over. A starved tilt filter (5 processes on 2
-    # cores) may let tilt/odom itself go stale for a moment, and then the documented stale
-    # ramp applies and recovers; a broken hand-over stops the robot for good (≈ 0 % moving).
+    # driving on tilt from then on (a broken hand-over stops the robot for good: ≈ 0 % moving)
     moving = sum(1 for _s, v in after if v > 0.02) / len(after)
-    assert moving >= 0.8 and all(v > 0.02 for _s, v in after[-10:]), (moving, trace)
+    assert moving >= 0.8 and all(v > 0.02 for _s, v in after[-10:]), (moving, trace, said)
     assert all(level == DiagnosticStatus.WARN for t, d, level in diag
                if t > t_kill + 0.5 and d['active_source'] == 'tilt')
     node_process('gr_tracking_bridge.nodes.state', env=KILL_ENV, ros_args=NS,

@@ -32,7 +32,6 @@ EXPECTED = {
     ('plant', 'wheel_speeds'): RELIABLE,
     ('state', 'mocap/pose'): EVERY,
     ('tilt_filter', 'imu/data'): EVERY,
-    ('tilt_filter', 'state/odom'): EVERY,
     ('tilt_filter', 'cmd_vel'): RELIABLE,
     ('controller', 'state/odom'): EVERY,
     ('controller', 'tilt/odom'): EVERY,
@@ -88,6 +87,13 @@ def test_no_driver_or_tool_input_requests_more_than_its_publishers_offer(graphs)
     ctrl = graphs['sim'][('controller', 'estop')]
     assert {p.durability for p in ctrl} == {DurabilityPolicy.TRANSIENT_LOCAL,
                                             DurabilityPolicy.VOLATILE}
+    # and a reliable volatile one, to which a reliable one-shot's early sample is resent
+    assert any(p.durability == DurabilityPolicy.VOLATILE and
+               p.reliability == ReliabilityPolicy.RELIABLE for p in ctrl)
+    # the tilt filter subscribes only the speed input it uses (cmd_vel by default), so the
+    # death of the state node cannot hold its receive path (tests/test_fault_recovery.py)
+    for subs in graphs.values():
+        assert ('tilt_filter', 'cmd_vel') in subs and ('tilt_filter', 'state/odom') not in subs
 
 
 def test_the_audit_table_in_closed_loop_md_says_what_the_nodes_request():

@@ -20,8 +20,10 @@ Source fallback (`SourceSelector`): with fallback_source tilt, a mocap state tha
 renewed for state_timeout_s / 2 (before the stale stop would start) hands the controller to the
 tilt estimate; the first new mocap pose hands it back. The same holds the other way round
 (state_source tilt, fallback_source mocap: mocap drives while the tilt estimate is silent, e.g.
-while the tilt filter restarts). With no fresh fallback either, the state
-ages out and the stale stop above applies unchanged.
+while the tilt filter restarts). The fallback drives only on estimates it trusts, σ_r (pose
+covariance[0]) ≤ fallback_max_sigma_r_m: a tilt filter that has not converged (it starts at
+σ_r = 0.3 m) would steer on a wrong r, or latch the geofence on it. With no fresh, trusted
+fallback either, the state ages out and the stale stop above applies unchanged.
 """
 from __future__ import annotations
 
@@ -61,6 +63,13 @@ class ControllerConfig:
                                  'experiment, mocap as the safety net); none stops on a stale '
                                  'primary',
                                  choices=('none', 'tilt', 'mocap'))
+    fallback_max_sigma_r_m: float = param(0.05, 'm', 'the fallback takes over (and goes on '
+                                          'feeding) only with an estimate whose σ_r (its pose '
+                                          'covariance[0]) is at most this: a tilt filter not '
+                                          'yet converged (σ_r 0.3 m at its start) would steer '
+                                          'on, or latch the geofence on, a wrong r; the stale '
+                                          'stop acts instead until it converges. 0 = any σ',
+                                          min=0.0, max=10.0)
     state_timeout_s: float = param(0.2, 's', 'state older than this (receipt time, node clock) '
                                    '→ ramp to zero', min=0.0, min_open=True, max=10.0)
     use_qos_deadline: bool = param(False, '', 'opt in: also request a QoS deadline of '
@@ -321,7 +330,9 @@ class SourceSelector:
 
     The primary (state_source) always feeds when it arrives, and takes the controller back at
     once. The fallback feeds only after the primary was seen once and then went silent for more
-    than switch_after_s = state_timeout_s / 2, so the hand-over happens before the stale stop.
+    than switch_after_s = state_timeout_s / 2, so the hand-over happens before the stale stop,
+    and only with an estimate it trusts (σ_r ≤ fallback_max_sigma_r_m): an untrusted one feeds
+    nothing, so the stale stop applies until the fallback has converged.
     """
 
     def __init__(self, config: ControllerConfig):
@@ -329,6 +340,7 @@ class SourceSelector:
         self.last_t: dict[str, float] = {}
         self.active = config.state_source
         self.switches = 0
+        self.untrusted = 0       # fallback estimates refused for their σ_r
 
     @property
     def primary(self) -> str:
@@ -347,8 +359,14 @@ class SourceSelector:
     def on_fallback(self) -> bool:
         return self.active != self.primary
 
-    def accept(self, source: str, t_s: float) -> bool:
-        """Note an estimate of `source` received at t_s; True if it should feed the controller."""
+    def trusts(self, sigma_r_m: float | None) -> bool:
+        """A fallback estimate with this σ_r (None: not reported) may feed the controller."""
+        limit = self.config.fallback_max_sigma_r_m
+        return limit <= 0.0 or sigma_r_m is None or sigma_r_m <= limit
+
+    def accept(self, source: str, t_s: float, sigma_r_m: float | None = None) -> bool:
+        """Note an estimate of `source` received at t_s, of radial σ sigma_r_m (None: not
+        reported); True if it should feed the controller."""
         self.last_t[source] = t_s
         if source == self.primary:
             if self.active != source:
@@ -358,6 +376,9 @@ class SourceSelector:
         if source != self.fallback:
             if self.active not in (self.primary, self.fallback):   # fallback switched off
                 self.active = self.primary
+            return False
+        if not self.trusts(sigma_r_m):     # NaN fails the comparison: not trusted either
+            self.untrusted += 1
             return False
         if self.active == source:
             return True

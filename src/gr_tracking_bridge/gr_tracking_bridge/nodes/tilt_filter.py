@@ -75,9 +75,8 @@ class TiltFilter(Node):
         self.pub_odom = self.create_publisher(Odometry, 'tilt/odom', qos_profile_sensor_data)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(Imu, 'imu/data', self._on_imu, qos_profile_sensor_data)
-        cmd_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-        self.create_subscription(TwistStamped, 'cmd_vel', self._on_cmd, cmd_qos)
-        self.create_subscription(Odometry, 'state/odom', self._on_odom, qos_profile_sensor_data)
+        self._speed_sub = None
+        self._subscribe_speed(self.params.speed_source)
         # timers
         self._diag_timer = self.create_timer(self.params.diagnostics_period_s, self._publish_diag)
         self.callback_errors = 0
@@ -91,6 +90,22 @@ class TiltFilter(Node):
             f'tilt_filter: membrane {self.core.membrane.name}, speed from '
             f'{self.params.speed_source}, compensation {"on" if self.params.compensate else "OFF"}'
             f', imu {self.params.imu_rate_hz:g} Hz, mount rpy {self.params.mount_rpy_rad} rad')
+
+    def _subscribe_speed(self, source: str) -> None:
+        """Subscribe the speed input of `source` only (cmd_vel or state/odom). A subscription
+        to the one not used is a DDS association with its publisher: when that process died
+        (kill -9 of the state node, the mocap path), Fast DDS's shared-memory transport held
+        this participant's receive path on the dead port for its 1 s health check, and no IMU
+        sample arrived: the tilt fallback went silent exactly when mocap was lost."""
+        if self._speed_sub is not None:
+            self.destroy_subscription(self._speed_sub)
+        if source == 'odom':
+            self._speed_sub = self.create_subscription(Odometry, 'state/odom', self._on_odom,
+                                                       qos_profile_sensor_data)
+        else:
+            cmd_qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+            self._speed_sub = self.create_subscription(TwistStamped, 'cmd_vel', self._on_cmd,
+                                                       cmd_qos)
 
     # ---------------------------------------------------------------- parameters
     def _values(self, overrides: dict | None = None) -> dict:
@@ -143,6 +158,8 @@ class TiltFilter(Node):
                 return
             self.speed = SpeedInput(new.speed_filter_tau_s, new.cmd_timeout_s,
                                     new.max_accel_mps2)
+            if 'speed_source' in diff:
+                self._subscribe_speed(new.speed_source)
             self._gate_opened = False
             self.get_logger().warn(f'tilt filter rebuilt (state reset) for {sorted(diff)}')
 
