@@ -51,6 +51,7 @@ setup(
             'gr-demo = gr_robot_control.cli.demo:main',
             'vehicle_link = gr_robot_control.nodes.vehicle_link:main',
             'gr-vehicle-emulator = gr_robot_control.cli.vehicle_emulator:main',
+            'gr-estop = gr_robot_control.cli.estop:main',
         ],
     },
 )

@@ -1,24 +1,33 @@
 """Safety inputs that obey every publisher, and QoS mismatches that cannot go unnoticed.
 
 `EstopInput(node, on_estop)` is the e-stop subscription every node that can move the robot
-uses (the controller; a vehicle link). It is a pair of subscriptions on one topic:
+uses (the controller; a vehicle link). It is three subscriptions on one topic:
 
     latched half   reliable + transient_local, depth 1   sees a latched `true` published before
                                                           this node started (late joiner stops)
     any half       best_effort + volatile, depth 10      matches every publisher: reliable or
                                                           best effort, volatile or latched
+    repair half    reliable + volatile, depth 10         a reliable publisher's lost or early
+                                                          sample is resent to it (below)
 
-so `ros2 topic pub --once -w 1 /gr/estop std_msgs/msg/Bool "{data: true}"` (reliable, volatile),
+The repair half is there for the operator's one-shot command. `ros2 topic pub --once -w 1`
+publishes as soon as its writer has matched this node's reader, which can be a millisecond
+before this node has matched the writer. The sample then reaches a reader that does not yet
+know its writer, and is dropped. A best-effort reader has lost it for good. A reliable reader
+asks for it again once it has matched the writer (its first ACKNACK), if the writer still
+lives (`--keep-alive`, 0.1 s by default).
+
+So `ros2 topic pub --once -w 1 /gr/estop std_msgs/msg/Bool "{data: true}"` (reliable, volatile),
 the same with `--qos-reliability best_effort`, rqt, Foxglove's publish panel, a teleop node and
-a latched `--qos-durability transient_local` publisher all reach the node. A latched publisher
-reaches both halves, so `on_estop(engaged: bool)` may be called twice for one message: it must
-be idempotent (a latch is). `ready()` tells a node when it may start moving (not before a
-latched publisher visible on the graph delivered its history). The latched half is
-incompatible with every volatile publisher by design; it is created without rclpy's default
-QoS-event handler (no WARN in this node), and `QosWatch` does not count it as a fault because
-the other half of the pair matches. (The volatile publisher's own process still logs rclpy's
-WARN 'New subscription discovered ... incompatible QoS ... DURABILITY' for the latched half:
-expected; its message reaches the other half.)
+a latched `--qos-durability transient_local` publisher all reach the node. A reliable publisher
+reaches two halves and a latched one all three, so `on_estop(engaged: bool)` may be called up
+to three times for one message: it must be idempotent (a latch is). `ready()` tells a node
+when it may start moving (not before a latched publisher visible on the graph delivered its
+history). The latched half is incompatible with every volatile publisher by design; it is
+created without rclpy's default QoS-event handler (no WARN in this node), and `QosWatch` does
+not count it as a fault because another subscription of the three matches. (The volatile
+publisher's own process still logs rclpy's WARN 'New subscription discovered ... incompatible
+QoS ... DURABILITY' for the latched half: expected; its message reaches the other halves.)
 
 `QosWatch(node)` (installed on every node by `run_node` and by `gr-bringup`, see `watch_qos`)
 checks, once per `period_s` of wall time, every subscription and publisher of its node against
@@ -49,6 +58,9 @@ ESTOP_LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 ESTOP_ANY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                            reliability=ReliabilityPolicy.BEST_EFFORT,
                            durability=DurabilityPolicy.VOLATILE)
+ESTOP_REPAIR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                              reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.VOLATILE)
 # rcl's own topics: their QoS is rcl's, not ours to report
 IGNORED_TOPICS = ('/rosout', '/parameter_events')
 FULL_CHECK_EVERY = 10    # periods between two full checks of an unchanged graph
@@ -95,6 +107,10 @@ class EstopInput:
                                             callback_group=callback_group,
                                             event_callbacks=SubscriptionEventCallbacks(
                                                 use_default_callbacks=False))
+        self.repair = node.create_subscription(Bool, topic, self._on, ESTOP_REPAIR_QOS,
+                                               callback_group=callback_group,
+                                               event_callbacks=SubscriptionEventCallbacks(
+                                                   use_default_callbacks=False))
 
     @property
     def topic_name(self) -> str:

@@ -166,6 +166,8 @@ TOPICS = (
      'microcontroller'),
     ('estop', 'std_msgs/Bool (any QoS: reliable or best effort, volatile or latched)',
      'operator', 'controller'),
+    ('estop/latched', 'std_msgs/Bool (transient local): true while latched, zero until reset',
+     'controller', 'gr-estop, operator'),
     ('spacetime', 'std_msgs/String JSON (transient local)', 'controller', 'recorder, analysis'),
     ('sim/ground_truth', 'nav_msgs/Odometry', 'plant', 'tests, recorder'),
     ('/clock', 'rosgraph_msgs/Clock (use_sim_time)', 'plant', 'every node'),

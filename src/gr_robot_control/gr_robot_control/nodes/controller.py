@@ -29,7 +29,7 @@ from nav_msgs.msg import Odometry
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
-from std_msgs.msg import Float64MultiArray, String
+from std_msgs.msg import Bool, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 CMD_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
@@ -80,6 +80,11 @@ class ControllerNode(Node):
         self.pub_wheels = self.create_publisher(Float64MultiArray, 'wheel_speeds', CMD_QOS,
                                                 event_callbacks=quiet_pub())
         self.pub_spacetime = self.create_publisher(String, 'spacetime', LATCHED_QOS)
+        # true while latched (e-stop, geofence, e-stop heartbeat): zero until ~/reset. Latched,
+        # so any tool confirms a stop by reading it (gr-estop waits for it; ros2 topic echo
+        # --qos-durability transient_local --once estop/latched)
+        self.pub_latched = self.create_publisher(Bool, 'estop/latched', LATCHED_QOS)
+        self._latched_said: bool | None = None
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         state_qos = QoSProfile(depth=qos_profile_sensor_data.depth,
                                reliability=qos_profile_sensor_data.reliability,
@@ -119,6 +124,7 @@ class ControllerNode(Node):
         self._cmd_msg = TwistStamped()           # reused: publish() serialises it at once
         self._last_mode = None
         self._publish_spacetime()
+        self._say_latched(False)
         self._check_reach()
         self.get_logger().info(
             f'controller: spacetime {law.tables.name} [{law.tables.r_min_m:g}, '
@@ -168,7 +174,8 @@ class ControllerNode(Node):
         was = sel.active
         now_ns = self.get_clock().now().nanoseconds    # one clock read per message
         now_s = now_ns * 1e-9
-        if not sel.accept(source, now_s):
+        var_r = msg.pose.covariance[0]
+        if not sel.accept(source, now_s, math.sqrt(var_r) if var_r >= 0.0 else math.nan):
             return
         if sel.active != was:
             self._log_source_switch(was)
@@ -305,6 +312,13 @@ class ControllerNode(Node):
         self.commands += 1
         if self.params.config.publish_wheel_speeds:
             self.pub_wheels.publish(Float64MultiArray(data=[float(left), float(right)]))
+        self._say_latched(mode is Mode.LATCHED)   # after the zero command it confirms
+
+    def _say_latched(self, latched: bool) -> None:
+        """Publish estop/latched when it changes (after the zero command that latched)."""
+        if latched != self._latched_said:
+            self._latched_said = latched
+            self.pub_latched.publish(Bool(data=latched))
 
     def _lead_s(self) -> float:
         lead = self.core.config.lead_s
@@ -328,7 +342,7 @@ class ControllerNode(Node):
             ('spacetime', c.law.tables.name), ('content_hash', c.law.tables.content_hash()),
             ('r_m', 'none' if c.r_m is None else f'{c.r_m:.4f}'),
             ('active_source', sel.active), ('fallback_source', c.config.fallback_source),
-            ('source_switches', sel.switches),
+            ('source_switches', sel.switches), ('fallback_untrusted', sel.untrusted),
             ('dropped_inputs', c.safety.dropped_inputs),
             ('deadline_misses', self.deadline_misses), ('commands', self.commands),
             ('trigger', c.config.trigger), ('lead_s', f'{self._lead_s():.4f}'),
