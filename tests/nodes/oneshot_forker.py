@@ -7,7 +7,7 @@ forked child, a new process with its own DDS participant, as a new `ros2 topic p
 stdin lines:
     once KIND   exactly what `ros2 topic pub --once -w 1 <ns>/estop std_msgs/msg/Bool
                 "{data: true}"` does (ros2cli 0.32, pub.py): create the publisher (KIND reliable
-                = the default QoS, reliable + volatile, depth 1; best_effort; latched), wait for
+                = the default QoS, reliable + volatile; best_effort; latched), wait for
                 one matched subscription, publish once, exit 0.1 s later (`--keep-alive`);
     estop       `gr-estop --namespace <ns>`: the same main() as the console script.
 
@@ -21,18 +21,9 @@ import sys
 import time
 
 from gr_robot_control.cli import estop as estop_cli
+from nodes.estop_pub import PROFILES    # ros2 topic pub's QoS choices
 import rclpy
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool
-
-PROFILES = {
-    'reliable': QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                           durability=DurabilityPolicy.VOLATILE),
-    'best_effort': QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
-                              durability=DurabilityPolicy.VOLATILE),
-    'latched': QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.TRANSIENT_LOCAL),
-}
 
 
 def _once(topic: str, kind: str) -> int:
