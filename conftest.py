@@ -17,7 +17,8 @@ from ros_harness import DomainLease, InProcessGraph, NodeProcess, stop_all
 # - test_lint.py: it starts flake8 when collected (each parallel worker would start one).
 SERIAL_FILES = frozenset({
     'test_bag_play_split_errors.py', 'test_closed_loop_processes.py',
-    'test_estop_any_publisher.py', 'test_estop_settle.py', 'test_fault_injection.py',
+    'test_estop_any_publisher.py', 'test_estop_one_shot.py', 'test_estop_settle.py',
+    'test_fault_injection.py',
     'test_fault_recovery.py', 'test_foxglove_link.py', 'test_foxglove_live.py',
     'test_hardware_launch_loopback.py', 'test_lint.py', 'test_signal_shutdown.py',
     'test_vehicle_link.py', 'test_vehicle_speed_loop_delay.py',

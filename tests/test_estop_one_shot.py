@@ -5,7 +5,8 @@ recommendation, `ros2 topic pub --once -w 1 /gr/estop ...`, publishes as soon as
 matched the controller and exits 0.1 s later, so its one sample is lost whenever the
 controller had not matched the writer yet; `gr-estop` publishes latched, republishes, and exits
 only once the controller's latched `estop/latched` confirms the stop. Both run interleaved, in
-the parallel phase of `make test`, i.e. under its load. GR_ESTOP_TRIES sets the gr-estop tries
+the serial phase of `make test` (a new process each try is a load the parallel phase's
+discovery-timed tests do not take well). GR_ESTOP_TRIES sets the gr-estop tries
 (default 20; the old command gets half); `make bench` (benchmarks/bench_estop.py) runs 200.
 """
 from __future__ import annotations
