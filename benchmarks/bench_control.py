@@ -322,7 +322,7 @@ def ring_cost_s(executor_name: str, seconds: float) -> float:
     import rclpy
     from rclpy.context import Context
     from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
-    from gr_robot_control.cli.bringup import make_executor
+    from gr_bringup.cli.bringup import make_executor
     types = []
     for t in RING_TYPES:
         mod, name = t.rsplit('.', 1)
@@ -389,8 +389,8 @@ def sim_phase(wall_s: float, st_path: str, mocap_hz: float, control_hz: float,
               executor: str, record: bool, truth_every: int = 0, cli: bool = False) -> dict:
     """Run the in-process sim graph for wall_s after the controller engaged (cli: with the
     parameter services, exactly as the gr-bringup command builds it; else gr-demo's mode)."""
-    from gr_robot_control.cli.bringup import Bringup
-    from gr_robot_control.core.graph import GraphOptions
+    from gr_bringup.cli.bringup import Bringup
+    from gr_bringup.core.graph import GraphOptions
     rec_dir = tempfile.mkdtemp(prefix='bench_rec_')
     opts = GraphOptions(spacetime=st_path, real_time_factor=100.0, namespace='bench_rtf',
                         record=record, record_dir=rec_dir,
@@ -440,10 +440,10 @@ def core_costs_s(st_path: str, n: int = 2000) -> dict:
     """Wall seconds per call of the ROS-free work in one sim tick, outside any executor: the
     plant's physics tick with its mocap sample, the state estimator's update, the controller's
     update_state and step (the law on the spacetime tables)."""
-    from gr_membrane_model.core.paths import resolve_config
+    from gr_common.core.paths import resolve_config
     from gr_membrane_model.core.plant import PlantConfig, PlantSim, read_wheel_geometry
     from gr_membrane_model.core.spacetime_file import load_spacetime
-    from gr_membrane_model.nodes.plant import load_membrane_named
+    from gr_membrane_model.core.membrane_profile import load_membrane_named
     from gr_robot_control.core.controller import ControlLaw, Controller, ControllerConfig
     from gr_robot_control.core.robot import load_robot
     from gr_tracking_bridge.core.state_estimator import PoseDifferentiator, StateConfig
@@ -589,7 +589,7 @@ def main(argv=None) -> int:
     if a.echo:
         return echo_main(*a.echo)
     from closed_loop_support import write_spacetime
-    from gr_robot_control.core.graph import describe, GraphOptions
+    from gr_bringup.core.graph import describe, GraphOptions
     phases = set(a.only.split(','))
     seconds = 10.0 if a.quick else 30.0
     st_path = str(write_spacetime(Path(tempfile.mkdtemp()) / 'bench_st.yaml'))

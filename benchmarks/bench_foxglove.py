@@ -130,7 +130,7 @@ def lanes_latency(kind: str, seconds: float, st_path: str, node: str, aa: bool =
                     '-p', 'trigger:=event', '-p', 'lead_s:=0.0'])
                 if served:    # its defaults: max_rate_hz 50, nice_increment 10
                     log = lane.start('foxglove', ros + [
-                        'gr_robot_control.nodes.foxglove_server', '--ros-args',
+                        'gr_live_view.nodes.foxglove_server', '--ros-args',
                         '-r', '__ns:=/bench', '-p', 'port:=0'])
         for lane in lanes:               # start-up, discovery, first commands: each alone
             lane.set_active(True)
@@ -173,8 +173,8 @@ def _port(log: Path, timeout_s: float = 30.0) -> int:
 def _rtf_graph(st_path: str, served: bool, node: str, in_process: bool = False):
     """The RTF runs' sim (Bringup, lockstep, x8 asked), warmed up the same way served or not,
     commanding: yields (bringup, plant, server or None)."""
-    from gr_robot_control.cli.bringup import Bringup
-    from gr_robot_control.core.graph import GraphOptions
+    from gr_bringup.cli.bringup import Bringup
+    from gr_bringup.core.graph import GraphOptions
     opts = GraphOptions(spacetime=st_path, real_time_factor=8.0, namespace='bench_rtf',
                         plant={'initial_x_m': 0.3, 'initial_yaw_rad': 1.2,
                                'initial_v_mps': 0.16, 'mocap_rate_hz': 240.0,
@@ -186,7 +186,7 @@ def _rtf_graph(st_path: str, served: bool, node: str, in_process: bool = False):
         nodes = b.start()
         # the same warm-up in both runs (discovery, first commands), then the measured window
         if served:
-            from gr_robot_control.nodes.foxglove_server import serve
+            from gr_live_view.nodes.hosting import serve
             server = serve(b, port=0, in_process=in_process)
             b.spin_until(None, 1.5)                      # discovery: every topic served
             client = start_client(node, server.port, 1e6)   # until we stop it

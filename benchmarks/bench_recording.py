@@ -43,7 +43,7 @@ def _qos():
 
 
 def _classes():
-    from gr_robot_control.nodes.recorder import message_class
+    from gr_common.ros.messages import message_class
     return {t: message_class(ty) for t, (ty, _hz) in TOPICS.items()}
 
 
@@ -123,7 +123,7 @@ def _phase(ctx, role: str, duration_s: float, paced: bool, work: Path, env: dict
         cmd = [sys.executable, str(Path(__file__).resolve()), '--role', 'baseline',
                '--out', str(count_file)]
     else:
-        cmd = [sys.executable, '-m', 'gr_robot_control.nodes.recorder', '--ros-args',
+        cmd = [sys.executable, '-m', 'gr_recording.nodes.recorder', '--ros-args',
                '-p', f'output_dir:={work}', '-p', f'bag_name:={bag_name}',
                '-p', 'topics:=[' + ','.join(TOPICS) + ']', '-p', 'discovery_period_s:=0.2']
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL,
@@ -147,7 +147,7 @@ def _phase(ctx, role: str, duration_s: float, paced: bool, work: Path, env: dict
         got = json.loads(count_file.read_text())['received']
         size = None
     else:
-        from gr_robot_control.core.bag.reader import BagReader
+        from gr_recording.core.bag.reader import BagReader
         with BagReader(work / bag_name) as r:
             got = r.message_count
         size = sum(p.stat().st_size for p in (work / bag_name).glob('*.mcap'))
@@ -218,10 +218,10 @@ def bench_analysis(hours: float) -> tuple[list, dict]:
     from gr_membrane_model.core.dynamics import simulate_vehicle
     from gr_membrane_model.core.spacetime_file import dump_spacetime, tables_from_parameters
     from gr_membrane_model.core.spacetime_gen import generate_parameters
-    from gr_robot_control.core.analysis import analyze_bags
-    from gr_robot_control.core.bag import qos
-    from gr_robot_control.core.bag.reader import BagReader
-    from gr_robot_control.core.bag.writer import BagWriter
+    from gr_recording.core.analysis import analyze_bags
+    from gr_common.core import qos_profiles as qos
+    from gr_recording.core.bag.reader import BagReader
+    from gr_recording.core.bag.writer import BagWriter
     with tempfile.TemporaryDirectory(prefix='bench_an_') as tmp:
         tmp = Path(tmp)
         params = generate_parameters('schwarzschild_isotropic', {'r_s_m': 0.0031}, 0.05, 0.2,

@@ -198,7 +198,7 @@ def main(argv=None) -> int:
     commands = {
         'controller': (script('gr_robot_control', 'controller') + [
             '--ros-args', '-r', '__ns:=/b', '-p', 'spacetime:=flat'], 'controller: spacetime'),
-        'recorder': (script('gr_robot_control', 'recorder') + [
+        'recorder': (script('gr_recording', 'recorder') + [
             '--ros-args', '-r', '__ns:=/b', '-p', f'output_dir:={rec_dir}'], 'recording to'),
     }
     talker = ([sys.executable, '-m', 'nodes.twist_talker'], '')

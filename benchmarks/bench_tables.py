@@ -33,11 +33,11 @@ import time
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import benchlib  # noqa: E402
 
+from gr_common.core.paths import resolve_config  # noqa: E402
 from gr_membrane_model.core.dynamics import simulate_geodesic, simulate_vehicle  # noqa: E402
 from gr_membrane_model.core.membrane_profile import flat_floor  # noqa: E402
 from gr_membrane_model.core.orbits import analyze_result, metric_of_tables  # noqa: E402
 from gr_membrane_model.core.orbits import precession_quadrature  # noqa: E402
-from gr_membrane_model.core.paths import resolve_config  # noqa: E402
 from gr_membrane_model.core.programming import Program  # noqa: E402
 from gr_membrane_model.core.spacetime_file import load_spacetime  # noqa: E402
 from gr_membrane_model.core.spacetime_file import tables_from_parameters  # noqa: E402

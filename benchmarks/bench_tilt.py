@@ -37,7 +37,7 @@ def main(argv=None) -> int:
     from filterpy.kalman import ExtendedKalmanFilter
     from gr_membrane_model.core.imu_model import ImuNoise, ImuSimulator
     from gr_membrane_model.core.membrane_profile import load_membrane
-    from gr_membrane_model.core.paths import resolve_config
+    from gr_common.core.paths import resolve_config
     from gr_tracking_bridge.core.tilt import RThetaEkf, SlopeTable, TiltFilter, TiltFilterParams
     from gr_tracking_bridge.core.tilt import offline as off
 

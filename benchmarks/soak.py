@@ -3,7 +3,7 @@
     python benchmarks/soak.py [--duration-s 1800] [--quick] [--real-time-factor 8]
 
 Runs the in-process sim graph of `gr-bringup sim --record` (plant → state → controller, plus the
-recorder; `gr_robot_control.cli.bringup.Bringup` on `core/graph.describe`), the way gr-demo does,
+recorder; `gr_bringup.cli.bringup.Bringup` on `core/graph.describe`), the way gr-demo does,
 for --duration-s of wall time (--quick: 120 s), and checks three things:
 
 * memory: the process RSS (/proc/self/statm) is sampled every --sample-s wall seconds; after a
@@ -252,11 +252,11 @@ def run(duration_s: float, real_time_factor: float, sample_s: float, window_orbi
         r0_m: float = 0.3, heading_deg: float = 90.0,
         executor: str = 'events') -> tuple[list[dict], dict]:
     from gr_membrane_model.core.orbits import analyze_orbit, predict_orbit
-    from gr_membrane_model.core.paths import resolve_config
+    from gr_common.core.paths import resolve_config
     from gr_membrane_model.core.spacetime_file import load_spacetime
-    from gr_robot_control.cli.bringup import Bringup
-    from gr_robot_control.cli.demo import pre_periapsis_start
-    from gr_robot_control.core.graph import GraphOptions
+    from gr_bringup.cli.bringup import Bringup
+    from gr_bringup.cli.demo_report import pre_periapsis_start
+    from gr_bringup.core.graph import GraphOptions
 
     path = resolve_config('spacetimes', spacetime)
     tables = load_spacetime(path)

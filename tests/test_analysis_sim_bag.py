@@ -16,10 +16,10 @@ import time
 from gr_membrane_model.core.dynamics import simulate_vehicle
 from gr_membrane_model.core.spacetime_file import dump_spacetime, tables_from_parameters
 from gr_membrane_model.core.spacetime_gen import generate_parameters
-from gr_robot_control.cli.analyze import main as analyze_main
-from gr_robot_control.core.analysis import analyze_bags
-from gr_robot_control.core.bag.cdr import parse_pose
-from gr_robot_control.nodes.recorder import Recorder
+from gr_recording.cli.analyze import main as analyze_main
+from gr_recording.core.analysis import analyze_bags
+from gr_recording.core.bag.cdr import parse_pose
+from gr_recording.nodes.recorder import Recorder
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
@@ -91,7 +91,7 @@ def _record_sim_run(ros_graph, tmp_path, tables, name='sim_run', publish_spaceti
 def test_gr_analyze_reproduces_the_prediction_within_closed_loop_tolerances(
         ros_graph, tmp_path, spacetime):
     bag, res = _record_sim_run(ros_graph, tmp_path, spacetime)
-    out = subprocess.run([sys.executable, '-m', 'gr_robot_control.cli.analyze', str(bag),
+    out = subprocess.run([sys.executable, '-m', 'gr_recording.cli.analyze', str(bag),
                           '--out', str(tmp_path / 'report')], capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 0, out.stderr
@@ -126,7 +126,7 @@ def test_analysis_errors_are_one_clear_line(ros_graph, tmp_path, spacetime, caps
     bag, _res = _record_sim_run(ros_graph, tmp_path, spacetime, name='no_st',
                                 publish_spacetime=False, t_end_s=3.0)
 
-    out = subprocess.run([sys.executable, '-m', 'gr_robot_control.cli.analyze', str(bag),
+    out = subprocess.run([sys.executable, '-m', 'gr_recording.cli.analyze', str(bag),
                           '--out', str(tmp_path / 'r')], capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 1 and out.stderr.count('\n') == 1, out.stderr
@@ -157,7 +157,7 @@ def test_pose_parser_agrees_with_rclpy_serialisation():
 
 
 def test_comparison_starts_once_the_vehicle_holds_its_programmed_speed(spacetime):
-    from gr_robot_control.core.analysis import Trajectory, settled_time_s
+    from gr_recording.core.analysis import Trajectory, settled_time_s
     r = 0.1
     v = spacetime.v_mps(r)
     t = np.arange(0.0, 5.0, 0.01)

@@ -7,8 +7,8 @@ import sys
 import time
 
 from geometry_msgs.msg import PoseStamped
-from gr_robot_control.core.bag.reader import BagReader
-from gr_robot_control.core.bag.recovery import is_unfinished
+from gr_recording.core.bag.reader import BagReader
+from gr_recording.core.bag.recovery import is_unfinished
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosbags.highlevel import AnyReader
@@ -33,7 +33,7 @@ def test_sigkill_loses_at_most_one_second_after_recovery(ros_graph, node_process
     node = ros_graph.create_node('talker')
     pub = node.create_publisher(PoseStamped, '/gr/mocap/pose',
                                 QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
-    rec = node_process('gr_robot_control.nodes.recorder', ros_args=[
+    rec = node_process('gr_recording.nodes.recorder', ros_args=[
         '-p', f'output_dir:={tmp_path}', '-p', 'bag_name:=crash',
         '-p', 'flush_period_s:=0.5', '-p', 'discovery_period_s:=0.1'])
     ros_graph.wait_for(lambda: pub.get_subscription_count() > 0, 20.0, 'recorder subscribed')
@@ -45,7 +45,7 @@ def test_sigkill_loses_at_most_one_second_after_recovery(ros_graph, node_process
     assert rec.returncode == -9
     bag = tmp_path / 'crash'
     assert is_unfinished(bag)
-    out = subprocess.run([sys.executable, '-m', 'gr_robot_control.cli.bag', 'recover',
+    out = subprocess.run([sys.executable, '-m', 'gr_recording.cli.bag', 'recover',
                           str(bag)], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     with BagReader(bag) as r:
@@ -68,7 +68,7 @@ def test_recorder_recovers_unfinished_bags_at_start(ros_graph, node_process, tmp
     # an unfinished bag: a recorder killed before it ever closed
     node = ros_graph.create_node('talker')
     pub = node.create_publisher(PoseStamped, '/gr/mocap/pose', 10)
-    rec = node_process('gr_robot_control.nodes.recorder', name='rec1', ros_args=[
+    rec = node_process('gr_recording.nodes.recorder', name='rec1', ros_args=[
         '-p', f'output_dir:={tmp_path}', '-p', 'bag_name:=first',
         '-p', 'flush_period_s:=0.1', '-p', 'discovery_period_s:=0.1'])
     ros_graph.wait_for(lambda: pub.get_subscription_count() > 0, 20.0, 'recorder subscribed')
@@ -76,7 +76,7 @@ def test_recorder_recovers_unfinished_bags_at_start(ros_graph, node_process, tmp
     time.sleep(0.5)
     rec.kill()
     assert is_unfinished(tmp_path / 'first')
-    rec2 = node_process('gr_robot_control.nodes.recorder', name='rec2', ros_args=[
+    rec2 = node_process('gr_recording.nodes.recorder', name='rec2', ros_args=[
         '-p', f'output_dir:={tmp_path}', '-p', 'bag_name:=second'])
     ros_graph.wait_for(lambda: (tmp_path / 'first' / 'metadata.yaml').exists(), 20.0,
                        'recovery at start')
@@ -88,9 +88,9 @@ def test_recorder_recovers_unfinished_bags_at_start(ros_graph, node_process, tmp
 def test_a_live_recording_is_never_taken_for_a_crashed_one(tmp_path):
     from rclpy.serialization import serialize_message
 
-    from gr_robot_control.core.bag.errors import BagError
-    from gr_robot_control.core.bag.recovery import find_unfinished, recover_bag
-    from gr_robot_control.core.bag.writer import BagWriter
+    from gr_recording.core.bag.errors import BagError
+    from gr_recording.core.bag.recovery import find_unfinished, recover_bag
+    from gr_recording.core.bag.writer import BagWriter
     w = BagWriter(tmp_path / 'live')
     w.add_topic('/gr/mocap/pose', 'geometry_msgs/msg/PoseStamped')
     w.write('/gr/mocap/pose', serialize_message(PoseStamped()), 1, 1)

@@ -8,12 +8,12 @@ import subprocess
 import sys
 
 from geometry_msgs.msg import PoseStamped
-from gr_robot_control.core.bag import metadata as md
-from gr_robot_control.core.bag import qos
-from gr_robot_control.core.bag.errors import BagError, BagNameError
-from gr_robot_control.core.bag.player import Pacer, Ticker
-from gr_robot_control.core.bag.reader import BagReader
-from gr_robot_control.core.bag.writer import bag_path, BagWriter, WriterOptions
+from gr_common.core import qos_profiles as qos
+from gr_recording.core.bag import metadata as md
+from gr_recording.core.bag.errors import BagError, BagNameError
+from gr_recording.core.bag.player import Pacer, Ticker
+from gr_recording.core.bag.reader import BagReader
+from gr_recording.core.bag.writer import bag_path, BagWriter, WriterOptions
 from mcap.reader import make_reader
 import numpy as np
 import pytest
@@ -44,7 +44,7 @@ def _write_bag(bag: Path, log_times_ns, **options) -> BagWriter:
 
 
 def _gr_bag(*args, timeout=60):
-    return subprocess.run([sys.executable, '-m', 'gr_robot_control.cli.bag', *map(str, args)],
+    return subprocess.run([sys.executable, '-m', 'gr_recording.cli.bag', *map(str, args)],
                           capture_output=True, text=True, timeout=timeout)
 
 
@@ -66,7 +66,7 @@ def test_playback_keeps_order_and_timing_within_5_ms(ros_graph, node_process, tm
     for attempt in range(3):
         received.clear()
         clocks.clear()
-        player = node_process('gr_robot_control.cli.bag', name=f'play{attempt}', args=[
+        player = node_process('gr_recording.cli.bag', name=f'play{attempt}', args=[
             'play', str(tmp_path / 'paced'), '--wait-for-subscribers', '30', '--delay', '0.5',
             '--clock', '50'])
         ros_graph.wait_for(lambda: len(received) == len(log_times) or not player.alive(), 30.0,

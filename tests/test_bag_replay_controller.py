@@ -3,7 +3,7 @@ into a fresh state node + controller (no plant) gives the commands the original 
 
 1. An accelerated sim run (in-process bringup, plant in lockstep, recorder on) of a fast
    spacetime (radial period ≈ 10 s) for a bit more than one orbit.
-2. `python -m gr_robot_control.cli.bag play BAG --topics /gr/mocap/pose --clock 50 --rate R`
+2. `python -m gr_recording.cli.bag play BAG --topics /gr/mocap/pose --clock 50 --rate R`
    as a subprocess on the test's domain. The controller ran on sim time in the recording, so it
    does in the replay: the player's `/clock` (bag time = the recorder's sim log time) is its
    clock. The state node and controller get exactly the parameters the sim graph gives them
@@ -21,10 +21,10 @@ import sys
 
 from closed_loop_support import write_spacetime
 from geometry_msgs.msg import TwistStamped
+from gr_bringup.cli.bringup import Bringup
+from gr_bringup.core.graph import describe, GraphOptions
 from gr_membrane_model.core.spacetime_file import load_spacetime
-from gr_robot_control.cli.bringup import Bringup
-from gr_robot_control.core.bag.reader import BagReader
-from gr_robot_control.core.graph import describe, GraphOptions
+from gr_recording.core.bag.reader import BagReader
 import numpy as np
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -110,7 +110,7 @@ def test_controller_replayed_against_recorded_poses_gives_the_recorded_commands(
              m.twist.angular.z)),
         QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
     play = subprocess.run(
-        [sys.executable, '-m', 'gr_robot_control.cli.bag', 'play', str(bag_dir),
+        [sys.executable, '-m', 'gr_recording.cli.bag', 'play', str(bag_dir),
          '--topics', f'/{NS}/mocap/pose', '--clock', str(CLOCK_HZ), '--rate', str(PLAY_RATE),
          '--wait-for-subscribers', '10', '--delay', '0.5'],
         env=ros_env(ros_domain_id), capture_output=True, text=True, timeout=60)

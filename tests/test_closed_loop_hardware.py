@@ -5,9 +5,9 @@ import math
 
 from closed_loop_support import write_spacetime
 from geometry_msgs.msg import TwistStamped
+from gr_bringup.cli.bringup import Bringup
+from gr_bringup.core.graph import GraphOptions
 from gr_membrane_model.nodes.plant import Plant
-from gr_robot_control.cli.bringup import Bringup
-from gr_robot_control.core.graph import GraphOptions
 from gr_tracking_bridge.nodes.natnet_emulator import NatNetEmulatorNode
 from nav_msgs.msg import Odometry
 from rclpy.parameter import Parameter

@@ -7,9 +7,9 @@ import time
 from closed_loop_support import write_flat, write_spacetime
 from controller_probe import NO_SETTLE, RELIABLE1, StateProbe
 from geometry_msgs.msg import TwistStamped
-from gr_robot_control.cli.bringup import Bringup
-from gr_robot_control.cli.demo import run_demo
-from gr_robot_control.core.graph import GraphOptions
+from gr_bringup.cli.bringup import Bringup
+from gr_bringup.cli.demo import run_demo
+from gr_bringup.core.graph import GraphOptions
 from gr_robot_control.nodes.controller import ControllerNode
 from nav_msgs.msg import Odometry
 import numpy as np

@@ -12,7 +12,7 @@ import time
 
 from closed_loop_support import write_spacetime
 from controller_probe import StateProbe
-from gr_membrane_model.nodes.qos_guard import EstopInput
+from gr_common.ros.qos_guard import EstopInput
 from gr_robot_control.core.controller import ControllerConfig
 from gr_robot_control.nodes.controller import ControllerNode
 from rclpy.parameter import Parameter

@@ -8,12 +8,12 @@ import time
 
 from closed_loop_support import write_spacetime
 from controller_probe import NO_SETTLE, StateProbe
+from gr_bringup.cli.bringup import Bringup, make_executor
+from gr_bringup.core.graph import describe, GraphOptions
+from gr_common.core.paths import resolve_config
 from gr_membrane_model.core.membrane_profile import flat_floor
-from gr_membrane_model.core.paths import resolve_config
 from gr_membrane_model.core.spacetime_file import load_spacetime
-from gr_robot_control.cli.bringup import Bringup, make_executor
 from gr_robot_control.core.controller import ControlLaw, Controller, ControllerConfig
-from gr_robot_control.core.graph import describe, GraphOptions
 from gr_robot_control.core.robot import load_robot
 from gr_robot_control.nodes.controller import ControllerNode
 import pytest

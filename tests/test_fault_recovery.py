@@ -18,8 +18,8 @@ from closed_loop_support import write_spacetime
 from controller_probe import NO_SETTLE, NO_SETTLE_ARGS
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TwistStamped
+from gr_common.core.paths import resolve_config
 from gr_membrane_model.core.membrane_profile import flat_floor
-from gr_membrane_model.core.paths import resolve_config
 from gr_membrane_model.core.spacetime_file import load_spacetime
 from gr_robot_control.core.controller import (ControlLaw, Controller, ControllerConfig, Mode,
                                               SourceSelector)

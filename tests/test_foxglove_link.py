@@ -100,9 +100,9 @@ def test_server_process_ends_with_gr_bringup(ros_domain_id, tmp_path, pattern):
 
 FAST_MODE = textwrap.dedent("""
     import sys, time
-    from gr_robot_control.cli.bringup import Bringup
-    from gr_robot_control.core.graph import GraphOptions
-    from gr_robot_control.nodes.foxglove_server import serve
+    from gr_bringup.cli.bringup import Bringup
+    from gr_bringup.core.graph import GraphOptions
+    from gr_live_view.nodes.hosting import serve
     opts = GraphOptions(spacetime='flat', namespace='gr', real_time_factor=2.0,
                         plant={'initial_x_m': 0.3, 'initial_v_mps': 0.1}, markers=True)
     b = Bringup(opts, parameter_services=False, executor='events')
@@ -147,10 +147,10 @@ def test_a_stopped_server_process_never_holds_up_the_control_loop(
     small pipe and buffer: the link drops what the child cannot take, the sim keeps its pace and
     the controller its commands; SIGCONT: the buffer drains, the stream is whole (the child
     still serves a client the state)."""
-    from gr_robot_control.cli.bringup import Bringup
-    from gr_robot_control.core.graph import GraphOptions
-    from gr_robot_control.nodes import foxglove_link
-    from gr_robot_control.nodes.foxglove_server import serve
+    from gr_bringup.cli.bringup import Bringup
+    from gr_bringup.core.graph import GraphOptions
+    from gr_live_view.nodes import foxglove_link
+    from gr_live_view.nodes.hosting import serve
     monkeypatch.setattr(foxglove_link, 'PIPE_BYTES', 64 * 1024)
     monkeypatch.setattr(foxglove_link, 'PENDING_MAX', 64 * 1024)
     rtf = 2.0
@@ -198,10 +198,10 @@ def test_a_latched_topic_keeps_its_newest_message_through_a_stalled_server_proce
     import rclpy
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
-    from gr_robot_control.cli.bringup import Bringup
-    from gr_robot_control.core.graph import GraphOptions
-    from gr_robot_control.nodes import foxglove_link
-    from gr_robot_control.nodes.foxglove_server import serve
+    from gr_bringup.cli.bringup import Bringup
+    from gr_bringup.core.graph import GraphOptions
+    from gr_live_view.nodes import foxglove_link
+    from gr_live_view.nodes.hosting import serve
     monkeypatch.setattr(foxglove_link, 'PIPE_BYTES', 64 * 1024)
     monkeypatch.setattr(foxglove_link, 'PENDING_MAX', 64 * 1024)
     b = Bringup(GraphOptions(spacetime='flat', namespace='gr', real_time_factor=1.0,

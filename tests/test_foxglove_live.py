@@ -137,7 +137,7 @@ class Graph:
 def bringup(domain_id: int, tmp: Path, *extra: str, duration_s: float = 90.0,
             rtf: float = 2.0) -> Graph:
     """The graph runs until the test stops it (Graph.stop), at most duration_s wall."""
-    return Graph(domain_id, tmp / 'bringup.log', 'gr_robot_control.cli.bringup',
+    return Graph(domain_id, tmp / 'bringup.log', 'gr_bringup.cli.bringup',
                  ['sim', '--spacetime', 'schwarzschild_isotropic', '--foxglove',
                   '--foxglove-port', '0', '--real-time-factor', str(rtf),
                   '--duration-s', str(duration_s), *START, *extra])
@@ -310,7 +310,7 @@ def test_client_cannot_publish_unless_asked_for(sim_run):
 def test_bag_play_serves_the_replay_with_the_same_positions(sim_run, node_client):
     lease = DomainLease()
     try:
-        g = Graph(lease.domain_id, sim_run['tmp'] / 'play.log', 'gr_robot_control.cli.bag',
+        g = Graph(lease.domain_id, sim_run['tmp'] / 'play.log', 'gr_recording.cli.bag',
                   ['play', str(sim_run['bag']), '--foxglove', '--foxglove-port', '0',
                    '--delay', '4', '--rate', '2'])
         port = g.port(timeout_s=30.0)
@@ -480,7 +480,7 @@ def _resolve(path: str) -> tuple[str, str]:
     """'/gr/state/odom.pose.pose.position.x' → (topic, type of that field), through the
     installed message classes (a path the app could not resolve fails here)."""
     import importlib
-    from gr_robot_control.core.graph import TOPICS
+    from gr_bringup.core.graph import TOPICS
     topic, *fields = path.split('.')
     types = {f'{NS}/{t}' if not t.startswith('/') else t: ty.split(' ')[0]
              for t, ty, _a, _b in TOPICS}
@@ -529,7 +529,7 @@ def test_every_topic_of_the_layout_is_served(sim_run):
 def test_standalone_server_serves_parameters_of_other_processes(node_process, node_client):
     ctrl = node_process('gr_robot_control.nodes.controller',
                         ros_args=['-r', '__ns:=/gr', '-p', 'spacetime:=flat'])
-    server = node_process('gr_robot_control.nodes.foxglove_server',
+    server = node_process('gr_live_view.nodes.foxglove_server',
                           ros_args=['-r', '__ns:=/gr', '-p', 'port:=0'])
     deadline = time.monotonic() + 30.0
     while not PORT_RE.search(server.stderr() + server.stdout()):

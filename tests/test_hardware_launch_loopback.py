@@ -14,7 +14,7 @@ from pathlib import Path
 import socket
 
 from geometry_msgs.msg import TwistStamped
-from gr_robot_control.core import graph
+from gr_bringup.core import graph
 from launch_stand_in import stand_in_launch_modules
 from nav_msgs.msg import Odometry
 from process_support import gr_command, Proc, ROOT, script
@@ -22,7 +22,7 @@ import pytest
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 import yaml
 
-LAUNCH = ROOT / 'src' / 'gr_robot_control' / 'launch' / 'hardware.launch.py'
+LAUNCH = ROOT / 'src' / 'gr_bringup' / 'launch' / 'hardware.launch.py'
 
 
 def _free_udp_port() -> int:
@@ -75,7 +75,7 @@ def test_hardware_launch_arguments_default_to_the_lab_and_reject_a_bad_port():
     assert graph.describe(opts)[0].parameters['server_address'] == '127.0.0.1'
     with pytest.raises(ValueError, match="command_port must be a port number, got 'x'"):
         graph.options_from_launch('hardware', {**values, 'command_port': 'x'})
-    from gr_robot_control.cli.bringup import build_parser, options_from_args
+    from gr_bringup.cli.bringup import build_parser, options_from_args
     a = build_parser().parse_args(['hardware', '--server-address', '127.0.0.1',
                                    '--multicast-group', '239.255.42.98', '--data-port', '4511'])
     assert options_from_args(a).natnet == {'server_address': '127.0.0.1',

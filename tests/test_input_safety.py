@@ -20,15 +20,15 @@ import subprocess
 import sys
 import time
 
+from gr_common.core.paths import resolve_config
 from gr_membrane_model.core.expression import compile_expression, ExpressionError
 from gr_membrane_model.core.membrane_profile import load_membrane, MembraneFileError
-from gr_membrane_model.core.paths import resolve_config
 from gr_membrane_model.core.plant import PlantConfig
 from gr_membrane_model.core.spacetime_file import load_spacetime, SpacetimeFileError
-from gr_robot_control.core.bag.config import RecorderConfig
-from gr_robot_control.core.bag.errors import BagError
-from gr_robot_control.core.bag.reader import BagReader
-from gr_robot_control.core.bag.writer import bag_path, BagWriter, check_name, split_file_name
+from gr_recording.core.bag.config import RecorderConfig
+from gr_recording.core.bag.errors import BagError
+from gr_recording.core.bag.reader import BagReader
+from gr_recording.core.bag.writer import bag_path, BagWriter, check_name, split_file_name
 from gr_robot_control.core.controller import ControllerConfig
 from gr_robot_control.core.robot import load_robot, RobotFileError, RobotParams
 from gr_tracking_bridge.core.natnet.bridge_config import BridgeConfig, EmulatorConfig
@@ -375,7 +375,7 @@ NODE_BAD_PARAMS = [
     ('gr_robot_control.nodes.controller', {'spacetime': 'no_such_spacetime'},
      'no_such_spacetime'),
     ('gr_membrane_model.nodes.plant', {'robot': 'no_such_robot'}, 'no_such_robot'),
-    ('gr_robot_control.nodes.recorder', {'bag_name': '../escape'}, 'bag name'),
+    ('gr_recording.nodes.recorder', {'bag_name': '../escape'}, 'bag name'),
 ]
 
 

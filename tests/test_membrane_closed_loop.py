@@ -18,7 +18,7 @@ import math
 from closed_loop_support import write_spacetime
 import pytest
 
-pytest.importorskip('gr_robot_control.cli.bringup')
+pytest.importorskip('gr_bringup.cli.bringup')
 
 
 def _rel(summary, key):
@@ -27,7 +27,7 @@ def _rel(summary, key):
 
 
 def _run(tmp_path, domain_id, **kw):
-    from gr_robot_control.cli.demo import run_demo
+    from gr_bringup.cli.demo import run_demo
     out = tmp_path / 'run'
     s = run_demo(out, record=False, domain_id=domain_id, quiet=True, timeout_s=900.0, **kw)
     print(json.dumps(s, indent=1))
@@ -66,7 +66,7 @@ def test_designed_membrane_mocap_standing_start_follows_the_geodesic(
 
 def test_lab_spandex_at_constant_speed_orbits_outside_the_actuator(tmp_path, ros_domain_id):
     from gr_membrane_model.core.membrane_profile import load_membrane
-    from gr_membrane_model.core.paths import resolve_config
+    from gr_common.core.paths import resolve_config
     actuator = load_membrane(resolve_config('membranes', 'lab_spandex')).params[
         'membrane.actuator_radius_m']
     s, run = _run(tmp_path, ros_domain_id, spacetime='membrane_emergent',
@@ -81,7 +81,7 @@ def test_lab_spandex_at_constant_speed_orbits_outside_the_actuator(tmp_path, ros
 def test_steering_program_on_lab_spandex_inside_the_reach_map(tmp_path, ros_domain_id,
                                                               fast_spacetime):
     from gr_membrane_model.core.membrane_profile import load_membrane
-    from gr_membrane_model.core.paths import resolve_config
+    from gr_common.core.paths import resolve_config
     from gr_membrane_model.core.reach import orbit_reach
     from gr_membrane_model.core.spacetime_file import load_spacetime
     from gr_robot_control.core.robot import load_robot

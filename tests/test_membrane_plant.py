@@ -6,9 +6,9 @@ against its closed form, and a robot standing on a slope against "it does not mo
 """
 import math
 
+from gr_common.core.paths import resolve_config
 from gr_membrane_model.core.dynamics import MembraneDrive, simulate_vehicle, vehicle_rhs
 from gr_membrane_model.core.membrane_profile import load_membrane
-from gr_membrane_model.core.paths import resolve_config
 from gr_membrane_model.core.plant import membrane_turn_rate_radps, PlantConfig, PlantSim, \
     WheelGeometry
 import numpy as np

@@ -2,10 +2,10 @@
 import math
 
 from closed_loop_support import write_spacetime
+from gr_common.core.paths import resolve_config
 from gr_membrane_model.core.dynamics import simulate_vehicle
 from gr_membrane_model.core.membrane_profile import flat_floor, load_membrane
 from gr_membrane_model.core.orbits import analyze_orbit
-from gr_membrane_model.core.paths import resolve_config
 from gr_membrane_model.core.plant import PlantConfig, PlantSim, quaternion_xyzw, \
     read_wheel_geometry, rotation_matrix, WheelGeometry
 from gr_membrane_model.core.spacetime_file import load_spacetime

@@ -10,8 +10,8 @@ from __future__ import annotations
 from pathlib import Path
 import re
 
-from gr_robot_control.cli.bringup import Bringup
-from gr_robot_control.core.graph import GraphOptions
+from gr_bringup.cli.bringup import Bringup
+from gr_bringup.core.graph import GraphOptions
 import pytest
 from rclpy.qos import DurabilityPolicy, qos_check_compatible, QoSCompatibility, QoSProfile
 from rclpy.qos import ReliabilityPolicy

@@ -5,9 +5,9 @@ import subprocess
 import sys
 import time
 
-from gr_robot_control.core.bag.cdr import parse_string_message
-from gr_robot_control.core.bag.reader import BagReader
-from gr_robot_control.nodes.recorder import Recorder
+from gr_recording.core.bag.cdr import parse_string_message
+from gr_recording.core.bag.reader import BagReader
+from gr_recording.nodes.recorder import Recorder
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from ros_harness import ros_env
@@ -98,7 +98,7 @@ def test_bad_configuration_exits_1_with_one_fatal_line(ros_domain_id, tmp_path):
     for arg, needle in (('compression:=brotli', 'compression must be one of'),
                         ('bag_name:=../escape', 'bag name must be a plain name'),
                         ('flush_period_s:=5.0', 'flush_period_s')):
-        out = subprocess.run([sys.executable, '-m', 'gr_robot_control.nodes.recorder',
+        out = subprocess.run([sys.executable, '-m', 'gr_recording.nodes.recorder',
                               '--ros-args', '-p', f'output_dir:={tmp_path}', '-p', arg],
                              env=ros_env(ros_domain_id), capture_output=True, text=True,
                              timeout=60)

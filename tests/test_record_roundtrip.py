@@ -6,9 +6,9 @@ import math
 from pathlib import Path
 
 from geometry_msgs.msg import PoseStamped, TwistStamped
-from gr_robot_control.core.bag import metadata as md
-from gr_robot_control.core.bag.reader import BagReader
-from gr_robot_control.nodes.recorder import Recorder
+from gr_recording.core.bag import metadata as md
+from gr_recording.core.bag.reader import BagReader
+from gr_recording.nodes.recorder import Recorder
 from mcap_ros2.reader import read_ros2_messages
 from nav_msgs.msg import Odometry
 import pytest

@@ -49,7 +49,7 @@ def _node_commands(tmp_path, port: int) -> dict[str, list[str]]:
         'controller': script('gr_robot_control', 'controller') + [
             '--ros-args', *ns, '-p', 'spacetime:=flat', '-p', 'control_rate_hz:=50.0',
             '-p', 'estop_settle_s:=0.0'],
-        'recorder': script('gr_robot_control', 'recorder') + [
+        'recorder': script('gr_recording', 'recorder') + [
             '--ros-args', *ns, '-p', f'output_dir:={tmp_path / "rec"}', '-p', 'bag_name:=bag',
             '-p', 'flush_period_s:=0.5'],
         'natnet_emulator': script('gr_tracking_bridge', 'natnet_emulator') + [

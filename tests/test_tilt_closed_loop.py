@@ -1,6 +1,6 @@
 """Closed loop on the tilt estimate (state_source: tilt) vs the mocap-state run (issue 5).
 
-The in-process bringup (gr_robot_control.cli.bringup) runs plant → imu/data → tilt_filter →
+The in-process bringup (gr_bringup.cli.bringup) runs plant → imu/data → tilt_filter →
 tilt/odom → controller → cmd_vel → plant over real DDS on loopback, on the plant's sim clock.
 Membrane: the shipped lab_spandex with its C = 0.7, i.e. a membrane that steers the robot
 (k_mem ≈ 0.2 m/s² at 0.3 m, against k ≈ 0.2 of the program: the controller adds the
@@ -18,14 +18,14 @@ from closed_loop_support import write_spacetime
 import numpy as np
 import pytest
 
-pytest.importorskip('gr_robot_control.cli.bringup')
+pytest.importorskip('gr_bringup.cli.bringup')
 
 R0_M, HEADING_RAD = 0.3, math.radians(70.0)
 
 
 def _membrane_file(tmp_path: Path) -> Path:
     from gr_membrane_model.core.membrane_profile import load_membrane
-    from gr_membrane_model.core.paths import resolve_config
+    from gr_common.core.paths import resolve_config
     path = resolve_config('membranes', 'lab_spandex')
     assert load_membrane(path).k_coefficient > 0          # the slope steers the robot
     return Path(path)
@@ -34,10 +34,10 @@ def _membrane_file(tmp_path: Path) -> Path:
 def _run(tmp_path, domain_id, state_source: str, t_end_s: float) -> dict:
     from gr_membrane_model.core.orbits import analyze_orbit
     from gr_membrane_model.core.membrane_profile import load_membrane
-    from gr_robot_control.cli.bringup import Bringup
-    from gr_robot_control.cli.demo import TruthCollector
-    from gr_robot_control.cli.demo_membrane import tilt_parameters
-    from gr_robot_control.core.graph import GraphOptions
+    from gr_bringup.cli.bringup import Bringup
+    from gr_bringup.cli.demo import TruthCollector
+    from gr_bringup.cli.demo_membrane import tilt_parameters
+    from gr_bringup.core.graph import GraphOptions
     from nav_msgs.msg import Odometry
     from rclpy.qos import qos_profile_sensor_data
 

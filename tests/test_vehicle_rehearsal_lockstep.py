@@ -58,7 +58,7 @@ def test_the_host_clock_is_set_before_the_ack_and_never_goes_back():
 
 
 def test_lockstep_udp_rehearsal_meets_the_precision_goal(tmp_path, ros_domain_id):
-    from gr_robot_control.cli.vehicle_rehearsal import run_rehearsal
+    from gr_bringup.cli.vehicle_rehearsal import run_rehearsal
     st = write_spacetime(tmp_path / 'fast.yaml')
     out = tmp_path / 'run'
     s = run_rehearsal(out, 'udp', spacetime=str(st), r0_m=0.3, heading_deg=90.0, orbits=3,
@@ -82,7 +82,7 @@ def test_lockstep_rehearsal_on_a_designed_membrane_meets_the_goal(tmp_path, ros_
     the turning, so the path depends on the real speed against v(r); the lead is the vehicle's
     own speed-loop delay (the firmware PI: slightly negative, so 0), not the plant's 0.04 s,
     which made the speed early and circularised the orbit (precession −4.4 %, e −31 %)."""
-    from gr_robot_control.cli.vehicle_rehearsal import run_rehearsal
+    from gr_bringup.cli.vehicle_rehearsal import run_rehearsal
     st = write_spacetime(tmp_path / 'fast.yaml')
     out = tmp_path / 'run'
     s = run_rehearsal(out, 'udp', spacetime=str(st), r0_m=0.3, heading_deg=90.0, orbits=3,

@@ -7,10 +7,10 @@ realise their setpoints exactly, so every ratio is 1 and the heading error again
 """
 import math
 
-from gr_membrane_model.core.paths import resolve_config
+from gr_bringup.cli.vehicle_rehearsal import command_tracking
+from gr_common.core.paths import resolve_config
 from gr_membrane_model.core.plant import read_wheel_geometry
 from gr_membrane_model.core.spacetime_file import load_spacetime
-from gr_robot_control.cli.vehicle_rehearsal import command_tracking
 import numpy as np
 import pytest
 

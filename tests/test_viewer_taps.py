@@ -12,7 +12,7 @@ import sys
 import threading
 import time
 
-from gr_robot_control.core.live_view import FoxgloveConfig, LinkFrames, read_frames
+from gr_live_view.core.live_view import FoxgloveConfig, LinkFrames, read_frames
 from process_support import Proc
 import pytest
 from test_foxglove_link import _wait_port, FAST_MODE
@@ -56,7 +56,7 @@ def _link_over_a_full_pipe(monkeypatch, pending_max: int):
     """What FoxgloveLink._send works on, over a real pipe filled to the brim (a stalled child):
     nothing it queues can be written, so the queue shows what the child would get, in order."""
     from types import SimpleNamespace
-    from gr_robot_control.nodes import foxglove_link
+    from gr_live_view.nodes import foxglove_link
     monkeypatch.setattr(foxglove_link, 'PENDING_MAX', pending_max)
     r, w = os.pipe()
     os.set_blocking(w, False)
@@ -103,7 +103,7 @@ def test_max_rate_hz_is_validated_by_name():
 
 @pytest.mark.parametrize('max_rate_hz', [20.0, 0.0])
 def test_taps_take_the_newest_at_most_max_rate_or_every_message(ros_graph, max_rate_hz):
-    from gr_robot_control.nodes.topic_taps import TopicTaps
+    from gr_live_view.nodes.topic_taps import TopicTaps
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from rclpy.serialization import deserialize_message
     from std_msgs.msg import UInt32
@@ -155,8 +155,8 @@ def test_a_quiet_tap_is_looked_at_less_often_and_its_next_message_still_comes(ro
     """A topic with nothing to take is looked at at most every IDLE_MAX_S after a few empty
     looks (each look costs the GIL the control loop needs); its next message is taken within
     IDLE_MAX_S of being sent, and a busy topic beside it keeps its rate."""
-    from gr_robot_control.nodes import topic_taps
-    from gr_robot_control.nodes.topic_taps import TopicTaps
+    from gr_live_view.nodes import topic_taps
+    from gr_live_view.nodes.topic_taps import TopicTaps
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from std_msgs.msg import UInt32
     src = ros_graph.create_node('source')
@@ -231,7 +231,7 @@ def test_gr_bringup_server_process_subscribes_to_nothing(ros_domain_id, tmp_path
 def test_qos_watch_checks_in_full_only_when_the_graph_changed(ros_graph):
     """A viewer's taps add a peer on every topic: each node's QoS check must not pay the
     endpoint queries every second of an unchanged graph, and must still see a new peer."""
-    from gr_membrane_model.nodes.qos_guard import FULL_CHECK_EVERY, QosWatch
+    from gr_common.ros.qos_guard import FULL_CHECK_EVERY, QosWatch
     from rclpy.qos import DurabilityPolicy, QoSProfile
     from std_msgs.msg import UInt32
     node = ros_graph.create_node('watched')

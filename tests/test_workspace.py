@@ -12,7 +12,8 @@ import pytest
 from ros_harness import wait_for
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ('gr_membrane_model', 'gr_tracking_bridge', 'gr_robot_control')
+PACKAGES = ('gr_common', 'gr_membrane_model', 'gr_tracking_bridge', 'gr_robot_control',
+            'gr_live_view', 'gr_recording', 'gr_bringup')
 TESTS_DIR = Path(__file__).resolve().parent
 
 
@@ -136,7 +137,7 @@ def test_colcon_builds_every_package_from_a_clean_state(tmp_path):
         index = tmp_path / 'install' / pkg / 'share' / 'ament_index' / 'resource_index'
         assert (index / 'packages' / pkg).is_file()
     shipped = ROOT / 'config'
-    installed = tmp_path / 'install' / 'gr_robot_control' / 'share' / 'gr_robot_control' / 'config'
+    installed = tmp_path / 'install' / 'gr_common' / 'share' / 'gr_common' / 'config'
     for f in shipped.rglob('*'):
         if f.is_file():
             assert (installed / f.relative_to(shipped)).is_file(), f'{f} not installed'

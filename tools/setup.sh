@@ -43,8 +43,9 @@ if [ "$need_deps" = 1 ]; then
         "$python" -m venv "$venv"
     fi
     "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade 'pip==26.3'
-    reqs=(-r requirements/python.txt)
-    [ "$mode" = pip ] && reqs=(-r requirements/ros.txt "${reqs[@]}")
+    # system Jazzy: rosdep has installed the keyed dependencies (README); the rest from pip
+    reqs=(-r requirements/system-jazzy.txt -r requirements/dev.txt)
+    [ "$mode" = pip ] && reqs=(-r requirements/ros.txt -r requirements/python.txt)
     "$venv/bin/python" -m pip install --quiet --disable-pip-version-check \
         "${reqs[@]}" -c constraints.txt
     echo "$mode" > "$venv/.gr-ros-mode"

@@ -25,30 +25,20 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
-        # The repository-wide config/ (spacetimes, membranes, robots, dds, foxglove) ships here
-        # too. repo_config is a link to ../../config: a source path with '..' would make
-        # colcon's --symlink-install write outside its build directory.
-    ] + _tree('config', 'config') + _tree('repo_config', 'config'),
+    ] + _tree('config', 'config'),
     install_requires=['setuptools'],
     zip_safe=True,
     maintainer='gr-robot developers',
     maintainer_email='gr-robot@example.org',
     description=(
-        'Differential-drive controller enforcing a.v = 0 with k(r) and v(r) tables, '
-        'bringup of the control graph, and MCAP recording and analysis.'
+        'The differential-drive controller enforcing a.v = 0 with k(r) and v(r) tables, and '
+        'the vehicle it drives: the vehicle link, its driver and the firmware emulator.'
     ),
     license='BSD-3-Clause',
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
             'controller = gr_robot_control.nodes.controller:main',
-            'recorder = gr_robot_control.nodes.recorder:main',
-            'foxglove_server = gr_robot_control.nodes.foxglove_server:main',
-            'prediction_markers = gr_robot_control.nodes.prediction_markers:main',
-            'gr-bringup = gr_robot_control.cli.bringup:main',
-            'gr-bag = gr_robot_control.cli.bag:main',
-            'gr-analyze = gr_robot_control.cli.analyze:main',
-            'gr-demo = gr_robot_control.cli.demo:main',
             'vehicle_link = gr_robot_control.nodes.vehicle_link:main',
             'gr-vehicle-emulator = gr_robot_control.cli.vehicle_emulator:main',
             'gr-estop = gr_robot_control.cli.estop:main',

@@ -2,9 +2,9 @@
 import json
 import math
 
+from gr_common.core.paths import resolve_config
 from gr_membrane_model.cli import orbit, orbit_figures
 from gr_membrane_model.core.membrane_profile import load_membrane
-from gr_membrane_model.core.paths import resolve_config
 import numpy as np
 import pytest
 from scipy.integrate import quad

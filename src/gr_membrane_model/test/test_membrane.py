@@ -3,10 +3,10 @@ import math
 import shlex
 
 from float_compare import assert_documents_match
+from gr_common.core.paths import resolve_config
 from gr_membrane_model.core import membrane as mem
 from gr_membrane_model.core.membrane_profile import (flat_floor, load_membrane,
                                                      MembraneFileError, MembraneProfile)
-from gr_membrane_model.core.paths import resolve_config
 import numpy as np
 import pytest
 from scipy.integrate import solve_bvp

@@ -8,10 +8,10 @@ import subprocess
 import sys
 
 from float_compare import assert_documents_match
+from gr_common.core.paths import resolve_config
 from gr_membrane_model.cli import orbit as orbit_cli
 from gr_membrane_model.cli import spacetime as spacetime_cli
 from gr_membrane_model.core.orbits import metric_of_tables
-from gr_membrane_model.core.paths import resolve_config
 from gr_membrane_model.core.programming import Program
 from gr_membrane_model.core.spacetime_file import (dump_spacetime, load_spacetime,
                                                    SpacetimeFileError)

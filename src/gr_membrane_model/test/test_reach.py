@@ -2,9 +2,9 @@
 import json
 import math
 
+from gr_common.core.paths import resolve_config
 from gr_membrane_model.cli.spacetime import main
 from gr_membrane_model.core.membrane_profile import load_membrane
-from gr_membrane_model.core.paths import resolve_config
 from gr_membrane_model.core.reach import orbit_reach, reach_map, RobotLimits
 from gr_membrane_model.core.spacetime_file import load_spacetime
 import pytest

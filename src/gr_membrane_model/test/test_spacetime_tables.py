@@ -8,11 +8,11 @@ import math
 from pathlib import Path
 import re
 
+from gr_common.core.paths import resolve_config
 from gr_membrane_model.cli import spacetime as spacetime_cli
 from gr_membrane_model.core.dynamics import simulate_geodesic, simulate_vehicle
 from gr_membrane_model.core.offdiagonal import program_of_params, vehicle_rhs
 from gr_membrane_model.core.orbits import analyze_result, metric_of_tables, precession_quadrature
-from gr_membrane_model.core.paths import resolve_config
 from gr_membrane_model.core.programming import Program
 from gr_membrane_model.core.spacetime_file import (dump_spacetime, load_spacetime,
                                                    SpacetimeFileError, tables_from_parameters)

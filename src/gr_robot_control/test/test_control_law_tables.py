@@ -1,9 +1,9 @@
 """ControlLaw evaluates the spacetime file's own interpolant, on floats (issue 14, item 3)."""
 import math
 
+from gr_common.core.paths import resolve_config
 from gr_membrane_model.core.membrane_profile import flat_floor, load_membrane
 from gr_membrane_model.core.orbits import metric_of_tables
-from gr_membrane_model.core.paths import resolve_config
 from gr_membrane_model.core.programming import Program
 from gr_membrane_model.core.spacetime_file import load_spacetime, OutOfTableError
 from gr_robot_control.core.controller import ControlLaw

@@ -2,8 +2,8 @@
 import math
 from pathlib import Path
 
+from gr_common.core.paths import resolve_config
 from gr_membrane_model.core.membrane_profile import flat_floor, load_membrane
-from gr_membrane_model.core.paths import resolve_config
 from gr_membrane_model.core.spacetime_file import SpacetimeTables
 from gr_robot_control.core.controller import Command, ControlLaw, Controller, ControllerConfig, \
     Mode, RateLimiter, SafetyMonitor

@@ -263,19 +263,6 @@ def test_firmware_config_keeps_defaults_and_names_bad_values():
     assert fw_config.load(shipped)[1] == []
 
 
-def test_the_shipped_vehicle_link_file_loads_into_the_schema():
-    from gr_membrane_model.core.spacetime_file import read_ros_parameters
-    from gr_robot_control.core.graph import describe, GraphOptions, package_config
-    path = package_config('gr_robot_control', 'vehicle_link.yaml')
-    cfg = VehicleLinkConfig.from_mapping(read_ros_parameters(path, ValueError))
-    assert cfg.vehicle_port == 8870 and cfg.watchdog_ms == 200
-    nodes = describe(GraphOptions(mode='hardware', vehicle_link=True,
-                                  vehicle={'vehicle_address': '127.0.0.1'}))
-    spec = nodes[[n.name for n in nodes].index('vehicle_link')]
-    assert spec.parameter_files == (path,) and spec.parameters['vehicle_address'] == '127.0.0.1'
-    assert 'vehicle_link' not in [n.name for n in describe(GraphOptions(mode='hardware'))]
-
-
 def _mpy_cross(source_path, tmp_path):
     mpy_cross = pytest.importorskip('mpy_cross')    # x86-64 wheels only
     import subprocess

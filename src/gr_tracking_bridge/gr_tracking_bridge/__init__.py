@@ -1,5 +1,5 @@
-"""OptiTrack NatNet pose bridge, mocap state estimation and tilt-IMU filtering of membrane radius
-and heading.
+"""Motion capture (OptiTrack NatNet), the state estimate and the tilt-IMU radius filter of the gr-
+robot vehicle.
 """
 
 __version__ = '0.1.0'

@@ -3,9 +3,9 @@ import csv
 import json
 import math
 
+from gr_common.core.paths import resolve_config
 from gr_membrane_model.core.imu_model import ImuNoise
 from gr_membrane_model.core.membrane_profile import load_membrane
-from gr_membrane_model.core.paths import resolve_config
 from gr_tracking_bridge.cli.calibrate import IMU_COLUMNS, main
 from gr_tracking_bridge.core.tilt import offline as off
 import numpy as np
@@ -186,7 +186,7 @@ def test_missing_columns_and_missing_files_exit_2_with_the_reason(tmp_path, caps
 
 def test_mcap_bag_input_is_read_like_csv(membrane, tmp_path, capsys):
     """An MCAP file as rosbag2 writes it (ros2msg schemas, CDR) with imu/data messages."""
-    from gr_robot_control.core.bag.msgdefs import message_definition
+    from gr_common.core.msgdefs import message_definition
     from mcap_ros2.writer import Writer
     from sensor_msgs.msg import Imu
 
@@ -220,7 +220,7 @@ def test_mcap_bag_input_is_read_like_csv(membrane, tmp_path, capsys):
 
 
 def test_mcap_mocap_poses_feed_the_membrane_fit(membrane, tmp_path, capsys):
-    from gr_robot_control.core.bag.msgdefs import message_definition
+    from gr_common.core.msgdefs import message_definition
     from mcap_ros2.writer import Writer
     rng = np.random.default_rng(5)
     n = 200

@@ -2,9 +2,9 @@
 import math
 from pathlib import Path
 
+from gr_common.core.paths import resolve_config
 from gr_membrane_model.core.imu_model import ImuNoise
 from gr_membrane_model.core.membrane_profile import flat_floor, load_membrane
-from gr_membrane_model.core.paths import resolve_config
 from gr_tracking_bridge.core.tilt import (kinematic_acceleration, slope_and_heading,
                                           SlopeTable, SpeedInput,
                                           surface_to_horizontal_heading, TiltFilter,

@@ -6,9 +6,9 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
+from gr_common.core.paths import resolve_config
 from gr_membrane_model.core.imu_model import ImuNoise
 from gr_membrane_model.core.membrane_profile import load_membrane
-from gr_membrane_model.core.paths import resolve_config
 from gr_tracking_bridge.core.tilt import offline as off
 from nav_msgs.msg import Odometry
 import pytest

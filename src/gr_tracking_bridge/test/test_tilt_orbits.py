@@ -10,9 +10,9 @@ program (config/spacetimes/schwarzschild_isotropic.yaml when shipped, else the p
 """
 import math
 
+from gr_common.core.paths import resolve_config
 from gr_membrane_model.core.imu_model import ImuNoise
 from gr_membrane_model.core.membrane_profile import load_membrane
-from gr_membrane_model.core.paths import resolve_config
 from gr_tracking_bridge.core.tilt import offline as off
 from gr_tracking_bridge.core.tilt import TiltFilter, TiltFilterParams
 from gr_tracking_bridge.core.tilt.calibration import fit_imu_mount

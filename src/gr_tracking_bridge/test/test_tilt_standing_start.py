@@ -1,9 +1,9 @@
 """Tilt filter at a standing start (issue 11): known start, covariance gate, no drift at rest."""
 import math
 
+from gr_common.core.paths import resolve_config
 from gr_membrane_model.core.imu_model import ImuNoise, ImuSimulator
 from gr_membrane_model.core.membrane_profile import load_membrane
-from gr_membrane_model.core.paths import resolve_config
 from gr_tracking_bridge.core.tilt import TiltFilter, TiltFilterParams
 import numpy as np
 import pytest

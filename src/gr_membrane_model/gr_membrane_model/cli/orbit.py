@@ -71,7 +71,7 @@ def _marble_membrane(args, tables):
     from gr_membrane_model.core.orbits import metric_of_tables
     if args.membrane:
         from gr_membrane_model.core.membrane_profile import load_membrane
-        from gr_membrane_model.core.paths import resolve_config
+        from gr_common.core.paths import resolve_config
         return load_membrane(resolve_config('membranes', args.membrane))
     m = metric_of_tables(tables)
     if isinstance(m, MembraneEmergentMetric):
@@ -153,7 +153,7 @@ def _plot(path: Path, res, tables, figures) -> None:
 
 
 def simulate_command(args) -> int:
-    from gr_membrane_model.core.paths import resolve_config
+    from gr_common.core.paths import resolve_config
     from gr_membrane_model.core.spacetime_file import load_spacetime
     tables = load_spacetime(resolve_config('spacetimes', args.spacetime))
     if args.t_end is not None and not args.t_end > 0:

@@ -295,7 +295,7 @@ def _jsonable(x):
 def figures_command(args) -> int:
     from gr_membrane_model.cli import orbit_sweep
     from gr_membrane_model.core.membrane_profile import load_membrane
-    from gr_membrane_model.core.paths import resolve_config
+    from gr_common.core.paths import resolve_config
     profile = load_membrane(resolve_config('membranes', args.membrane))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -30,7 +30,7 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     from gr_membrane_model.core.membrane_profile import flat_floor, load_membrane
-    from gr_membrane_model.core.paths import resolve_config
+    from gr_common.core.paths import resolve_config
     from gr_membrane_model.core.reach import orbit_reach, reach_map, RobotLimits
     from gr_membrane_model.core.spacetime_file import load_spacetime
     tables = load_spacetime(resolve_config('spacetimes', args.spacetime))

@@ -566,7 +566,7 @@ def spacetime_target_k(tables, radius_m: float = LAB_RADIUS_M) -> Callable:
 
 
 def _design_command(args) -> int:
-    from .paths import resolve_config
+    from gr_common.core.paths import resolve_config
     from .spacetime_file import load_spacetime
     tables = load_spacetime(resolve_config('spacetimes', args.design))
     target = spacetime_target_k(tables)

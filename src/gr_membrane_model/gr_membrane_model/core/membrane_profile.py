@@ -26,11 +26,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
+from gr_common.core.paths import resolve_config
 import numpy as np
 from scipy.interpolate import PchipInterpolator
 
-from .metrics import scalar_ppoly
 from .spacetime_file import _array, flatten, read_ros_parameters
+from .splines import scalar_ppoly
 
 G_MPS2 = 9.80665
 
@@ -166,3 +167,14 @@ def flat_floor(radius_m: float = 1.2) -> MembraneProfile:
     r = np.linspace(0.0, radius_m, 5)
     return MembraneProfile(name='flat_floor', r_table_m=r, z_table_m=np.zeros_like(r),
                            radius_m=radius_m, k_coefficient=0.0)
+
+
+def load_membrane_named(name: str):
+    """A membrane by bare name or path (gr_common.core.paths); `flat_floor` (or '') is built
+    in if no file is found."""
+    if name in ('', 'flat', 'flat_floor'):
+        try:
+            return load_membrane(resolve_config('membranes', 'flat_floor'))
+        except FileNotFoundError:
+            return flat_floor()
+    return load_membrane(resolve_config('membranes', name))

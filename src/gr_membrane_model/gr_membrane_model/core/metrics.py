@@ -24,7 +24,6 @@ membrane_emergent          v_mps, energy (default 1), and the membrane: `membran
 """
 from __future__ import annotations
 
-from bisect import bisect_right
 from dataclasses import dataclass, field
 import math
 from typing import Any, Callable, Mapping
@@ -33,6 +32,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from .expression import compile_expression, ExpressionError
+from .splines import scalar_ppoly
 
 
 def _out(a):
@@ -194,22 +194,6 @@ class SchwarzschildIsotropic(Metric):
         a, b = 1.0 - q, 1.0 + q
         b3 = b * b * b
         return (a * a) / (b * b), 4.0 * a / b3 * q / r, b3 * b, -4.0 * b3 * q / r
-
-
-def scalar_ppoly(pp) -> Callable[[float], float]:
-    """Pure-float evaluation of a scipy PPoly/CubicSpline (no numpy overhead per call)."""
-    x = pp.x.tolist()
-    c = pp.c.T.tolist()                      # per interval: highest power first
-    last = len(x) - 2
-
-    def f(r: float) -> float:
-        i = min(max(bisect_right(x, r) - 1, 0), last)
-        h = r - x[i]
-        acc = 0.0
-        for ci in c[i]:
-            acc = acc * h + ci
-        return acc
-    return f
 
 
 def _complex_step(f: Callable, r: np.ndarray, h: float = 1e-30) -> np.ndarray:
@@ -429,7 +413,7 @@ class MembraneEmergentMetric(Metric):
             self.membrane = lab_membrane_analytic()
         elif isinstance(self.membrane, str):
             from .membrane_profile import load_membrane
-            from .paths import resolve_config
+            from gr_common.core.paths import resolve_config
             self.membrane = load_membrane(resolve_config('membranes', self.membrane))
         m = self.membrane
         r = np.linspace(0.0, float(m.r_table_m[-1]), self.n_grid)

@@ -29,11 +29,11 @@ import math
 from pathlib import Path
 from typing import Any, Mapping
 
+from gr_common.core.param_schema import from_mapping, param, validate_fields
 import numpy as np
 import yaml
 
 from .membrane_profile import MembraneProfile
-from .param_schema import from_mapping, param, validate_fields
 
 G_MPS2 = 9.80665
 

@@ -47,7 +47,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline, make_interp_spline, PPoly
 import yaml
 
-from .metrics import scalar_ppoly
+from .splines import scalar_ppoly
 
 try:                                    # libyaml: ~10x faster on the long number lists
     _YAML_LOADER = yaml.CSafeLoader
@@ -359,3 +359,38 @@ def dump_spacetime(flat_params: Mapping[str, Any]) -> str:
     """ROS 2 parameter YAML (`/**:` → `ros__parameters:`) for dotted parameters."""
     return yaml.safe_dump({'/**': {'ros__parameters': _jsonable(nest(flat_params))}},
                           sort_keys=False, default_flow_style=None, width=100)
+
+
+def tables_for_document(doc: Mapping[str, Any] | None, override: str | None = None):
+    """(SpacetimeTables, how they were found) for a stored spacetime document.
+
+    `override` (a name or path) wins; then `parameters` carried in the document; then the
+    document's `path`/`file`; then its `name` through gr_common.core.paths. A content hash in the
+    document must match the tables found by name.
+    """
+    from gr_common.core.paths import resolve_config   # (only this function looks names up)
+    if override:
+        return load_spacetime(resolve_config('spacetimes', override)), f'given: {override}'
+    if not doc:
+        raise SpacetimeFileError('the bag holds no spacetime message and none was given '
+                                 '(--spacetime NAME)')
+    if isinstance(doc.get('parameters'), Mapping):
+        return tables_from_parameters(doc['parameters'], 'bag spacetime'), 'stored parameters'
+    for key in ('path', 'file', 'name'):
+        if isinstance(doc.get(key), str) and doc[key]:
+            try:
+                path = resolve_config('spacetimes', doc[key])
+            except FileNotFoundError as exc:
+                if key != 'name':
+                    continue
+                raise SpacetimeFileError(f'stored spacetime {doc[key]!r} not found (give '
+                                         f'--spacetime NAME_OR_PATH): {exc}') from None
+            tables = load_spacetime(path)
+            want = doc.get('content_hash')
+            if want and tables.content_hash() != want:
+                raise SpacetimeFileError(f'spacetime file {path} has content hash '
+                                         f'{tables.content_hash()[:12]}…, the bag recorded '
+                                         f'{str(want)[:12]}… (the file changed since the run)')
+            return tables, f'{key} → {path}'
+    raise SpacetimeFileError(f'stored spacetime document has no parameters, path or name: '
+                             f'{sorted(doc)}')

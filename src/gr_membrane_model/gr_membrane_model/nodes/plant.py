@@ -13,11 +13,11 @@ import time
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistStamped
-from gr_membrane_model.core.membrane_profile import flat_floor, load_membrane
-from gr_membrane_model.core.paths import resolve_config
-from gr_membrane_model.core.plant import PlantConfig, PlantSim, read_wheel_geometry
-from gr_membrane_model.nodes.ros_params import ConfigError, quiet_pub, quiet_sub, run_node, \
+from gr_common.core.paths import resolve_config
+from gr_common.ros.params import ConfigError, quiet_pub, quiet_sub, run_node, \
     SchemaParameters
+from gr_membrane_model.core.membrane_profile import load_membrane_named
+from gr_membrane_model.core.plant import PlantConfig, PlantSim, read_wheel_geometry
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -28,16 +28,6 @@ from sensor_msgs.msg import Imu
 from std_msgs.msg import Float64MultiArray
 
 CMD_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-
-
-def load_membrane_named(name: str):
-    """A membrane by bare name or path; `flat_floor` (or '') is built in if no file is found."""
-    if name in ('', 'flat', 'flat_floor'):
-        try:
-            return load_membrane(resolve_config('membranes', 'flat_floor'))
-        except FileNotFoundError:
-            return flat_floor()
-    return load_membrane(resolve_config('membranes', name))
 
 
 def _stamp(t_s: float):

@@ -217,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     import rclpy
     from rclpy.signals import SignalHandlerOptions
-    from gr_membrane_model.nodes.shutdown import StopSignals
+    from gr_common.ros.shutdown import StopSignals
     stop_signals = StopSignals().install()
     session = None
     try:

@@ -32,8 +32,8 @@ import enum
 import math
 from typing import Any, Mapping
 
+from gr_common.core.param_schema import from_mapping, param, validate_fields
 from gr_membrane_model.core.membrane_profile import MembraneProfile
-from gr_membrane_model.core.param_schema import from_mapping, param, validate_fields
 from gr_membrane_model.core.plant import membrane_turn_rate_radps
 from gr_membrane_model.core.spacetime_file import OutOfTableError, SpacetimeTables
 from gr_robot_control.core.robot import RobotParams, saturate, wheel_speeds_radps

@@ -26,7 +26,7 @@ import math
 from pathlib import Path
 from typing import Any, Mapping
 
-from gr_membrane_model.core.param_schema import from_mapping, param, validate_fields
+from gr_common.core.param_schema import from_mapping, param, validate_fields
 from gr_membrane_model.core.spacetime_file import read_ros_parameters
 
 

@@ -192,9 +192,9 @@ class EmulatedVehicle:
                  lockstep_clock: tuple[str, int] | None = None,
                  real_time_factor: float = 0.0, lockstep_timeout_s: float = 5.0):
         from gr_membrane_model.core.imu_model import ImuNoise, ImuSimulator
-        from gr_membrane_model.core.paths import resolve_config
+        from gr_common.core.paths import resolve_config
         from gr_membrane_model.core.plant import PlantConfig, PlantSim, read_wheel_geometry
-        from gr_membrane_model.nodes.plant import load_membrane_named
+        from gr_membrane_model.core.membrane_profile import load_membrane_named
         if transport not in ('udp', 'serial'):
             raise ValueError(f'transport must be udp or serial, got {transport!r}')
         if not (lockstep_rate_hz >= 0 and math.isfinite(lockstep_rate_hz)):
@@ -570,9 +570,9 @@ def speed_loop_delay_s(robot: str = 'lab_vehicle', firmware_config: dict | None 
     (about −9 ms; docs/vehicle_link.md, "The membrane case")."""
     import numpy as np
 
-    from gr_membrane_model.core.paths import resolve_config
+    from gr_common.core.paths import resolve_config
     from gr_membrane_model.core.plant import PlantConfig, PlantSim, read_wheel_geometry
-    from gr_membrane_model.nodes.plant import load_membrane_named
+    from gr_membrane_model.core.membrane_profile import load_membrane_named
     if not (command_rate_hz > 0 and duration_s > 3 * period_s / 2):
         raise ValueError(f'command_rate_hz must be > 0 and duration_s > 1.5 period_s, got '
                          f'{command_rate_hz!r}, {duration_s!r}')

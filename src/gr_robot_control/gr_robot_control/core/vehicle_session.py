@@ -21,7 +21,7 @@ import math
 import random
 from typing import Any, Mapping
 
-from gr_membrane_model.core.param_schema import from_mapping, param, validate_fields
+from gr_common.core.param_schema import from_mapping, param, validate_fields
 from gr_robot_control.core import vehicle_link as vl
 from gr_robot_control.core.robot import RobotParams, saturate, wheel_speeds_radps
 

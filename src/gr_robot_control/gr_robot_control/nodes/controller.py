@@ -15,12 +15,12 @@ import math
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
-from gr_membrane_model.core.paths import resolve_config
-from gr_membrane_model.core.spacetime_file import load_spacetime
-from gr_membrane_model.nodes.plant import load_membrane_named
-from gr_membrane_model.nodes.qos_guard import EstopInput
-from gr_membrane_model.nodes.ros_params import ConfigError, quiet_pub, quiet_sub, run_node, \
+from gr_common.core.paths import resolve_config
+from gr_common.ros.params import ConfigError, quiet_pub, quiet_sub, run_node, \
     SchemaParameters
+from gr_common.ros.qos_guard import EstopInput
+from gr_membrane_model.core.membrane_profile import load_membrane_named
+from gr_membrane_model.core.spacetime_file import load_spacetime
 from gr_robot_control.core.controller import (ControlLaw, Controller, ControllerConfig,
                                               LEAD_AUTO, Mode, turning_reach)
 from gr_robot_control.core.robot import load_robot

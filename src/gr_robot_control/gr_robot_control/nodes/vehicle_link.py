@@ -19,10 +19,10 @@ import threading
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
-from gr_membrane_model.core.paths import resolve_config
-from gr_membrane_model.nodes.qos_guard import EstopInput
-from gr_membrane_model.nodes.ros_params import ConfigError, quiet_pub, quiet_sub, run_node, \
+from gr_common.core.paths import resolve_config
+from gr_common.ros.params import ConfigError, quiet_pub, quiet_sub, run_node, \
     SchemaParameters
+from gr_common.ros.qos_guard import EstopInput
 from gr_robot_control.core import vehicle_link as vl
 from gr_robot_control.core.robot import load_robot
 from gr_robot_control.core.vehicle_session import CommandGate, VehicleLinkConfig, \

@@ -132,7 +132,7 @@ def _need(table: dict, columns, what: str) -> None:
 
 
 def _repo_membranes_dir() -> Path:
-    from gr_membrane_model.core.paths import config_dirs
+    from gr_common.core.paths import config_dirs
     dirs = config_dirs()
     return (dirs[0] if dirs else Path('config')) / 'membranes'
 
@@ -212,7 +212,7 @@ def _cmd_imu_mount(args) -> dict:
 def _cmd_k(args) -> dict:
     from gr_membrane_model.core.membrane import membrane_file_text
     from gr_membrane_model.core.membrane_profile import MembraneProfile, load_membrane
-    from gr_membrane_model.core.paths import resolve_config
+    from gr_common.core.paths import resolve_config
     from gr_tracking_bridge.core.tilt.calibration import fit_k_coefficient
     table = read_inputs(args.inputs)
     _need(table, ('t_s', 'x_m', 'y_m'), 'gr-calibrate k')

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import math
 from typing import Any, Mapping
 
-from gr_membrane_model.core.param_schema import from_mapping, param, validate_fields
+from gr_common.core.param_schema import from_mapping, param, validate_fields
 
 
 @dataclass(frozen=True)

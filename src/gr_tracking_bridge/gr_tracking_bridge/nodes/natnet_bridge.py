@@ -14,7 +14,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
-from gr_membrane_model.nodes.ros_params import run_node
+from gr_common.ros.params import run_node
 from gr_tracking_bridge.core.natnet.bridge_config import BridgeConfig, sanitise_name
 from gr_tracking_bridge.core.natnet.client import NatNetClient
 from gr_tracking_bridge.core.natnet.frames import MembraneCalibration, to_z_up

@@ -12,7 +12,7 @@ import threading
 import time
 
 from geometry_msgs.msg import PoseStamped
-from gr_membrane_model.nodes.ros_params import run_node
+from gr_common.ros.params import run_node
 from gr_tracking_bridge.core.natnet import protocol as p
 from gr_tracking_bridge.core.natnet.bridge_config import EmulatorConfig
 from gr_tracking_bridge.core.natnet.emulator import NatNetEmulator

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
-from gr_membrane_model.nodes.ros_params import quiet_pub, quiet_sub, run_node, SchemaParameters
+from gr_common.ros.params import quiet_pub, quiet_sub, run_node, SchemaParameters
 from gr_tracking_bridge.core.state_estimator import PoseDifferentiator, StateConfig, \
     yaw_from_quaternion
 from nav_msgs.msg import Odometry

@@ -17,9 +17,9 @@ import sys
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
+from gr_common.core.paths import resolve_config
+from gr_common.ros.params import run_node
 from gr_membrane_model.core.membrane_profile import load_membrane
-from gr_membrane_model.core.paths import resolve_config
-from gr_membrane_model.nodes.ros_params import run_node
 from gr_tracking_bridge.core.tilt import SpeedInput, TiltFilterParams
 from gr_tracking_bridge.core.tilt import TiltFilter as TiltCore
 from nav_msgs.msg import Odometry
@@ -34,7 +34,7 @@ LIVE = {'sigma_gamma_rad', 'sigma_h', 'gamma_min_rad', 'q_r_mps', 'q_theta_radps
         'gate_chi2_2dof', 'gate_chi2_1dof', 'gate_reset_count', 'r_min_m', 'gap_sigma_r_mps',
         'gap_sigma_theta_radps', 'publish_every_n', 'cmd_timeout_s', 'compensate',
         'stationary_gyro_radps', 'bias_tau_s'}
-ALIAS = 'membrane'     # the bringup (gr_robot_control.core.graph) passes the membrane name so
+ALIAS = 'membrane'     # the bringup (gr_bringup.core.graph) passes the membrane name so
 
 
 def _stamp_s(stamp) -> float:

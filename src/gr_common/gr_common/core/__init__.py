@@ -1,0 +1,1 @@
+"""ROS-free core of gr_common: pure Python; never imports rclpy."""

@@ -1,0 +1,1 @@
+"""The node kit: what every node of the stack is built from (rclpy; no executables)."""
