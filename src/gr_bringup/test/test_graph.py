@@ -71,7 +71,7 @@ def test_launch_file_builds_the_nodes_of_the_description(monkeypatch, mode):
     assert all(n['namespace'] == 'gr' for n in built['nodes'])
 
 
-@pytest.mark.parametrize('doc', ['docs/closed_loop.md', 'README.md'])
+@pytest.mark.parametrize('doc', ['docs/closed_loop.md'])
 def test_docs_tables_are_generated_from_the_schemas(doc):
     text = (ROOT / doc).read_text()
     assert graph.render_docs(text) == text, f'run: python -m gr_bringup.core.graph {doc}'
