@@ -79,9 +79,15 @@ def _console_scripts(pkg):
     return []
 
 
+LIBRARY_PACKAGES = ('gr_common',)     # the node kit: no executable of its own
+
+
 @pytest.mark.parametrize('pkg', PACKAGES)
 def test_colcon_install_has_every_console_script_in_lib_pkg(pkg):
     scripts = _console_scripts(pkg)
+    if pkg in LIBRARY_PACKAGES:
+        assert scripts == [], f'{pkg} is a library: {scripts}'
+        return
     assert scripts, f'{pkg}/setup.py declares no console_scripts'
     cfg = configparser.ConfigParser()
     cfg.read(ROOT / 'src' / pkg / 'setup.cfg')
@@ -132,7 +138,8 @@ def test_colcon_builds_every_package_from_a_clean_state(tmp_path):
     assert f'{len(PACKAGES)} packages finished' in out.stdout
     for pkg in PACKAGES:
         lib = tmp_path / 'install' / pkg / 'lib' / pkg
-        assert sorted(p.name for p in lib.iterdir()) == sorted(_console_scripts(pkg))
+        installed = sorted(p.name for p in lib.iterdir()) if lib.is_dir() else []
+        assert installed == sorted(_console_scripts(pkg))
         assert (tmp_path / 'install' / pkg / 'share' / pkg / 'package.xml').is_file()
         index = tmp_path / 'install' / pkg / 'share' / 'ament_index' / 'resource_index'
         assert (index / 'packages' / pkg).is_file()
