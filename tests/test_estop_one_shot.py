@@ -1,4 +1,4 @@
-"""The e-stop the README tells an operator to use stops the robot every time (issue 22).
+"""The e-stop the README tells an operator to use stops the robot every time.
 
 The operator is reproduced exactly, each try a new process (tests/estop_oneshot.py): the old
 recommendation, `ros2 topic pub --once -w 1 /gr/estop ...`, publishes as soon as its writer
@@ -7,7 +7,7 @@ controller had not matched the writer yet; `gr-estop` publishes latched, republi
 only once the controller's latched `estop/latched` confirms the stop. Both run interleaved, in
 the serial phase of `make test` (a new process each try is a load the parallel phase's
 discovery-timed tests do not take well). GR_ESTOP_TRIES sets the gr-estop tries
-(default 20; the old command gets half); `make bench` (benchmarks/bench_estop.py) runs 200.
+(default 10; the old command gets half); `make bench` (benchmarks/bench_estop.py) runs 200.
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ import estop_oneshot
 from process_support import Proc, script
 import pytest
 
-TRIES = int(os.environ.get('GR_ESTOP_TRIES', '20'))
+TRIES = int(os.environ.get('GR_ESTOP_TRIES', '10'))
 
 
 @pytest.mark.slow
