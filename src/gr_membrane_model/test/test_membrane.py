@@ -5,6 +5,7 @@ import shlex
 from float_compare import assert_documents_match
 from gr_common.core.paths import resolve_config
 from gr_membrane_model.core import membrane as mem
+from gr_membrane_model.core import membrane_design as md
 from gr_membrane_model.core.membrane_profile import (flat_floor, load_membrane,
                                                      MembraneFileError, MembraneProfile)
 import numpy as np
@@ -63,7 +64,7 @@ def test_analytic_profile_solves_the_uniform_tension_equation():
     def load(r):
         return m.load_npm2 + f_c * a2 / (np.pi * (r ** 2 + a2) ** 2)
 
-    sol = mem.solve_elastic(m.tension_npm, load, radius_m=R, r_m=np.linspace(0, R, 40001))
+    sol = md.solve_elastic(m.tension_npm, load, radius_m=R, r_m=np.linspace(0, R, 40001))
     np.testing.assert_allclose(sol.z_m, m.z_m(sol.r_m), atol=2e-6)
     assert -sol.z_m[0] == pytest.approx(0.12, abs=2e-6)
 
@@ -84,7 +85,7 @@ def test_elastic_solver_agrees_with_a_boundary_value_solver_for_radial_modulus()
     def p_fn(r):
         return 2.0 + 1.5 * np.cos(2.0 * r)
 
-    sol = mem.solve_elastic(e_fn, p_fn, radius_m=R, r_m=np.linspace(0, R, 20001))
+    sol = md.solve_elastic(e_fn, p_fn, radius_m=R, r_m=np.linspace(0, R, 20001))
 
     # independent reference: solve_bvp on y = (z, r E z') with z(R) = 0, (rEz')(0) = 0
     def fun(r, y):
@@ -102,12 +103,12 @@ def test_elastic_solver_agrees_with_a_boundary_value_solver_for_radial_modulus()
 
 def test_solver_rejects_a_non_positive_modulus():
     with pytest.raises(ValueError, match='modulus_npm must be finite and > 0'):
-        mem.solve_elastic(lambda r: 1.0 - r, 2.0, radius_m=R)
+        md.solve_elastic(lambda r: 1.0 - r, 2.0, radius_m=R)
 
 
 def test_modulus_design_reproduces_a_schwarzschild_k_on_the_lab_membrane():
-    design = mem.design_modulus(schwarzschild_paper_k, load_npm2=2.45, inner_radius_m=0.05,
-                                center_force_n=0.5, modulus_range_npm=(0.1, 1e6))
+    design = md.design_modulus(schwarzschild_paper_k, load_npm2=2.45, inner_radius_m=0.05,
+                               center_force_n=0.5, modulus_range_npm=(0.1, 1e6))
     prof = design.profile()
     r = np.linspace(0.06, R - 0.01, 60)
     np.testing.assert_allclose(prof.k_mps2(r), schwarzschild_paper_k(r), rtol=2e-3)
@@ -118,7 +119,7 @@ def test_load_design_reproduces_a_target_k_and_the_load_is_positive():
     def target(r):
         return 0.4 / (1.0 + r / 0.5)          # r k rises: buildable with uniform E
 
-    design = mem.design_load(target, modulus_npm=150.0, inner_radius_m=0.05)
+    design = md.design_load(target, modulus_npm=150.0, inner_radius_m=0.05)
     assert np.all(design.load_npm2 >= 0)
     assert design.center_force_n > 0
     r = np.linspace(0.06, R - 0.01, 60)
@@ -126,25 +127,25 @@ def test_load_design_reproduces_a_target_k_and_the_load_is_positive():
 
 
 def test_design_names_why_a_negative_k_cannot_be_built():
-    with pytest.raises(mem.MembraneDesignError, match=r'< 0 at r=.* can only attract'):
-        mem.design_modulus(lambda r: 0.2 - r, inner_radius_m=0.05)
+    with pytest.raises(md.MembraneDesignError, match=r'< 0 at r=.* can only attract'):
+        md.design_modulus(lambda r: 0.2 - r, inner_radius_m=0.05)
 
 
 def test_design_names_where_a_loaded_membrane_cannot_be_flat():
-    with pytest.raises(mem.MembraneDesignError, match='E would be infinite'):
-        mem.design_modulus(lambda r: np.where(r < 0.6, 0.3, 0.0), inner_radius_m=0.05,
-                           center_force_n=0.5)
+    with pytest.raises(md.MembraneDesignError, match='E would be infinite'):
+        md.design_modulus(lambda r: np.where(r < 0.6, 0.3, 0.0), inner_radius_m=0.05,
+                          center_force_n=0.5)
 
 
 def test_design_names_the_slope_limit_near_the_horizon():
-    with pytest.raises(mem.MembraneDesignError, match=r'steeper than max_slope'):
-        mem.design_modulus(schwarzschild_paper_k, inner_radius_m=0.004)
+    with pytest.raises(md.MembraneDesignError, match=r'steeper than max_slope'):
+        md.design_modulus(schwarzschild_paper_k, inner_radius_m=0.004)
 
 
 def test_load_design_names_an_upward_load():
     # k falling faster than 1/r with uniform E needs r E z' to decrease: P < 0
-    with pytest.raises(mem.MembraneDesignError, match='pull the membrane up'):
-        mem.design_load(lambda r: 0.5 * np.exp(-r / 0.05), inner_radius_m=0.05)
+    with pytest.raises(md.MembraneDesignError, match='pull the membrane up'):
+        md.design_load(lambda r: 0.5 * np.exp(-r / 0.05), inner_radius_m=0.05)
 
 
 def test_measured_table_fit_is_monotone_and_recovers_the_profile():
@@ -216,7 +217,7 @@ def test_centre_depth_below_the_passive_depth_is_rejected():
 
 
 def test_design_depth_is_reported():
-    d = mem.design_load(lambda r: 0.3 + 0 * r, inner_radius_m=0.05)
+    d = md.design_load(lambda r: 0.3 + 0 * r, inner_radius_m=0.05)
     assert d.depth_m == pytest.approx(0.3 / (0.7 * 9.80665) * (R - 0.05), rel=1e-3)
     assert math.isfinite(d.center_force_n)
 

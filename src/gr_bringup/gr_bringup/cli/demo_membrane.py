@@ -6,7 +6,7 @@ spacetime's k(r), and a vehicle that sets v(r̂) from the radius its IMU infers.
 `gr-demo --membrane M --state-source tilt --design` (cli/demo.py); ROS-free helpers here, the
 one collector node imports rclpy lazily.
 
-* `design_membrane(tables, out)`: `core.membrane.design_modulus` with the defaults of
+* `design_membrane(tables, out)`: `core.membrane_design.design_modulus` with the defaults of
   `python -m gr_membrane_model.core.membrane --design` (E(r), own weight, 0.5 N actuator), the
   file written into `out`;
 * `tilt_parameters(r0, heading)`: the tilt filter for a standing start at the operator's known
@@ -95,8 +95,8 @@ def tilt_conditioning(membrane, summary: dict, imu_rate_hz: float) -> dict:
 
 def design_membrane(tables, out: Path) -> Path:
     """Design E(r) for the spacetime's k(r) (the `--design` defaults) and write the file."""
-    from gr_membrane_model.core.membrane import design_modulus, spacetime_target_k, \
-        write_membrane_file
+    from gr_membrane_model.core.membrane import write_membrane_file
+    from gr_membrane_model.core.membrane_design import design_modulus, spacetime_target_k
     design = design_modulus(spacetime_target_k(tables), load_npm2=2.45, center_force_n=0.5,
                             inner_radius_m=0.05)
     name = f'{tables.name}_modulus_design'
@@ -104,7 +104,8 @@ def design_membrane(tables, out: Path) -> Path:
     return write_membrane_file(
         design.profile(name), out / f'{name}.yaml',
         f'Membrane designed for the k(r) of spacetime {tables.name} by varying modulus '
-        f'(core.membrane.design_modulus, via gr-demo --design); depth {design.depth_m:.4g} m',
+        f'(core.membrane_design.design_modulus, via gr-demo --design); depth '
+        f'{design.depth_m:.4g} m',
         {'center_force_n': float(design.center_force_n), 'actuator_radius_m': 0.05},
         command=f'python -m gr_membrane_model.core.membrane --design {tables.name} --out {out}')
 
