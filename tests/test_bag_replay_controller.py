@@ -37,7 +37,10 @@ SIM_S = 12.0            # sim seconds recorded: a bit more than one radial perio
 # replay speed (bag s per wall s): < 1 leaves the loaded machine time to deliver each /clock
 # tick before the state it belongs to
 PLAY_RATE = 0.75
-CLOCK_HZ = 50.0         # periodic /clock between messages (gr-bag adds one at each message)
+# periodic /clock between messages (gr-bag adds one at each message, which is what stamps the
+# commands); few, so that one rarely falls between a pose and its command: at 50 Hz a loaded
+# parallel phase once left only 46 % of the commands on their recorded stamp
+CLOCK_HZ = 10.0
 SKIP_S = 1.0            # start-up of the replay excluded from the comparison (see below)
 GRACE_S = 0.2           # the controller's state_timeout_s
 

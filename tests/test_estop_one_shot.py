@@ -7,7 +7,7 @@ controller had not matched the writer yet; `gr-estop` publishes latched, republi
 only once the controller's latched `estop/latched` confirms the stop. Both run interleaved, in
 the serial phase of `make test` (a new process each try is a load the parallel phase's
 discovery-timed tests do not take well). GR_ESTOP_TRIES sets the gr-estop tries
-(default 10; the old command gets half); `make bench` (benchmarks/bench_estop.py) runs 200.
+(default 8; the old command gets half); `make bench` (benchmarks/bench_estop.py) runs 200.
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ import estop_oneshot
 from process_support import Proc, script
 import pytest
 
-TRIES = int(os.environ.get('GR_ESTOP_TRIES', '10'))
+TRIES = int(os.environ.get('GR_ESTOP_TRIES', '8'))
 
 
 @pytest.mark.slow

@@ -1,4 +1,4 @@
-"""`make test`: the suite in two phases, so it stays well under 10 minutes on CI's 2 cores.
+"""`make test`: the suite in three phases, so it stays well under 10 minutes on CI's 2 cores.
 
     python tools/run_tests.py [pytest arguments ...]        (make test PYTEST_ARGS='...')
 
@@ -8,8 +8,9 @@
 2. portability: the ROS-free package tests (src/*/test, `--ros-free`) again, with numpy's
    AVX-512 kernels switched off (NPY_DISABLE_CPU_FEATURES=PORTABLE_DISPATCH), so a float
    compared bit for bit across kernels fails here and not on the next machine's CPU
-   (docs/testing.md, "Floats"); on a CPU without AVX-512 both runs take the same kernels. Only
-   in a whole run (no PYTEST_ARGS); `make test-portability` runs it alone;
+   (docs/testing.md, "Floats"). Only in a whole run (no PYTEST_ARGS), and only on a CPU with
+   AVX-512: without it both dispatch settings take the same kernels, and the phase would repeat
+   the first one's work (it says so and is skipped); `make test-portability` runs it anyway;
 3. the `serial` tests (conftest.SERIAL_FILES: timing-bound multi-process tests, lint) alone.
 
 Every phase runs even if an earlier one fails (not after an interrupt); the exit code is the
@@ -63,6 +64,16 @@ def portability(jobs: int, argv: list[str]) -> int:
                 env={'NPY_DISABLE_CPU_FEATURES': PORTABLE_DISPATCH})
 
 
+def has_avx512() -> bool:
+    """Whether numpy dispatches AVX-512 kernels on this CPU (so that PORTABLE_DISPATCH changes
+    which kernels run)."""
+    out = subprocess.run([sys.executable, '-c',
+                          'from numpy._core._multiarray_umath import __cpu_features__ as f; '
+                          f'print(any(f.get(k) for k in {PORTABLE_DISPATCH.split()!r}))'],
+                         capture_output=True, text=True, timeout=60)
+    return out.stdout.strip() != 'False'     # unknown: run the phase
+
+
 def _jobs() -> int | None:
     raw = os.environ.get('TEST_JOBS', '2') or '2'
     try:
@@ -85,10 +96,14 @@ def main(argv: list[str]) -> int:
                    '--ignore=tests/test_lint.py', *argv])]
     if codes[-1] == INTERRUPTED:
         return INTERRUPTED
-    if not argv:
+    if not argv and has_avx512():
         codes.append(portability(jobs, argv))
         if codes[-1] == INTERRUPTED:
             return INTERRUPTED
+    elif not argv:
+        print('(portability phase skipped: this CPU has no AVX-512, so NPY_DISABLE_CPU_FEATURES='
+              f'"{PORTABLE_DISPATCH}" changes no kernel; make test-portability runs it anyway)',
+              flush=True)
     codes.append(_run(['-m', 'serial', *argv]))
     print(f'make test: {len(codes)} phases in {time.monotonic() - t0:.0f} s', flush=True)
     if all(c == NO_TESTS for c in codes):
