@@ -214,13 +214,20 @@ def test_gr_bringup_server_process_subscribes_to_nothing(ros_domain_id, tmp_path
             if 'foxglove_link_taps' in readers:
                 break
             time.sleep(0.2)
-        time.sleep(2.0)   # the child's discovery period has passed: it would have subscribed
+
+        def servers():
+            return [n for n, _ in node.get_node_names_and_namespaces()
+                    if n.startswith('foxglove_server')]
+        # the server child on the graph (discovery: seconds on a loaded machine; a run beside a
+        # benchmark once took longer than a fixed 2 s), then its discovery period: by then it
+        # would have subscribed
+        while time.monotonic() < deadline + 15.0 and not servers():
+            time.sleep(0.2)
+        assert servers(), 'the server process is not on the graph'
+        time.sleep(2.0)
         readers = {i.node_name for i in node.get_subscriptions_info_by_topic('/gr/state/odom')}
         assert 'foxglove_link_taps' in readers, readers
         assert not any(n.startswith('foxglove_server') for n in readers), readers
-        servers = [n for n, _ in node.get_node_names_and_namespaces()
-                   if n.startswith('foxglove_server')]
-        assert servers, 'the server process is not on the graph'
         assert proc.wait_exit(60.0) == 0, proc.describe()
     finally:
         proc.stop()
