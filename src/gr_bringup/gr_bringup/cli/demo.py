@@ -241,7 +241,7 @@ def main(argv=None) -> int:
                          'period; 0 = none; default 0.04, with --vehicle-link the measured '
                          "delay of the vehicle's speed loop)")
     ap.add_argument('--record', action=argparse.BooleanOptionalAction, default=True,
-                    help='also record an MCAP bag of every topic (gr_robot_control recorder)')
+                    help='also record an MCAP bag of every topic (gr_recording recorder)')
     ap.add_argument('--membrane', default='flat_floor',
                     help='membrane file (bare name in config/membranes/ or a path) the robot '
                          'drives on; with --design the designed one')
