@@ -294,12 +294,12 @@ def _gaps(times, t0):
                   reverse=True)[:3]
 
 
-def _resumed(times, t0, window_s=0.5, silent_s=0.1):
-    """When arrivals resume after the longest silence (> silent_s) that began within window_s
-    of t0; t0 when there was none."""
-    t = [x for x in times if x > t0 - window_s]
-    gaps = [(b - a, b) for a, b in zip(t, t[1:]) if abs(a - t0) <= window_s and b - a > silent_s]
-    return max(gaps)[1] if gaps else t0
+def _resumed(times, t0, before_s=0.5, after_s=3.0, silent_s=0.1):
+    """When arrivals resume after the last silence (> silent_s) that began between before_s
+    before and after_s after t0; t0 when there was none."""
+    t = [x for x in times if x > t0 - before_s]
+    ends = [b for a, b in zip(t, t[1:]) if -before_s <= a - t0 <= after_s and b - a > silent_s]
+    return max(ends) if ends else t0
 
 
 def _moving_since(rows, t, v_min=0.05):
@@ -481,30 +481,40 @@ def test_kill_9_of_the_state_node_hands_a_mocap_controller_to_the_real_tilt_filt
     ros_graph.wait_for(lambda: on_tilt_and_running() is not None or not ctrl.alive(), 10.0,
                        'diagnostics: running on the tilt fallback')
     t_run = on_tilt_and_running()
-    time.sleep(1.0)
+
+    # The plant stands in for both the mocap system and the IMU, in one process. Fast DDS's
+    # shared-memory transport (always on under ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) holds
+    # a writer to a SIGKILLed reader's port for its 1 s health check, again and again until the
+    # dead participant's lease ends: in some runs the plant, whose mocap/pose writer fed the
+    # killed state node, stood still for 1.0-3.0 s after the kill (measured: its ground truth
+    # silent that long), and the simulated world, robot and IMU alike, with it. Nothing can run
+    # on tilt while the world stands still. So the hand-over is judged from when the world
+    # moves again: running on tilt within 2.5 s of the later of the kill and the plant's
+    # resumption, then driving for a second of the running world. On the vehicle the IMU is
+    # another process (vehicle_link) than the mocap path.
+    def world_resumed() -> float:
+        return max(t_kill, _resumed(truth_t, t_kill))
+
+    def a_second_of_the_running_world() -> bool:
+        now = time.time()
+        return bool(truth_t) and truth_t[-1] > now - 0.1 and \
+            now > max(t_run, world_resumed()) + 1.0
+    ros_graph.wait_for(lambda: a_second_of_the_running_world() or not ctrl.alive(), 20.0,
+                       'a second of the running world after the hand-over')
     # (shown on a failure: which input fell silent, when and for how long)
     print('longest gaps after the kill [s, at s]: plant', _gaps(truth_t, t_kill),
           'tilt/odom', _gaps([t for t, _r, _s in tilt_r], t_kill))
     said = [(round(t - t_kill, 2), d['message'], d['r_m']) for t, d, _l in diag if t > t_kill]
-    # The plant stands in for both the mocap system and the IMU, in one process. Fast DDS's
-    # shared-memory transport (always on under ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) holds
-    # a writer to a SIGKILLed reader's port for its 1 s health check, so in some runs the
-    # plant's IMU, and with it tilt/odom, fell silent for 1.0 s at the kill (measured: the
-    # plant's ground truth and tilt/odom both 1.01-1.04 s). The controller then ramps to zero
-    # (the stale stop) and hands over once tilt/odom resumes: the documented behaviour of a
-    # silent fallback. On the vehicle the IMU is another process (vehicle_link) than the
-    # mocap path. In one run of 20 the plant itself fell silent for 3.0 s (three such holds):
-    # the simulated world, robot and IMU alike, stood still, and nothing can run on tilt
-    # before it moves again. Bounded here: running on tilt within 1 s + margin of the kill,
-    # or of the plant's resumption when the world itself was held.
-    t_world = max(t_kill, _resumed(truth_t, t_kill))
+    t_world = world_resumed()
     assert t_run - t_world <= 2.5, (round(t_world - t_kill, 3), said)
-    after = [(s, v) for s, v in cmds if s > t_run]
+    t_from = max(t_run, t_world)
+    after = [(s, v) for s, v in cmds if s > t_from]
     trace = [(round(s - t_kill, 3), round(v, 3)) for s, v in after if not v > 0.02][:40]
     assert len(after) > 20 and all(math.isfinite(v) for s, v in after)
     # driving on tilt from then on (a broken hand-over stops the robot for good: ≈ 0 % moving)
     moving = sum(1 for _s, v in after if v > 0.02) / len(after)
-    assert moving >= 0.8 and all(v > 0.02 for _s, v in after[-10:]), (moving, trace, said)
+    assert moving >= 0.8 and all(v > 0.02 for _s, v in after[-10:]), \
+        (moving, round(t_world - t_kill, 3), trace, said)
     assert all(level == DiagnosticStatus.WARN for t, d, level in diag
                if t > t_kill + 0.5 and d['active_source'] == 'tilt')
     node_process('gr_tracking_bridge.nodes.state', env=KILL_ENV, ros_args=NS,
