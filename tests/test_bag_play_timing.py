@@ -2,49 +2,21 @@
 from __future__ import annotations
 
 import os
-from pathlib import Path
-import subprocess
-import sys
 
+from bag_support import T0_NS, write_pose_bag
 from geometry_msgs.msg import PoseStamped
-from gr_common.core import qos_profiles as qos
-from gr_recording.core.bag.writer import BagWriter, WriterOptions
 import numpy as np
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
-
-POSE = 'geometry_msgs/msg/PoseStamped'
-T0_NS = 1_700_000_000 * 10 ** 9
-
-
-def _pose(i: int) -> bytes:
-    m = PoseStamped()
-    m.header.frame_id = 'membrane'
-    m.pose.position.x = float(i)
-    return serialize_message(m)
-
-
-def _write_bag(bag: Path, log_times_ns, **options) -> BagWriter:
-    w = BagWriter(bag, WriterOptions(**options))
-    w.add_topic('/gr/mocap/pose', POSE, [qos.profile(reliability='reliable')])
-    for i, t in enumerate(log_times_ns):
-        w.write('/gr/mocap/pose', _pose(i), int(t), int(t) - 1000)
-    w.close()
-    return w
-
-
-def _gr_bag(*args, timeout=60):
-    return subprocess.run([sys.executable, '-m', 'gr_recording.cli.bag', *map(str, args)],
-                          capture_output=True, text=True, timeout=timeout)
 
 
 def test_playback_keeps_order_and_timing_within_5_ms(ros_graph, node_process, tmp_path):
     rng = np.random.default_rng(0)
     gaps_ns = rng.uniform(5e6, 40e6, 120)          # irregular 5–40 ms gaps, ~2.7 s of data
     log_times = T0_NS + np.concatenate([[0], np.cumsum(gaps_ns)]).astype(np.int64)
-    _write_bag(tmp_path / 'paced', log_times)
+    write_pose_bag(tmp_path / 'paced', log_times)
     received, clocks = [], []
     node = ros_graph.create_node('listener')
     node.create_subscription(

@@ -2,48 +2,20 @@
 (the timing of a real playback: tests/test_bag_play_timing.py, in the serial phase)."""
 from __future__ import annotations
 
-from pathlib import Path
 import shutil
-import subprocess
-import sys
 
-from geometry_msgs.msg import PoseStamped
+from bag_support import gr_bag, T0_NS, write_pose_bag
 from gr_common.core import qos_profiles as qos
 from gr_recording.core.bag import metadata as md
 from gr_recording.core.bag.errors import BagError, BagNameError
 from gr_recording.core.bag.player import Pacer, Ticker
 from gr_recording.core.bag.reader import BagReader
-from gr_recording.core.bag.writer import bag_path, BagWriter, WriterOptions
+from gr_recording.core.bag.writer import bag_path
 from mcap.reader import make_reader
 import numpy as np
 import pytest
-from rclpy.serialization import serialize_message
 from rosbags.highlevel import AnyReader
 import yaml
-
-POSE = 'geometry_msgs/msg/PoseStamped'
-T0_NS = 1_700_000_000 * 10 ** 9
-
-
-def _pose(i: int) -> bytes:
-    m = PoseStamped()
-    m.header.frame_id = 'membrane'
-    m.pose.position.x = float(i)
-    return serialize_message(m)
-
-
-def _write_bag(bag: Path, log_times_ns, **options) -> BagWriter:
-    w = BagWriter(bag, WriterOptions(**options))
-    w.add_topic('/gr/mocap/pose', POSE, [qos.profile(reliability='reliable')])
-    for i, t in enumerate(log_times_ns):
-        w.write('/gr/mocap/pose', _pose(i), int(t), int(t) - 1000)
-    w.close()
-    return w
-
-
-def _gr_bag(*args, timeout=60):
-    return subprocess.run([sys.executable, '-m', 'gr_recording.cli.bag', *map(str, args)],
-                          capture_output=True, text=True, timeout=timeout)
 
 
 def test_pacer_schedules_by_log_time_at_rate_and_ticks_the_clock():
@@ -65,7 +37,7 @@ def test_pacer_schedules_by_log_time_at_rate_and_ticks_the_clock():
 
 def test_split_bags_read_as_one(tmp_path):
     log_times = T0_NS + np.arange(300) * 10_000_000          # 3 s at 100 Hz
-    w = _write_bag(tmp_path / 'split', log_times, max_bag_duration_ns=1_000_000_000)
+    w = write_pose_bag(tmp_path / 'split', log_times, max_bag_duration_ns=1_000_000_000)
     files = sorted(p.name for p in (tmp_path / 'split').glob('*.mcap'))
     assert files == ['split_0.mcap', 'split_1.mcap', 'split_2.mcap'] and w.split_count == 2
     meta = md.read_metadata(tmp_path / 'split')
@@ -80,8 +52,8 @@ def test_split_bags_read_as_one(tmp_path):
 
 def test_size_split_starts_a_new_file_when_full(tmp_path):
     log_times = T0_NS + np.arange(4000) * 1_000_000
-    _write_bag(tmp_path / 'bysize', log_times, max_bag_size_bytes=40_000, chunk_size=8192,
-               compression='none')
+    write_pose_bag(tmp_path / 'bysize', log_times, max_bag_size_bytes=40_000, chunk_size=8192,
+                   compression='none')
     files = list((tmp_path / 'bysize').glob('*.mcap'))
     assert len(files) >= 3
     with BagReader(tmp_path / 'bysize') as r:
@@ -105,7 +77,7 @@ def _one_line_error(out, *needles):
 
 @pytest.fixture
 def good_bag(tmp_path):
-    _write_bag(tmp_path / 'good', T0_NS + np.arange(2000) * 1_000_000, chunk_size=4096)
+    write_pose_bag(tmp_path / 'good', T0_NS + np.arange(2000) * 1_000_000, chunk_size=4096)
     return tmp_path / 'good'
 
 
@@ -116,9 +88,9 @@ def test_truncated_file_gives_one_clear_line_then_recovers(good_bag, tmp_path):
     (bad / 'good_0.mcap').rename(bad / 'bad_0.mcap')
     data = (bad / 'bad_0.mcap').read_bytes()
     (bad / 'bad_0.mcap').write_bytes(data[:len(data) * 2 // 3])
-    _one_line_error(_gr_bag('info', bad / 'bad_0.mcap'), 'corrupt or truncated', 'recover')
-    _one_line_error(_gr_bag('info', bad), 'no metadata.yaml', 'gr-bag recover')
-    out = _gr_bag('recover', bad)
+    _one_line_error(gr_bag('info', bad / 'bad_0.mcap'), 'corrupt or truncated', 'recover')
+    _one_line_error(gr_bag('info', bad), 'no metadata.yaml', 'gr-bag recover')
+    out = gr_bag('recover', bad)
     assert out.returncode == 0, out.stderr
     with BagReader(bad) as r:
         n = r.message_count
@@ -130,26 +102,26 @@ def test_truncated_file_gives_one_clear_line_then_recovers(good_bag, tmp_path):
 def test_garbage_and_malformed_metadata_give_clear_errors(good_bag, tmp_path):
     junk = tmp_path / 'junk.mcap'
     junk.write_bytes(b'not an mcap file at all' * 10)
-    _one_line_error(_gr_bag('info', junk), 'corrupt or truncated')
-    _one_line_error(_gr_bag('info', tmp_path / 'missing'), 'no such bag')
+    _one_line_error(gr_bag('info', junk), 'corrupt or truncated')
+    _one_line_error(gr_bag('info', tmp_path / 'missing'), 'no such bag')
     meta_path = good_bag / 'metadata.yaml'
     doc = yaml.safe_load(meta_path.read_text())
     del doc['rosbag2_bagfile_information']['files'][0]['message_count']
     meta_path.write_text(yaml.safe_dump(doc))
-    _one_line_error(_gr_bag('info', good_bag), 'files[0] lacks required key(s) message_count')
+    _one_line_error(gr_bag('info', good_bag), 'files[0] lacks required key(s) message_count')
     meta_path.write_text('rosbag2_bagfile_information: [unclosed')
-    _one_line_error(_gr_bag('info', good_bag), 'not valid YAML')
-    _one_line_error(_gr_bag('export', junk, '--topic', '/x', '--csv'), 'corrupt')
+    _one_line_error(gr_bag('info', good_bag), 'not valid YAML')
+    _one_line_error(gr_bag('export', junk, '--topic', '/x', '--csv'), 'corrupt')
 
 
 def test_export_writes_one_csv_row_per_message(good_bag, tmp_path):
-    out = _gr_bag('export', good_bag, '--topic', '/gr/mocap/pose', '--csv', '--out',
-                  tmp_path / 'pose.csv')
+    out = gr_bag('export', good_bag, '--topic', '/gr/mocap/pose', '--csv', '--out',
+                 tmp_path / 'pose.csv')
     assert out.returncode == 0, out.stderr
     lines = (tmp_path / 'pose.csv').read_text().splitlines()
     assert lines[0].startswith('log_time_ns,publish_time_ns,header.stamp.sec')
     assert len(lines) == 2001 and lines[5].split(',')[5] == '4.0'
-    _one_line_error(_gr_bag('export', good_bag, '--topic', '/nope', '--csv'), 'no topic /nope')
+    _one_line_error(gr_bag('export', good_bag, '--topic', '/nope', '--csv'), 'no topic /nope')
 
 
 @pytest.mark.parametrize('key', md.REQUIRED_KEYS)
@@ -189,10 +161,10 @@ def test_a_corrupt_chunk_gives_one_line_then_recover_keeps_the_chunks_before_it(
     data = bytearray(f.read_bytes())
     data[at:at + 16] = bytes(b ^ 0xFF for b in data[at:at + 16])
     f.write_bytes(bytes(data))
-    _one_line_error(_gr_bag('export', good_bag, '--topic', '/gr/mocap/pose', '--csv', '--out',
-                            good_bag.parent / 'x.csv'), 'corrupt or truncated')
-    _one_line_error(_gr_bag('recover', good_bag), 'has a metadata.yaml already')
-    out = _gr_bag('recover', good_bag, '--force')
+    _one_line_error(gr_bag('export', good_bag, '--topic', '/gr/mocap/pose', '--csv', '--out',
+                           good_bag.parent / 'x.csv'), 'corrupt or truncated')
+    _one_line_error(gr_bag('recover', good_bag), 'has a metadata.yaml already')
+    out = gr_bag('recover', good_bag, '--force')
     assert out.returncode == 0, out.stderr
     assert 'damaged bytes dropped' in out.stdout
     with BagReader(good_bag) as r:
@@ -220,4 +192,4 @@ def test_older_metadata_versions_are_read_with_the_keys_they_required(good_bag):
         assert r.message_count == 2000
     del meta['files']                                       # required since version 5
     (good_bag / 'metadata.yaml').write_text(yaml.safe_dump(doc))
-    _one_line_error(_gr_bag('info', good_bag), 'lacks required key(s) files')
+    _one_line_error(gr_bag('info', good_bag), 'lacks required key(s) files')
