@@ -25,13 +25,25 @@ def test_the_checks_catch_a_cycle_and_an_upward_import(monkeypatch):
     planted = [layout.Import('gr_common.core.paths', 'gr_membrane_model.core.membrane', 1),
                layout.Import('gr_membrane_model.core.membrane', 'gr_common.core.paths', 1),
                layout.Import('gr_robot_control.core.controller',
-                             'gr_robot_control.nodes.controller', 1)]
+                             'gr_robot_control.nodes.controller', 1),
+               layout.Import('gr_robot_control.core.robot', 'gr_membrane_model.nodes.plant', 1),
+               layout.Import('gr_live_view', 'gr_live_view.cli.nothing', 1)]
     monkeypatch.setattr(layout, 'imports', lambda include_tests=False: real + planted)
     assert any({'gr_common.core.paths', 'gr_membrane_model.core.membrane'} <= set(c)
                for c in layout.cycles())
     bad = layout.layer_violations()
     assert any('gr_common.core.paths imports gr_membrane_model.core.membrane' in b for b in bad)
     assert any('a higher kind' in b and 'gr_robot_control.core.controller' in b for b in bad)
+    # core → another package's nodes, and a package root (counted as core) → cli
+    assert any('gr_robot_control.core.robot imports gr_membrane_model.nodes.plant' in b
+               for b in bad)
+    assert any('gr_live_view imports gr_live_view.cli.nothing' in b for b in bad)
+
+
+def test_every_import_names_a_module_that_exists_and_tests_import_no_higher_package():
+    assert layout.unknown_imports() == []
+    assert layout.test_layer_violations() == []
+    assert layout.layers_are_ordered() == []
 
 
 def test_every_package_is_in_the_layers_and_none_holds_most_of_the_stack():

@@ -109,13 +109,15 @@ def modules() -> dict[str, Path]:
     return dict(_modules())
 
 
-def _imports_of(path: Path, name: str, known) -> list[tuple[str, int]]:
+def _imports_of(path: Path, name: str, known) -> list[tuple[str, int, bool]]:
+    """(target, line, exact) per import: `exact` when the target must be a module itself
+    (`import a.b`, `from . import b` of a package), not when it may be a name in one."""
     tree = ast.parse(path.read_text(), str(path))
     package = name if path.name == '__init__.py' else name.rpartition('.')[0]
     found = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
-            found += [(a.name, node.lineno) for a in node.names]
+            found += [(a.name, node.lineno, True) for a in node.names]
         elif isinstance(node, ast.ImportFrom):
             if node.level:
                 base = package.split('.')[:len(package.split('.')) - node.level + 1]
@@ -124,7 +126,8 @@ def _imports_of(path: Path, name: str, known) -> list[tuple[str, int]]:
                 mod = node.module or ''
             for a in node.names:      # `from pkg import module` imports the module
                 sub = f'{mod}.{a.name}'
-                found.append((sub if sub in known else mod, node.lineno))
+                found.append((sub, node.lineno, False) if sub in known
+                             else (mod, node.lineno, True))
     return found
 
 
@@ -138,16 +141,24 @@ def imports(include_tests: bool = False) -> list[Import]:
                 files[f'{pkg_dir.name}.test.{path.stem}'] = path
     out = []
     for name, path in files.items():
-        for target, line in _imports_of(path, name, known):
-            if target.split('.')[0] in LAYERS:
-                # a module, else its longest known prefix (`from pkg.mod import Name`)
-                while target not in known and '.' in target:
-                    target = target.rpartition('.')[0]
-            else:
+        for target, line, _exact in _imports_of(path, name, known):
+            if target.split('.')[0] not in LAYERS:
                 target = target.split('.')[0]
             if target != name:
                 out.append(Import(name, target, line))
     return out
+
+
+def unknown_imports() -> list[str]:
+    """Imports of gr_* modules that do not exist (a stale path after a move)."""
+    known = modules()
+    bad = []
+    for name, path in known.items():
+        for target, line, _exact in _imports_of(path, name, known):
+            if target.split('.')[0] in LAYERS and target not in known:
+                bad.append(f'{path.relative_to(ROOT)}:{line}: {name} imports {target}, '
+                           'which is no module of the stack')
+    return bad
 
 
 def module_graph() -> dict[str, set[str]]:
@@ -195,13 +206,15 @@ def cycles() -> list[list[str]]:
 
 
 def _kind(module: str) -> int:
+    """core 0 < ros 1 < nodes 2 < cli 3; a package's own __init__ (and anything outside the
+    four) counts as core: everything below it may import it."""
     parts = module.split('.')
-    return KINDS.index(parts[1]) if len(parts) > 1 and parts[1] in KINDS else -1
+    return KINDS.index(parts[1]) if len(parts) > 1 and parts[1] in KINDS else 0
 
 
 def layer_violations() -> list[str]:
-    """Imports of a package above the importer's layer, or of a higher kind in the same
-    package (core → nodes, nodes → cli, ...)."""
+    """Imports of a package above the importer's layer, or of a higher kind (core → nodes,
+    nodes → cli, ...), in the same package or another."""
     bad = []
     files = modules()
     for imp in imports():
@@ -212,10 +225,29 @@ def layer_violations() -> list[str]:
         if dst_pkg != src_pkg and dst_pkg not in LAYERS[src_pkg]:
             bad.append(f'{where}: {imp.source} imports {imp.target} ({src_pkg} may import '
                        f'{", ".join(LAYERS[src_pkg]) or "no other package"})')
-        elif dst_pkg == src_pkg and _kind(imp.target) > _kind(imp.source) >= 0:
+        elif _kind(imp.target) > _kind(imp.source):
             bad.append(f'{where}: {imp.source} imports {imp.target} (a higher kind: '
                        f'{" < ".join(KINDS)})')
     return bad
+
+
+def test_layer_violations() -> list[str]:
+    """Package tests that import a package above their own: a test_depend on it would make the
+    packages depend on each other in a circle (colcon refuses)."""
+    bad = []
+    for pkg in LAYERS:
+        for mod, where in third_party(pkg, True).items():
+            if mod in LAYERS and mod != pkg and mod not in LAYERS[pkg]:
+                bad.append(f'{", ".join(sorted(where))}: a test of {pkg} imports {mod}')
+    return bad
+
+
+def layers_are_ordered() -> list[str]:
+    """Each package may import only packages listed before it in LAYERS."""
+    order = list(LAYERS)
+    return [f'LAYERS: {pkg} may import {dep}, which is not below it'
+            for pkg, deps in LAYERS.items() for dep in deps
+            if dep not in LAYERS or order.index(dep) >= order.index(pkg)]
 
 
 def third_party(pkg: str, tests: bool) -> dict[str, set[str]]:
@@ -228,7 +260,7 @@ def third_party(pkg: str, tests: bool) -> dict[str, set[str]]:
     for path in files:
         name = f'{pkg}.test.{path.stem}' if tests or path.parent.name == 'launch' \
             else _module_name(path)
-        for target, _line in _imports_of(path, name, {}):
+        for target, _line, _exact in _imports_of(path, name, {}):
             top = target.split('.')[0]
             if top and top not in std and top not in LOCAL:
                 out.setdefault(top, set()).add(str(path.relative_to(ROOT)))
@@ -356,7 +388,8 @@ def main(argv: list[str]) -> int:
     if argv[1:] != ['check']:
         print(__doc__, file=sys.stderr)
         return 2
-    problems = [f'cycle: {" ↔ ".join(c)}' for c in cycles()] + layer_violations()
+    problems = [f'cycle: {" ↔ ".join(c)}' for c in cycles()] + layer_violations() + \
+        unknown_imports() + test_layer_violations() + layers_are_ordered()
     for pkg in LAYERS:
         if (ROOT / 'src' / pkg / 'package.xml').read_text() != package_xml_text(pkg):
             problems.append(f'src/{pkg}/package.xml: dependencies differ from the imports '

@@ -12,7 +12,8 @@ server_address, local_interface, transport, multicast_group, command_port and da
 default to '' = natnet_bridge.yaml (the lab's addresses).
 The IMU driver (imu/data) and the motor driver (cmd_vel or wheel_speeds) are the robot's own,
 or, with vehicle_link:=true, the vehicle_link node talking to the vehicle's firmware
-(firmware/vehicle, docs/vehicle_link.md; addresses in config/vehicle_link.yaml).
+(firmware/vehicle, docs/vehicle_link.md; addresses in
+src/gr_robot_control/config/vehicle_link.yaml).
 The node list comes from gr_bringup.core.graph.describe, the same description
 `gr-bringup hardware` runs in one process.
 """

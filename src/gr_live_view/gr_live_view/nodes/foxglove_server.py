@@ -445,7 +445,7 @@ class FoxgloveServer(Node):
             fqn, _, pname = full.partition('.')
             node = self._graph_nodes.get(fqn)
             if node is None:
-                continue      # another process's node: _Answer asks its parameter services
+                continue      # another process's node: ParameterAnswer asks its services
             if not node.has_parameter(pname):
                 self.get_logger().warning(f'set {full}: no such parameter',
                                           throttle_duration_sec=1.0)

@@ -331,7 +331,7 @@ def _design_command(args) -> int:
     write_membrane_file(
         prof, out / f'{name}.yaml',
         f'Membrane designed for the k(r) of spacetime {tables.name} by varying {args.vary} '
-        f'(core.membrane.design_{args.vary}); depth {design.depth_m:.4g} m',
+        f'(core.membrane_design.design_{args.vary}); depth {design.depth_m:.4g} m',
         {'center_force_n': float(design.center_force_n),
          'actuator_radius_m': float(args.inner_radius)},
         command='python -m gr_membrane_model.core.membrane ' + ' '.join(sys.argv[1:]))

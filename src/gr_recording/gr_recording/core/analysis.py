@@ -7,8 +7,8 @@
 2. orbit figures with `gr_membrane_model.core.orbits.analyze_orbit`: per-orbit precession,
    A, e, ℓ = A(1 − e²), radial period T;
 3. the spacetime stored in the bag (`spacetime` topic JSON: name + content hash; tables from
-   `parameters` if the JSON carries them, else resolved by name with core/paths.py and checked
-   against the hash) → `orbits.predict_orbit` from the same initial state (r₀, heading) →
+   `parameters` if the JSON carries them, else resolved by name with gr_common.core.paths and
+   checked against the hash) → `orbits.predict_orbit` from the same initial state (r₀, heading) →
    the same figures, overlay and residual plots;
 4. across runs: precession vs 1/ℓ and a Kepler plot; `out_dir/report.html` embeds every figure.
 

@@ -21,7 +21,7 @@ _NAME_RE = re.compile(r'^[A-Za-z0-9][A-Za-z0-9._-]{0,199}$')
 COMPRESSIONS = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
                 'none': CompressionType.NONE}
 DEFAULT_CHUNK_SIZE = 1024 * 1024
-LIBRARY = 'gr_robot_control (mcap-python)'
+LIBRARY = 'gr_recording (mcap-python)'
 LOCK_NAME = '.recording.lock'
 
 
