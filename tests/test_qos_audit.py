@@ -3,7 +3,8 @@ an operator tool feeds asks for more than such a publisher offers.
 
 Both graphs (sim and hardware, with the tilt filter and the recorder) are built from
 `gr_bringup.core.graph.describe` by `Bringup` on a real context; every subscription's
-requested profile is checked against the four publisher kinds by rmw's own rule (`qos_check_compatible`).
+requested profile is checked against the four publisher kinds by rmw's own rule
+(`qos_check_compatible`).
 """
 from __future__ import annotations
 
