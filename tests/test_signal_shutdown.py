@@ -130,6 +130,11 @@ def test_every_executable_exits_0_without_traceback_within_2_s_and_bags_finish(
                  not procs['gr-demo'].alive(), 60.0, what='gr-demo running')
         wait_for(lambda: cmd_vel_seen or not procs['controller'].alive(), 30.0,
                  what='the controller commanding')
+        # the recorder finds topics by polling the graph: wait until it records every topic
+        # the bag is checked for below (a loaded CI run signalled before it had cmd_vel)
+        wait_for(lambda: all(f'recording /n/{t} ' in procs['recorder'].stderr() for t in (
+            'mocap/pose', 'state/odom', 'cmd_vel', 'spacetime')), 30.0,
+            what='the recorder recording every topic the bag is checked for')
         time.sleep(1.0)      # let the demo's graph spin, the counter reach the bag
         crashed = [p.describe() for p in procs.values() if not p.alive()]
         assert not crashed, crashed
