@@ -52,19 +52,17 @@ def main(argv=None) -> int:
         graph.shutdown()
         lease.release()
     new, old = out['gr-estop'], out[OLD]
-    figures = [{
-        'metric': 'gr-estop stop rate', 'value': new.rate, 'unit': 'fraction of tries',
-        'tries': new.tries, 'baseline': f'{OLD} (README before), interleaved',
-        'baseline_value': old.rate, 'baseline_tries': old.tries,
-        'ratio': new.rate / old.rate if old.rate else None, 'goal': '>= 0.995',
-        'met': new.rate >= 0.995}]
+    figures = [benchlib.figure('gr-estop stop rate', new.rate, 'fraction of tries',
+                               baseline=f'{OLD} (README before), interleaved',
+                               baseline_value=old.rate, goal='>= 0.995', met=new.rate >= 0.995,
+                               tries=new.tries, baseline_tries=old.tries)]
     if OLD_BE in out:
         be = out[OLD_BE]
-        figures.append({'metric': f'{OLD_BE} stop rate', 'value': be.rate,
-                        'unit': 'fraction of tries', 'tries': be.tries})
+        figures.append(benchlib.figure(f'{OLD_BE} stop rate', be.rate, 'fraction of tries',
+                                       tries=be.tries))
     for o in out.values():
-        figures.append({'metric': f'{o.command}: process start to zero cmd_vel, p50',
-                        'value': o.p50_s, 'unit': 's', 'max_s': o.max_s})
+        figures.append(benchlib.figure(f'{o.command}: process start to zero cmd_vel, p50',
+                                       o.p50_s, 's', max_s=o.max_s))
     benchlib.write_result('estop', figures, plan_length=len(plan),
                           nonzero_exits={o.command: o.nonzero_exits for o in out.values()})
     return 0

@@ -109,25 +109,24 @@ def modules() -> dict[str, Path]:
     return dict(_modules())
 
 
-def _imports_of(path: Path, name: str, known) -> list[tuple[str, int, bool]]:
-    """(target, line, exact) per import: `exact` when the target must be a module itself
-    (`import a.b`, `from . import b` of a package), not when it may be a name in one."""
+def _imports_of(path: Path, name: str, known) -> list[tuple[str, int]]:
+    """(target, line) per import: the module imported (`from pkg import module` imports the
+    module; `from mod import Name` the module `mod`)."""
     tree = ast.parse(path.read_text(), str(path))
     package = name if path.name == '__init__.py' else name.rpartition('.')[0]
     found = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
-            found += [(a.name, node.lineno, True) for a in node.names]
+            found += [(a.name, node.lineno) for a in node.names]
         elif isinstance(node, ast.ImportFrom):
             if node.level:
                 base = package.split('.')[:len(package.split('.')) - node.level + 1]
                 mod = '.'.join(base + ([node.module] if node.module else []))
             else:
                 mod = node.module or ''
-            for a in node.names:      # `from pkg import module` imports the module
+            for a in node.names:
                 sub = f'{mod}.{a.name}'
-                found.append((sub, node.lineno, False) if sub in known
-                             else (mod, node.lineno, True))
+                found.append((sub if sub in known else mod, node.lineno))
     return found
 
 
@@ -141,7 +140,7 @@ def imports(include_tests: bool = False) -> list[Import]:
                 files[f'{pkg_dir.name}.test.{path.stem}'] = path
     out = []
     for name, path in files.items():
-        for target, line, _exact in _imports_of(path, name, known):
+        for target, line in _imports_of(path, name, known):
             if target.split('.')[0] not in LAYERS:
                 target = target.split('.')[0]
             if target != name:
@@ -154,7 +153,7 @@ def unknown_imports() -> list[str]:
     known = modules()
     bad = []
     for name, path in known.items():
-        for target, line, _exact in _imports_of(path, name, known):
+        for target, line in _imports_of(path, name, known):
             if target.split('.')[0] in LAYERS and target not in known:
                 bad.append(f'{path.relative_to(ROOT)}:{line}: {name} imports {target}, '
                            'which is no module of the stack')
@@ -260,7 +259,7 @@ def third_party(pkg: str, tests: bool) -> dict[str, set[str]]:
     for path in files:
         name = f'{pkg}.test.{path.stem}' if tests or path.parent.name == 'launch' \
             else _module_name(path)
-        for target, _line, _exact in _imports_of(path, name, {}):
+        for target, _line in _imports_of(path, name, {}):
             top = target.split('.')[0]
             if top and top not in std and top not in LOCAL:
                 out.setdefault(top, set()).add(str(path.relative_to(ROOT)))

@@ -24,8 +24,7 @@ from pathlib import Path
 import sys
 import time
 
-from gr_bringup.cli.demo_report import figures, ORBIT_KEYS, plot_orbit, pre_periapsis_start, \
-    print_summary  # noqa: F401 (ORBIT_KEYS, pre_periapsis_start: this module's API)
+from gr_bringup.cli.demo_report import figures, plot_orbit, pre_periapsis_start, print_summary
 
 
 class TruthCollector:

@@ -67,11 +67,13 @@ FULL_CHECK_EVERY = 10    # periods between two full checks of an unchanged graph
 
 
 class EstopInput:
-    """The e-stop subscription pair on `topic` (relative names resolve in the node's namespace).
+    """The e-stop's three subscriptions on `topic` (relative names resolve in the node's
+    namespace; see the module docstring).
 
     `on_estop(engaged)` runs on the node's executor for every message of every publisher; a
-    latched publisher's message arrives on both halves (so twice). Exceptions in it are caught,
-    counted in `errors` and logged (throttled), never raised into the executor.
+    reliable publisher's message arrives on two of them, a latched one's on all three.
+    Exceptions in it are caught, counted in `errors` and logged (throttled), never raised into
+    the executor.
     """
 
     # discovery time granted to a latched publisher before motion. It must outlast Fast DDS's
@@ -98,19 +100,15 @@ class EstopInput:
         self._clock = Clock(clock_type=ClockType.STEADY_TIME)
         self._t0_ns = self._clock.now().nanoseconds
         self._ready = False
-        quiet = SubscriptionEventCallbacks(use_default_callbacks=False)
-        self.latched = node.create_subscription(Bool, topic, self._on_latched,
-                                                ESTOP_LATCHED_QOS,
-                                                callback_group=callback_group,
-                                                event_callbacks=quiet)
-        self.any = node.create_subscription(Bool, topic, self._on, ESTOP_ANY_QOS,
-                                            callback_group=callback_group,
-                                            event_callbacks=SubscriptionEventCallbacks(
-                                                use_default_callbacks=False))
-        self.repair = node.create_subscription(Bool, topic, self._on, ESTOP_REPAIR_QOS,
-                                               callback_group=callback_group,
-                                               event_callbacks=SubscriptionEventCallbacks(
-                                                   use_default_callbacks=False))
+
+        def subscribe(callback, qos):
+            # no rclpy default QoS-event handler: QosWatch reports what no half matches
+            return node.create_subscription(
+                Bool, topic, callback, qos, callback_group=callback_group,
+                event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+        self.latched = subscribe(self._on_latched, ESTOP_LATCHED_QOS)
+        self.any = subscribe(self._on, ESTOP_ANY_QOS)
+        self.repair = subscribe(self._on, ESTOP_REPAIR_QOS)
 
     @property
     def topic_name(self) -> str:
