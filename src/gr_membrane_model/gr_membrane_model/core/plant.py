@@ -34,6 +34,7 @@ import numpy as np
 import yaml
 
 from .membrane_profile import MembraneProfile
+from .truth import NOMINAL, Truth
 
 G_MPS2 = 9.80665
 
@@ -178,12 +179,25 @@ class TruthSample:
 
 
 class PlantSim:
-    """Deterministic (noise off) or seeded-noise plant; `tick()` advances one mocap period."""
+    """Deterministic (noise off) or seeded-noise plant; `tick()` advances one mocap period.
+
+    `membrane` and `wheels` are what the files say; `truth` (core/truth.py) how the simulated
+    world differs from them: the plant drives on `truth.true_membrane(membrane)` with the true
+    wheels and motor lag, and its poses show the robot `truth.mocap_latency_s` before their
+    stamps. `self.membrane` is the true membrane, `self.believed_wheels` the file's geometry
+    that turns a (v, ω) command into wheel speeds."""
 
     def __init__(self, config: PlantConfig, membrane: MembraneProfile,
-                 wheels: WheelGeometry = WheelGeometry()):
+                 wheels: WheelGeometry = WheelGeometry(), truth: Truth = NOMINAL):
         self.config = config
-        self.membrane = membrane
+        self.truth_model = truth
+        self.membrane = truth.true_membrane(membrane)
+        self.believed_wheels = wheels
+        if truth.motor_time_constant_scale != 1.0:
+            wheels = WheelGeometry(wheels.wheel_separation_m, wheels.wheel_radius_m,
+                                   wheels.motor_time_constant_s
+                                   * truth.motor_time_constant_scale,
+                                   wheels.slope_turn_max_radps)
         self.wheels = wheels
         self.rng = np.random.default_rng(config.seed)
         self.dt_ns = int(round(1e9 / config.mocap_rate_hz))
@@ -200,19 +214,37 @@ class PlantSim:
         self._prev_R = None
         self._flat = membrane.is_flat
         self._truth: tuple | None = None      # (key, TruthSample) of the last evaluation
+        self._history: deque = deque()        # (t, x, y, yaw unwrapped): unmodelled latency
+        self._mount = truth.imu_mount_matrix()
 
     # --- commands -------------------------------------------------------------------------
     def set_command(self, v_mps: float, omega_radps: float, stamp_s: float) -> bool:
+        """A (v, ω) command, turned into wheel speeds with the file's geometry and realised by
+        the true wheels (`Truth.true_twist`)."""
         if not (math.isfinite(v_mps) and math.isfinite(omega_radps) and math.isfinite(stamp_s)):
             return False
-        self.cmd = (float(v_mps), float(omega_radps))
-        self.cmd_stamp_s = float(stamp_s)
+        t = self.truth_model
+        if t.wheel_radius_scale != (1.0, 1.0) or t.wheel_separation_scale != 1.0:
+            v_mps, omega_radps = t.true_twist(v_mps, omega_radps,
+                                              self.believed_wheels.wheel_separation_m)
+        self._set(v_mps, omega_radps, stamp_s)
         return True
 
+    def _set(self, v_mps: float, omega_radps: float, stamp_s: float) -> None:
+        self.cmd = (float(v_mps), float(omega_radps))
+        self.cmd_stamp_s = float(stamp_s)
+
     def set_wheel_command(self, left_radps: float, right_radps: float, stamp_s: float) -> bool:
-        w = self.wheels
-        vl, vr = left_radps * w.wheel_radius_m, right_radps * w.wheel_radius_m
-        return self.set_command(0.5 * (vl + vr), (vr - vl) / w.wheel_separation_m, stamp_s)
+        """Wheel speeds [rad/s], realised by the true radii and track."""
+        if not (math.isfinite(left_radps) and math.isfinite(right_radps)
+                and math.isfinite(stamp_s)):
+            return False
+        w, t = self.believed_wheels, self.truth_model
+        vl = left_radps * w.wheel_radius_m * t.wheel_radius_scale[0]
+        vr = right_radps * w.wheel_radius_m * t.wheel_radius_scale[1]
+        self._set(0.5 * (vl + vr), (vr - vl) / (w.wheel_separation_m
+                                               * t.wheel_separation_scale), stamp_s)
+        return True
 
     def active_command(self, now_s: float) -> tuple[float, float]:
         if self.cmd_stamp_s is None or now_s - self.cmd_stamp_s > self.config.cmd_timeout_s:
@@ -313,6 +345,8 @@ class PlantSim:
         tr = self.truth()
         if c.mocap_dropout_prob <= 0 or self.rng.random() >= c.mocap_dropout_prob:
             x, y, yaw = tr.x_m, tr.y_m, tr.yaw_rad
+            if self.truth_model.mocap_latency_s > 0.0:
+                x, y, yaw = self._shown(tr, self.truth_model.mocap_latency_s)
             if c.mocap_noise_m > 0:
                 x, y = np.array([x, y]) + c.mocap_noise_m * self.rng.standard_normal(2)
             if c.mocap_yaw_noise_rad > 0:
@@ -323,6 +357,25 @@ class PlantSim:
         while self._mocap_queue and self._mocap_queue[0][0] <= self.t_s - c.mocap_latency_s + 1e-9:
             out.append(self._mocap_queue.popleft())
         return out
+
+    def _shown(self, tr: TruthSample, latency_s: float) -> tuple[float, float, float]:
+        """(x, y, yaw) of the robot latency_s before now, linear between ticks (the earliest
+        state before the run is that long)."""
+        h = self._history
+        yaw_u = tr.yaw_rad
+        if h:
+            yaw_u = h[-1][3] + math.atan2(math.sin(tr.yaw_rad - h[-1][3]),
+                                          math.cos(tr.yaw_rad - h[-1][3]))
+        h.append((tr.t_s, tr.x_m, tr.y_m, yaw_u))
+        t_want = tr.t_s - latency_s
+        while len(h) > 2 and h[1][0] <= t_want:
+            h.popleft()
+        if len(h) == 1 or t_want <= h[0][0]:
+            _, x, y, yaw = h[0]
+            return x, y, yaw
+        (t0, x0, y0, w0), (t1, x1, y1, w1) = h[0], h[1]
+        f = (t_want - t0) / (t1 - t0) if t1 > t0 else 1.0
+        return x0 + f * (x1 - x0), y0 + f * (y1 - y0), w0 + f * (w1 - w0)
 
     def imu(self, dt_s: float):
         """(specific force, angular velocity) in the body frame, REP 145 (gravity included)."""
@@ -344,6 +397,9 @@ class PlantSim:
                                 dR[1, 0] - dR[0, 1]]) / (2.0 * dt_s)
         self._prev_world_vel, self._prev_R = vel, R
         f = R.T @ (acc + np.array([0.0, 0.0, G_MPS2]))      # f = Rᵀ (a + g ẑ)
+        mount = self._mount
+        if mount is not None:            # the true IMU axes, rotated in base_link
+            f, omega_b = mount.T @ f, mount.T @ omega_b
         f = f + c.imu_accel_bias_mps2
         g = omega_b + c.imu_gyro_bias_radps
         if c.imu_accel_noise_mps2 > 0:
