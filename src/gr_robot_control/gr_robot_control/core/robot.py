@@ -63,6 +63,18 @@ class RobotParams:
         "slope's turn falls to 0 at rest (plant model, controller compensation)",
         min=0.0, min_open=True)
 
+    wheel_radius_left_m: float = param(
+        0.0, 'm', 'left wheel radius where calibrated (gr-calibrate wheels); 0 = wheel_radius_m',
+        min=0.0, max=0.5)
+    wheel_radius_right_m: float = param(
+        0.0, 'm', 'right wheel radius where calibrated; 0 = wheel_radius_m', min=0.0, max=0.5)
+    wheel_radius_left_sigma_m: float = param(
+        0.0, 'm', "1σ of the left radius (a calibration's; 0 = not calibrated)", min=0.0)
+    wheel_radius_right_sigma_m: float = param(
+        0.0, 'm', '1σ of the right radius (0 = not calibrated)', min=0.0)
+    wheel_separation_sigma_m: float = param(
+        0.0, 'm', '1σ of wheel_separation_m (0 = not calibrated)', min=0.0)
+
     def __post_init__(self):
         validate_fields(self)
 
@@ -71,8 +83,16 @@ class RobotParams:
         return from_mapping(cls, mapping)
 
     @property
+    def radius_left_m(self) -> float:
+        return self.wheel_radius_left_m or self.wheel_radius_m
+
+    @property
+    def radius_right_m(self) -> float:
+        return self.wheel_radius_right_m or self.wheel_radius_m
+
+    @property
     def max_speed_mps(self) -> float:
-        return self.max_wheel_speed_radps * self.wheel_radius_m
+        return self.max_wheel_speed_radps * min(self.radius_left_m, self.radius_right_m)
 
 
 def load_robot(path: str | Path) -> RobotParams:
@@ -88,15 +108,16 @@ def load_robot(path: str | Path) -> RobotParams:
 
 def wheel_speeds_radps(robot: RobotParams, v_mps: float,
                        omega_radps: float) -> tuple[float, float]:
-    """(left, right) wheel speeds: v_L,R = v ∓ ω b/2, φ̇ = v_wheel / R_w."""
+    """(left, right) wheel speeds: v_L,R = v ∓ ω b/2, φ̇ = v_wheel / R_L,R (each wheel's own
+    radius where the robot file has them)."""
     half = 0.5 * robot.wheel_separation_m
-    return ((v_mps - omega_radps * half) / robot.wheel_radius_m,
-            (v_mps + omega_radps * half) / robot.wheel_radius_m)
+    return ((v_mps - omega_radps * half) / robot.radius_left_m,
+            (v_mps + omega_radps * half) / robot.radius_right_m)
 
 
 def body_twist(robot: RobotParams, left_radps: float, right_radps: float) -> tuple[float, float]:
     """(v, ω) from wheel speeds (inverse of `wheel_speeds_radps`)."""
-    vl, vr = left_radps * robot.wheel_radius_m, right_radps * robot.wheel_radius_m
+    vl, vr = left_radps * robot.radius_left_m, right_radps * robot.radius_right_m
     return 0.5 * (vl + vr), (vr - vl) / robot.wheel_separation_m
 
 
