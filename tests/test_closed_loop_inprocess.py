@@ -10,6 +10,7 @@ from geometry_msgs.msg import TwistStamped
 from gr_bringup.cli.bringup import Bringup
 from gr_bringup.cli.demo import run_demo
 from gr_bringup.core.graph import GraphOptions
+from gr_membrane_model.core.truth import NOMINAL
 from gr_robot_control.nodes.controller import ControllerNode
 from nav_msgs.msg import Odometry
 import numpy as np
@@ -35,8 +36,10 @@ def test_accelerated_sim_orbits_match_the_offline_prediction(tmp_path):
                                                           rel=0.03)
     assert m['radial_period_s'] == pytest.approx(p['radial_period_s'], rel=0.01)
     assert set(summary) == {'spacetime', 'initial', 'measured', 'predicted', 'membrane',
-                            'state_source'}
+                            'state_source', 'truth', 'truth_file'}
     assert (summary['membrane'], summary['state_source']) == ('flat_floor', 'mocap')
+    # no truth file: the perfect twin, recorded with its nominal values
+    assert summary['truth'] == NOMINAL.as_dict() and summary['truth_file'] is None
     assert (tmp_path / 'run' / 'orbit.png').stat().st_size > 10_000
     rows = (tmp_path / 'run' / 'ground_truth.csv').read_text().splitlines()
     assert rows[0] == 't_s,x_m,y_m,z_m,yaw_rad,v_mps' and len(rows) > 1000

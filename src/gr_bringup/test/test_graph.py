@@ -57,10 +57,12 @@ def test_launch_file_builds_the_nodes_of_the_description(monkeypatch, mode):
     exec(compile(path.read_text(), str(path), 'exec'), ns)
     ld = ns['generate_launch_description']()
     hardware_only = {'vehicle_link', *graph.NATNET_ARGUMENTS}
-    assert set(built['args']) - hardware_only == {'spacetime', 'robot', 'membrane', 'namespace',
-                                                  'state_source', 'record', 'markers'}
+    sim_only = set(graph.SIM_ARGUMENTS)
+    assert set(built['args']) - hardware_only - sim_only == {
+        'spacetime', 'robot', 'membrane', 'namespace', 'state_source', 'record', 'markers'}
     assert hardware_only <= set(built['args']) or mode != 'hardware'
     assert ('vehicle_link' in built['args']) == (mode == 'hardware')
+    assert ('truth' in built['args']) == (mode == 'sim')
     ctx = dict(built['args'], record='true', state_source='tilt', markers='true')
     fn = [a for a in ld if isinstance(a, opaque)][0].function
     fn(ctx)
@@ -100,3 +102,40 @@ def test_the_shipped_vehicle_link_file_loads_into_the_schema():
     spec = nodes[[n.name for n in nodes].index('vehicle_link')]
     assert spec.parameter_files == (path,) and spec.parameters['vehicle_address'] == '127.0.0.1'
     assert 'vehicle_link' not in [n.name for n in describe(GraphOptions(mode='hardware'))]
+
+
+def test_truth_reaches_only_the_plant_and_the_believed_files_only_the_graph():
+    opts = GraphOptions(robot='lab_vehicle', membrane='lab_spandex', state_source='tilt',
+                        truth='lab_tolerances', believed_robot='/cal/robot.yaml',
+                        believed_membrane='/cal/membrane.yaml', markers=True)
+    nodes = {n.name: n.parameters for n in describe(opts)}
+    plant = nodes.pop('plant')
+    assert (plant['robot'], plant['membrane']) == ('lab_vehicle', 'lab_spandex')
+    assert (plant['truth'], plant['driver_robot']) == ('lab_tolerances', '/cal/robot.yaml')
+    assert nodes['controller']['robot'] == '/cal/robot.yaml'
+    assert nodes['controller']['membrane'] == '/cal/membrane.yaml'
+    assert nodes['tilt_filter']['membrane'] == '/cal/membrane.yaml'
+    assert nodes['prediction_markers']['robot'] == '/cal/robot.yaml'
+    assert not any('truth' in p for p in nodes.values())
+    # without believed files the graph reads the world's own files (the perfect twin's setup)
+    plain = {n.name: n.parameters for n in describe(GraphOptions(membrane='lab_spandex'))}
+    assert plain['controller']['membrane'] == 'lab_spandex'
+    assert (plain['plant']['truth'], plain['plant']['driver_robot']) == ('', '')
+
+
+def test_a_truth_file_on_the_hardware_graph_is_refused():
+    with pytest.raises(ValueError, match="mode sim.*got truth='lab_tolerances'"):
+        GraphOptions(mode='hardware', truth='lab_tolerances')
+
+
+def test_sim_launch_truth_argument_reaches_the_plant(monkeypatch):
+    path = LAUNCH / 'sim.launch.py'
+    built, opaque = stand_in_launch_modules(monkeypatch)
+    ns = {}
+    exec(compile(path.read_text(), str(path), 'exec'), ns)
+    ld = ns['generate_launch_description']()
+    assert built['args']['truth'] == ''
+    fn = [a for a in ld if isinstance(a, opaque)][0].function
+    fn(dict(built['args'], truth='lab_tolerances'))
+    plant = [n for n in built['nodes'] if n['name'] == 'plant'][0]
+    assert plant['parameters'][-1]['truth'] == 'lab_tolerances'

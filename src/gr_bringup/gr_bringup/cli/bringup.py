@@ -3,6 +3,7 @@
     gr-bringup sim --spacetime schwarzschild_isotropic [--robot lab_vehicle]
         [--membrane flat_floor] [--namespace gr] [--state-source mocap|tilt] [--record]
         [--real-time-factor 4] [--duration-s 60] [--plant initial_x_m=0.3 ...]
+        [--truth lab_tolerances] [--believed-robot FILE] [--believed-membrane FILE]
     gr-bringup hardware --spacetime schwarzschild_isotropic [--server-address 127.0.0.1
         --local-interface 127.0.0.1 --transport unicast --command-port 1510]
     gr-bringup sim --foxglove [--foxglove-host 127.0.0.1] [--foxglove-port 8765]
@@ -272,8 +273,22 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('mode', choices=('sim', 'hardware'))
     d = GraphOptions()
     ap.add_argument('--spacetime', default=d.spacetime)
-    ap.add_argument('--robot', default=d.robot)
-    ap.add_argument('--membrane', default=d.membrane)
+    ap.add_argument('--robot', default=d.robot,
+                    help='robot file (bare name or path): the simulated robot in sim, and what '
+                         'the graph reads unless --believed-robot')
+    ap.add_argument('--membrane', default=d.membrane,
+                    help='membrane file (bare name or path): the simulated membrane in sim, and '
+                         'what the graph reads unless --believed-membrane')
+    ap.add_argument('--truth', default='', metavar='FILE',
+                    help='sim: truth file (path, or bare name in config/truth/, e.g. '
+                         'lab_tolerances; docs/truth.md): the simulated world is --robot and '
+                         '--membrane as this file makes them differ; default: the perfect twin')
+    ap.add_argument('--believed-robot', default='', metavar='FILE',
+                    help='robot file the controller, the markers, vehicle_link and the '
+                         "plant's motor driver read (e.g. a calibrated one); default --robot")
+    ap.add_argument('--believed-membrane', default='', metavar='FILE',
+                    help='membrane file the controller and the tilt filter read (e.g. a '
+                         'calibrated one); default --membrane')
     ap.add_argument('--namespace', default=d.namespace)
     ap.add_argument('--state-source', default=d.state_source, choices=('mocap', 'tilt'))
     ap.add_argument('--record', action='store_true', help='also run the recorder')
@@ -305,7 +320,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def options_from_args(a) -> GraphOptions:
+    truth = getattr(a, 'truth', '')
+    if truth:     # fail here, naming the file and key, not later inside the plant
+        from gr_membrane_model.core.truth import load_truth_named
+        truth = load_truth_named(truth).source
     return GraphOptions(mode=a.mode, spacetime=a.spacetime, robot=a.robot, membrane=a.membrane,
+                        truth=truth, believed_robot=getattr(a, 'believed_robot', ''),
+                        believed_membrane=getattr(a, 'believed_membrane', ''),
                         namespace=a.namespace, state_source=a.state_source, record=a.record,
                         record_dir=a.record_dir, real_time_factor=a.real_time_factor,
                         plant=_kv(a.plant), controller=_kv(a.controller), state=_kv(a.state),

@@ -8,11 +8,17 @@ compares the orbit with the offline prediction from gr_membrane_model for the sa
     runs/demo/orbit.png      simulated orbit over the predicted geodesic
     runs/demo/summary.json   {spacetime, initial: {r0_m, heading_deg},
                               measured/predicted: {precession_rad_per_orbit, radial_period_s,
-                                                   semi_major_axis_m, eccentricity}}
+                                                   semi_major_axis_m, eccentricity},
+                              truth: {the seven keys of the truth file}, truth_file}
     runs/demo/run.json       wall time, sim time, real-time factor, node settings
 
 Measured and predicted figures come from the same function, gr_membrane_model.core.orbits
 .analyze_orbit.
+
+Truth and belief (docs/truth.md): the plant simulates lab_vehicle on --membrane as --truth makes
+them differ (default: the perfect twin, summary.json's `truth` then has the nominal values);
+--believed-robot / --believed-membrane are files the controller, the tilt filter and the
+plant's motor driver read instead (e.g. calibrated on that world), the plant keeps the others.
 """
 from __future__ import annotations
 
@@ -55,8 +61,14 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
              handle_signals: bool = False, lead_s: float = 0.04,
              membrane: str = 'flat_floor', state_source: str = 'mocap', design: bool = False,
              standing_start: bool | None = None, imu_rate_hz: float = 50.0,
-             foxglove: dict | None = None) -> dict:
+             foxglove: dict | None = None, truth: str | None = None,
+             believed_robot: str = '', believed_membrane: str = '') -> dict:
     """Run, record, analyse and plot; returns the summary dict.
+
+    truth: a truth file (path or bare name in config/truth/; None: the perfect twin): the
+    plant's robot (lab_vehicle) and `membrane` (the designed one with `design`) differ from
+    their files by it. believed_robot / believed_membrane: the files the controller, the tilt
+    filter and the plant's motor driver read instead of lab_vehicle / `membrane` ('' = those).
 
     membrane / state_source / design (issue 11, cli/demo_membrane.py): the run on a membrane
     (designed for the spacetime first with `design`), from rest (`standing_start`, default on
@@ -71,7 +83,13 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
     from gr_membrane_model.core.spacetime_file import load_spacetime
     from gr_bringup.cli.bringup import Bringup
     from gr_bringup.core.graph import GraphOptions
+    from gr_membrane_model.core.truth import load_truth_named
 
+    world = load_truth_named(truth)     # before anything runs: a bad file names key and value
+    if believed_robot:
+        believed_robot = str(resolve_config('robots', believed_robot))
+    if believed_membrane:
+        believed_membrane = str(resolve_config('membranes', believed_membrane))
     out.mkdir(parents=True, exist_ok=True)
     path = resolve_config('spacetimes', spacetime)
     tables = load_spacetime(path)
@@ -102,8 +120,11 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
                **(dm.plant_imu(imu_rate_hz) if tilt else {})},
         membrane=str(resolve_config('membranes', membrane)) if on_membrane else membrane,
         state_source=state_source,
+        truth=world.source, believed_robot=believed_robot, believed_membrane=believed_membrane,
+        # the tilt filter's start and gates from the membrane it believes
         tilt=dm.tilt_parameters(r0_m, heading, load_membrane(resolve_config(
-            'membranes', membrane)), imu_rate_hz=imu_rate_hz) if tilt else {},
+            'membranes', believed_membrane or membrane)), imu_rate_hz=imu_rate_hz)
+        if tilt else {},
         # lead_s: the law is evaluated at the state predicted ahead by the loop's delay (motor
         # lag 0.03 s + half of the 50 Hz control period). Without it the delayed turning slowly
         # circularises the orbit: e drifted -7.6e-4 per orbit over 8 orbits, +6e-5 with it.
@@ -189,6 +210,8 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
                'measured': figures(measured), 'predicted': figures(predicted)}
     summary['membrane'] = Path(membrane).stem if on_membrane else membrane
     summary['state_source'] = state_source
+    summary['truth'] = world.as_dict()          # nominal values for the perfect twin
+    summary['truth_file'] = world.source or None
     for key, st in (('measured', measured), ('predicted', predicted)):
         summary[key]['periapsis_m'] = float(st.r_min_m)
         summary[key]['apoapsis_m'] = float(st.r_max_m)
@@ -203,7 +226,10 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
            'mocap_rate_hz': mocap_rate_hz, 'control_rate_hz': control_rate_hz,
            'controller_mode_at_end': ctrl_mode, 'spacetime_file': str(path),
            'content_hash': tables.content_hash(), 'samples': len(rows),
-           'membrane_file': str(membrane), 'standing_start': standing}
+           'membrane_file': str(membrane), 'standing_start': standing,
+           'truth_file': world.source or None,
+           'believed_robot_file': believed_robot or None,
+           'believed_membrane_file': believed_membrane or None}
     run['controller_engaged_at_s'] = t_engaged
     if bag_dir is not None:
         # the recorded run, analysed from the bag alone as a lab run would be (gr-analyze)
@@ -243,7 +269,23 @@ def main(argv=None) -> int:
                     help='also record an MCAP bag of every topic (gr_recording recorder)')
     ap.add_argument('--membrane', default='flat_floor',
                     help='membrane file (bare name in config/membranes/ or a path) the robot '
-                         'drives on; with --design the designed one')
+                         'drives on (× --truth) and, unless --believed-membrane, the one the '
+                         'controller and the tilt filter read; with --design the designed one')
+    ap.add_argument('--truth', default=None, metavar='FILE',
+                    help='truth file (path, or bare name in config/truth/, e.g. '
+                         'lab_tolerances; docs/truth.md): the simulated robot (lab_vehicle) and '
+                         '--membrane differ from their files by it (wheel radii and track, C, '
+                         'depth, IMU mount, unmodelled mocap latency, motor lag); default: none, '
+                         'the perfect twin')
+    ap.add_argument('--believed-robot', '--robot', dest='believed_robot', default='',
+                    metavar='FILE',
+                    help='robot file the controller and the motor driver (vehicle_link and '
+                         "firmware, the plant's cmd_vel conversion) read, e.g. gr-calibrate "
+                         'wheels output; the simulated robot stays lab_vehicle (× --truth)')
+    ap.add_argument('--believed-membrane', default='', metavar='FILE',
+                    help='membrane file the controller and the tilt filter read, e.g. '
+                         'gr-calibrate membrane output; the robot still drives on --membrane '
+                         '(× --truth)')
     ap.add_argument('--state-source', choices=('mocap', 'tilt'), default='mocap',
                     help='controller state: mocap, or the tilt estimate alone (the IMU runs, '
                          'the filter starts from the known start and gates the controller)')
@@ -277,7 +319,8 @@ def main(argv=None) -> int:
                           start_before_periapsis=a.start_before_periapsis, lead_s=a.lead_s,
                           record=a.record, handle_signals=True, clock=a.vehicle_clock,
                           real_time_factor=a.real_time_factor, membrane=a.membrane,
-                          design=a.design)
+                          design=a.design, truth=a.truth, believed_robot=a.believed_robot,
+                          believed_membrane=a.believed_membrane)
     else:
         def run():
             run_demo(a.out, a.spacetime, a.r0, a.heading_deg, a.orbits, a.real_time_factor,
@@ -285,7 +328,8 @@ def main(argv=None) -> int:
                      lead_s=0.04 if a.lead_s is None else a.lead_s,
                      handle_signals=True, membrane=a.membrane, state_source=a.state_source,
                      design=a.design, standing_start=a.standing_start,
-                     imu_rate_hz=a.imu_rate_hz, foxglove=fox)
+                     imu_rate_hz=a.imu_rate_hz, foxglove=fox, truth=a.truth,
+                     believed_robot=a.believed_robot, believed_membrane=a.believed_membrane)
     try:
         run()
     except (ValueError, OSError, RuntimeError) as exc:

@@ -10,6 +10,10 @@ in wall time, from a standing start, imu/data coming over the link. The orbit is
 the offline prediction exactly as gr-demo does (same summary.json; run.json adds the link's
 figures), starting settle_s after the controller's first command, when the vehicle has reached
 its programmed speed.
+
+Truth and belief (docs/truth.md): the emulated vehicle is `robot` on `membrane` as `truth`
+makes them differ; the graph (controller, vehicle_link's wheel conversion, the firmware's
+config.json geometry) reads `believed_robot` / `believed_membrane` where given.
 """
 from __future__ import annotations
 
@@ -168,7 +172,9 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
                   quiet: bool = False, timeout_s: float | None = None,
                   handle_signals: bool = False, stale_s: float | None = None,
                   mocap_rate_hz: float = 50.0, clock: str = 'lockstep',
-                  real_time_factor: float = 0.0, design: bool = False) -> dict:
+                  real_time_factor: float = 0.0, design: bool = False,
+                  truth: str | None = None, believed_robot: str = '',
+                  believed_membrane: str = '') -> dict:
     """Run the rehearsal; writes summary.json (as gr-demo), run.json, ground_truth.csv.
 
     clock 'lockstep': the emulated vehicle's virtual clock paces the whole loop
@@ -179,7 +185,9 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
     turning is the spacetime's k(r), as gr-demo --design). Always a standing start.
     lead_s None: the delay of this vehicle's speed loop (`speed_loop_delay_s`: the firmware's
     wheel PI on the motor model, at the control rate), never below 0: not the plant node's
-    motor lag + half a period (0.04 s), which the firmware's PI does not have."""
+    motor lag + half a period (0.04 s), which the firmware's PI does not have.
+    truth: a truth file for the emulated vehicle (None: the perfect twin); believed_robot /
+    believed_membrane: the files the graph reads instead of robot / membrane ('' = those)."""
     import numpy as np
 
     from gr_membrane_model.core.orbits import analyze_orbit, predict_orbit
@@ -196,6 +204,13 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
     if lockstep and abs(mocap_rate_hz - control_rate_hz) > 1e-9:
         raise ValueError(f'lockstep steps at the control rate: mocap_rate_hz must equal '
                          f'control_rate_hz {control_rate_hz:g}, got {mocap_rate_hz!r}')
+    from gr_membrane_model.core.truth import load_truth_named
+    world = load_truth_named(truth)     # before anything runs: a bad file names key and value
+    if believed_robot:
+        believed_robot = str(resolve_config('robots', believed_robot))
+    if believed_membrane:
+        believed_membrane = str(resolve_config('membranes', believed_membrane))
+    graph_robot = believed_robot or robot
     out.mkdir(parents=True, exist_ok=True)
     from gr_bringup.cli import demo_membrane as dm
     path = resolve_config('spacetimes', spacetime)
@@ -217,8 +232,8 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
     if lead_s is None:
         from gr_robot_control.core.vehicle_emulator import speed_loop_delay_s
         v_r = np.asarray(tables.v_mps(np.hypot(probe.x_m, probe.y_m)), dtype=float)
-        speed_loop_delay = speed_loop_delay_s(
-            robot, command_rate_hz=control_rate_hz, v_mean_mps=float(np.mean(v_r)),
+        speed_loop_delay = speed_loop_delay_s(     # the lab's estimate: from its own file
+            graph_robot, command_rate_hz=control_rate_hz, v_mean_mps=float(np.mean(v_r)),
             # (a lag's delay does not depend on how slow the variation is: ≤ 10 s suffices)
             v_amplitude_mps=max(1e-3, float(np.ptp(v_r)) / 2),
             period_s=min(t_radial, 10.0), duration_s=20.0)
@@ -229,6 +244,10 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
         extra = ['--lockstep-rate-hz', repr(control_rate_hz), '--lockstep-clock',
                  '%s:%d' % clocks.follower.address, '--real-time-factor',
                  repr(real_time_factor), '--stats-json', str(out / 'vehicle_lockstep.json')]
+    if world.source:
+        extra += ['--truth', world.source]
+    if believed_robot:
+        extra += ['--firmware-robot', believed_robot]
     try:
         proc, where = _start_emulator(out, transport, r0_m, heading, membrane, robot,
                                       mocap_rate_hz, extra)
@@ -266,6 +285,7 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
         controller['trigger'] = 'state'
     opts = GraphOptions(
         mode='hardware', spacetime=str(path), robot=robot, membrane=membrane,
+        believed_robot=believed_robot, believed_membrane=believed_membrane,
         namespace=namespace, record=record, record_dir=str(out), use_sim_time=lockstep,
         natnet={'server_address': '127.0.0.1', 'local_interface': '127.0.0.1',
                 'transport': 'unicast', 'command_port': where['natnet_command_port'],
@@ -358,7 +378,8 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
     # gr-demo's standing start, to the graph's stop (after it the vehicle's watchdog brakes)
     t_start = dm.experiment_start(data, tables, t_engaged, settle_s)
     data = data[(data[:, 0] >= t_start - 1e-9) & (data[:, 0] <= t_stop)]
-    tracking = command_tracking(data, tables, robot) if data.shape[1] >= 9 else None
+    # commanded: the setpoints × the geometry they were computed with (the graph's file)
+    tracking = command_tracking(data, tables, graph_robot) if data.shape[1] >= 9 else None
     t, x, y = data[:, 0], data[:, 1], data[:, 2]
     phi0 = math.atan2(y[0], x[0])
     r0_m = math.hypot(x[0], y[0])
@@ -372,6 +393,8 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
                'measured': figures(measured), 'predicted': figures(predicted)}
     summary['membrane'] = Path(membrane).stem if on_membrane else membrane
     summary['state_source'] = 'mocap'
+    summary['truth'] = world.as_dict()
+    summary['truth_file'] = world.source or None
     for key, st in (('measured', measured), ('predicted', predicted)):
         summary[key]['periapsis_m'] = float(st.r_min_m)
         summary[key]['apoapsis_m'] = float(st.r_max_m)
@@ -392,6 +415,8 @@ def run_rehearsal(out: Path, transport: str = 'udp', spacetime: str = 'schwarzsc
            'content_hash': tables.content_hash(), 'samples': len(rows),
            'controller_engaged_at_s': t_engaged, 'experiment_start_s': t_start,
            'experiment_stop_s': t_stop, 'tracking': tracking, 'link': link_values,
+           'truth_file': world.source or None, 'believed_robot_file': believed_robot or None,
+           'believed_membrane_file': believed_membrane or None,
            'emulator': where}
     if bag_dir is not None:
         run['bag'] = str(bag_dir)

@@ -9,6 +9,8 @@ module path and runs them on one executor. Hardware mode replaces the plant by t
 else changes.
 
     sim:       plant → mocap/pose → state → state/odom → controller → cmd_vel → plant
+               (the plant simulates robot × truth on membrane × truth; the graph believes
+               believed_robot / believed_membrane where given, else the same files)
     hardware:  natnet_bridge → mocap/pose → state → state/odom → controller → cmd_vel → robot
     either:    imu/data → tilt_filter → tilt/odom → controller (state_source: tilt)
                recorder (record: true)
@@ -41,7 +43,14 @@ class NodeSpec:
 @dataclass(frozen=True)
 class GraphOptions:
     """The launch arguments (`spacetime`, `robot`, `membrane`, `namespace`, `state_source`,
-    `record`) plus the sim-only knobs."""
+    `record`) plus the sim-only knobs.
+
+    Truth and belief (sim, docs/truth.md): the plant simulates `robot` and `membrane` as
+    `truth` (a truth file, '' = the perfect twin) makes them differ; the controller, the tilt
+    filter, the markers and the plant's motor driver (`driver_robot`) read `believed_robot` /
+    `believed_membrane` ('' = `robot` / `membrane`), e.g. files calibrated on that world. On
+    hardware the world is the lab: `robot`, `membrane` (or the believed_* ones) are what the
+    graph reads, and a truth file is an error."""
 
     mode: str = 'sim'
     spacetime: str = 'schwarzschild_isotropic'
@@ -62,6 +71,9 @@ class GraphOptions:
     tilt: dict = field(default_factory=dict)    # extra tilt_filter parameters (start, gate)
     vehicle_link: bool = False                  # hardware: also run vehicle_link (the motors, IMU)
     vehicle: dict = field(default_factory=dict)  # extra vehicle_link parameters
+    truth: str = ''                  # sim: the plant's truth file (path or bare name), '' = none
+    believed_robot: str = ''         # the robot file the graph reads; '' = robot
+    believed_membrane: str = ''      # the membrane file the graph reads; '' = membrane
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -75,6 +87,23 @@ class GraphOptions:
                                  f'{getattr(self, name)!r}')
         if not self.real_time_factor > 0:
             raise ValueError(f'real_time_factor must be > 0, got {self.real_time_factor!r}')
+        for name in ('truth', 'believed_robot', 'believed_membrane'):
+            if not isinstance(getattr(self, name), str):
+                raise ValueError(f'{name} must be a string (a path or bare name, or empty for '
+                                 f'none), got {getattr(self, name)!r}')
+        if self.truth and self.mode != 'sim':
+            raise ValueError(f'truth describes the simulated world (mode sim); the {self.mode} '
+                             f'graph runs on the real one, got truth={self.truth!r}')
+
+    @property
+    def graph_robot(self) -> str:
+        """The robot file the graph (controller, markers, vehicle_link) reads."""
+        return self.believed_robot or self.robot
+
+    @property
+    def graph_membrane(self) -> str:
+        """The membrane file the graph (controller, tilt filter) reads."""
+        return self.believed_membrane or self.membrane
 
     @property
     def sim_time(self) -> bool:
@@ -103,6 +132,9 @@ def describe(opts: GraphOptions) -> list[NodeSpec]:
         nodes.append(NodeSpec(
             'plant', 'gr_membrane_model', 'plant', 'gr_membrane_model.nodes.plant', 'Plant',
             {**common, 'robot': opts.robot, 'membrane': opts.membrane,
+             # the world differs from the files by `truth`; its motor driver believes the
+             # graph's robot file
+             'truth': opts.truth, 'driver_robot': opts.believed_robot,
              'real_time_factor': float(opts.real_time_factor),
              # accelerated sim: the plant waits for each control period's command
              'lockstep_rate_hz': float(opts.controller.get('control_rate_hz', 100.0))
@@ -121,12 +153,12 @@ def describe(opts: GraphOptions) -> list[NodeSpec]:
     if run_tilt:
         nodes.append(NodeSpec('tilt_filter', 'gr_tracking_bridge', 'tilt_filter',
                               'gr_tracking_bridge.nodes.tilt_filter', 'TiltFilter',
-                              {**common, 'membrane': opts.membrane, **opts.tilt}))
+                              {**common, 'membrane': opts.graph_membrane, **opts.tilt}))
     nodes.append(NodeSpec(
         'controller', 'gr_robot_control', 'controller', 'gr_robot_control.nodes.controller',
         'ControllerNode',
-        {**common, 'spacetime': opts.spacetime, 'robot': opts.robot, 'membrane': opts.membrane,
-         'state_source': opts.state_source,
+        {**common, 'spacetime': opts.spacetime, 'robot': opts.graph_robot,
+         'membrane': opts.graph_membrane, 'state_source': opts.state_source,
          # no QoS deadline: any state/odom publisher must match (the age check stops a stale
          # robot within state_timeout_s); on a sim clock a wall-time deadline would not fit
          'use_qos_deadline': False,
@@ -139,13 +171,13 @@ def describe(opts: GraphOptions) -> list[NodeSpec]:
     if opts.markers:
         nodes.append(NodeSpec('prediction_markers', 'gr_live_view', 'prediction_markers',
                               'gr_live_view.nodes.prediction_markers', 'PredictionMarkers',
-                              {**common, 'robot': opts.robot}))
+                              {**common, 'robot': opts.graph_robot}))
     if opts.mode == 'hardware' and opts.vehicle_link:
         # the robot's motors and IMU over the vehicle link protocol (docs/vehicle_link.md)
         files = tuple(f for f in [package_config('gr_robot_control', 'vehicle_link.yaml')] if f)
         nodes.append(NodeSpec('vehicle_link', 'gr_robot_control', 'vehicle_link',
                               'gr_robot_control.nodes.vehicle_link', 'VehicleLink',
-                              {**common, 'robot': opts.robot, **opts.vehicle}, files))
+                              {**common, 'robot': opts.graph_robot, **opts.vehicle}, files))
     if opts.record:
         nodes.append(NodeSpec('recorder', 'gr_recording', 'recorder',
                               'gr_recording.nodes.recorder', 'Recorder',
@@ -193,6 +225,14 @@ def launch_arguments() -> dict:
         'record': ('false', 'true: also run the recorder'),
         'markers': ('false', 'true: also draw the prediction on viz/markers (Foxglove)'),
     }
+
+
+# sim-only launch arguments (sim.launch.py)
+SIM_ARGUMENTS = {
+    'truth': ('', 'truth file of the simulated world (path or bare name in config/truth/, '
+                  "docs/truth.md): how the plant's robot and membrane differ from the files "
+                  "the graph reads; '' = the perfect twin"),
+}
 
 
 # hardware launch arguments → natnet_bridge parameters; '' (the default) keeps the value of
@@ -245,6 +285,7 @@ def _bool(text: str, name: str = 'record') -> bool:
 def options_from_launch(mode: str, values: dict) -> GraphOptions:
     """GraphOptions from resolved launch-argument strings."""
     return GraphOptions(mode=mode, spacetime=values['spacetime'], robot=values['robot'],
+                        truth=str(values.get('truth') or '').strip() if mode == 'sim' else '',
                         membrane=values['membrane'], namespace=values['namespace'],
                         state_source=values['state_source'], record=_bool(values['record']),
                         markers=_bool(values.get('markers', 'false'), 'markers'),
@@ -272,6 +313,8 @@ def launch_description(mode: str):
     from launch.substitutions import LaunchConfiguration
 
     args = launch_arguments()
+    if mode == 'sim':
+        args.update(SIM_ARGUMENTS)
     if mode == 'hardware':
         args = {**args, 'membrane': ('lab_spandex', args['membrane'][1])}
         args.update({name: ('', desc) for name, (_, desc) in NATNET_ARGUMENTS.items()})

@@ -1,6 +1,7 @@
 """Where configuration files live: resolve `schwarzschild_isotropic` to its YAML file.
 
-Search order for a bare name of kind ``spacetimes``, ``membranes`` or ``robots``:
+Search order for a bare name of kind ``spacetimes``, ``membranes``, ``robots`` or ``truth``
+(the simulated world's mismatch, docs/truth.md):
 1. ``$GR_CONFIG_DIR/<kind>/<name>.yaml``
 2. the repository's ``config/<kind>/`` (source checkout, colcon ``--symlink-install``)
 3. ``<prefix>/share/gr_common/config/<kind>/`` for each prefix on ``AMENT_PREFIX_PATH``
@@ -12,7 +13,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-KINDS = ('spacetimes', 'membranes', 'robots', 'dds', 'foxglove')
+KINDS = ('spacetimes', 'membranes', 'robots', 'dds', 'foxglove', 'truth')
 
 
 def _repo_config() -> Path | None:
@@ -52,7 +53,8 @@ def resolve_config(kind: str, name_or_path: str | os.PathLike) -> Path:
         searched.append(str(p))
         if p.is_file():
             return p
-    raise FileNotFoundError(f'no {kind[:-1]} file {str(name_or_path)!r}; looked in: '
+    what = kind[:-1] if kind.endswith('s') else kind
+    raise FileNotFoundError(f'no {what} file {str(name_or_path)!r}; looked in: '
                             + ', '.join(searched or ['(no config directory found)']))
 
 

@@ -24,7 +24,7 @@ Orientation: body x along the surface in the heading direction, body z the surfa
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
 from pathlib import Path
 from typing import Any, Mapping
@@ -44,6 +44,14 @@ class PlantConfig:
     """Parameters of the plant node."""
 
     robot: str = param('lab_vehicle', '', 'robot file (wheel geometry, motor lag) by name or path')
+    driver_robot: str = param(
+        '', '', 'robot file whose geometry turns cmd_vel into wheel speeds (what the motor '
+        "driver or firmware is configured with, e.g. a calibrated file); '' = robot",
+        read_only=True)
+    truth: str = param(
+        '', '', 'truth file (config/truth/, by name or path): how the simulated world differs '
+        "from the robot and membrane files (docs/truth.md); '' = the perfect twin",
+        read_only=True)
     membrane: str = param('flat_floor', '', 'membrane file by name or path; flat_floor built in')
     mocap_rate_hz: float = param(240.0, 'Hz', 'simulation tick and mocap/pose rate',
                                  min=1.0, max=2000.0)
@@ -95,6 +103,19 @@ class WheelGeometry:
     wheel_radius_m: float = 0.016
     motor_time_constant_s: float = 0.03
     slope_turn_max_radps: float = 6.0     # ω_slope: the most the slope can yaw the vehicle
+    wheel_radius_left_m: float = 0.0      # per-wheel radii where calibrated; 0 = wheel_radius_m
+    wheel_radius_right_m: float = 0.0
+
+    @property
+    def radius_left_m(self) -> float:
+        return self.wheel_radius_left_m or self.wheel_radius_m
+
+    @property
+    def radius_right_m(self) -> float:
+        return self.wheel_radius_right_m or self.wheel_radius_m
+
+
+_ZERO_OK = ('motor_time_constant_s', 'wheel_radius_left_m', 'wheel_radius_right_m')
 
 
 def read_wheel_geometry(path: str | Path) -> WheelGeometry:
@@ -106,13 +127,17 @@ def read_wheel_geometry(path: str | Path) -> WheelGeometry:
         raise ValueError(f'{path}: expected /**: ros__parameters: robot: {{...}}') from None
     out = {}
     for key in ('wheel_separation_m', 'wheel_radius_m', 'motor_time_constant_s',
-                'slope_turn_max_radps'):
+                'slope_turn_max_radps', 'wheel_radius_left_m', 'wheel_radius_right_m'):
         v = robot.get(key, getattr(WheelGeometry, key))
         if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0 or (
-                v == 0 and key != 'motor_time_constant_s'):
+                v == 0 and key not in _ZERO_OK):
             raise ValueError(f'{path}: robot.{key} must be a positive number, got {v!r}')
         out[key] = float(v)
     return WheelGeometry(**out)
+
+
+def _geometry(w: WheelGeometry) -> tuple[float, float, float]:
+    return (w.radius_left_m, w.radius_right_m, w.wheel_separation_m)
 
 
 def membrane_turn_rate_radps(a_mps2: float, v_mps: float, max_rate_radps: float) -> float:
@@ -184,20 +209,28 @@ class PlantSim:
     `membrane` and `wheels` are what the files say; `truth` (core/truth.py) how the simulated
     world differs from them: the plant drives on `truth.true_membrane(membrane)` with the true
     wheels and motor lag, and its poses show the robot `truth.mocap_latency_s` before their
-    stamps. `self.membrane` is the true membrane, `self.believed_wheels` the file's geometry
-    that turns a (v, ω) command into wheel speeds."""
+    stamps. `self.membrane` is the true membrane, `self.believed_wheels` the geometry that
+    turns a (v, ω) command into wheel speeds: `driver_wheels` (the driver's robot file, e.g. a
+    calibrated one; its per-wheel radii where it has them), else the file's `wheels`. The
+    wheels then turn at those rad/s and move the robot with the true radii and track
+    (`true_wheel_radii_m`, `true_wheel_separation_m`: the file's × the truth's scales)."""
 
     def __init__(self, config: PlantConfig, membrane: MembraneProfile,
-                 wheels: WheelGeometry = WheelGeometry(), truth: Truth = NOMINAL):
+                 wheels: WheelGeometry = WheelGeometry(), truth: Truth = NOMINAL,
+                 driver_wheels: WheelGeometry | None = None):
         self.config = config
         self.truth_model = truth
         self.membrane = truth.true_membrane(membrane)
-        self.believed_wheels = wheels
+        self.believed_wheels = wheels if driver_wheels is None else driver_wheels
+        sl, sr = truth.wheel_radius_scale
+        self.true_wheel_radii_m = (wheels.radius_left_m * sl, wheels.radius_right_m * sr)
+        self.true_wheel_separation_m = wheels.wheel_separation_m * truth.wheel_separation_scale
+        # the driver believes the file's own geometry: each wheel's radius cancels, and the
+        # command is the file's (v, ω) × the truth's scales (exactly the old path when nominal)
+        self._direct = driver_wheels is None or _geometry(driver_wheels) == _geometry(wheels)
         if truth.motor_time_constant_scale != 1.0:
-            wheels = WheelGeometry(wheels.wheel_separation_m, wheels.wheel_radius_m,
-                                   wheels.motor_time_constant_s
-                                   * truth.motor_time_constant_scale,
-                                   wheels.slope_turn_max_radps)
+            wheels = replace(wheels, motor_time_constant_s=wheels.motor_time_constant_s
+                             * truth.motor_time_constant_scale)
         self.wheels = wheels
         self.rng = np.random.default_rng(config.seed)
         self.dt_ns = int(round(1e9 / config.mocap_rate_hz))
@@ -214,15 +247,21 @@ class PlantSim:
         self._prev_R = None
         self._flat = membrane.is_flat
         self._truth: tuple | None = None      # (key, TruthSample) of the last evaluation
-        self._history: deque = deque()        # (t, x, y, yaw unwrapped): unmodelled latency
+        self._history: deque = deque()        # (t, x, y, yaw): for the unmodelled latency
         self._mount = truth.imu_mount_matrix()
 
     # --- commands -------------------------------------------------------------------------
     def set_command(self, v_mps: float, omega_radps: float, stamp_s: float) -> bool:
-        """A (v, ω) command, turned into wheel speeds with the file's geometry and realised by
-        the true wheels (`Truth.true_twist`)."""
+        """A (v, ω) command, turned into wheel speeds with the believed geometry (the driver's)
+        and realised by the true wheels (`Truth.true_twist` when that is the file's own)."""
         if not (math.isfinite(v_mps) and math.isfinite(omega_radps) and math.isfinite(stamp_s)):
             return False
+        if not self._direct:
+            w = self.believed_wheels
+            half = 0.5 * omega_radps * w.wheel_separation_m
+            # φ̇_L,R = (v ∓ ω b/2) / R_L,R with the driver's numbers, realised by the true ones
+            return self.set_wheel_command((v_mps - half) / w.radius_left_m,
+                                          (v_mps + half) / w.radius_right_m, stamp_s)
         t = self.truth_model
         if t.wheel_radius_scale != (1.0, 1.0) or t.wheel_separation_scale != 1.0:
             v_mps, omega_radps = t.true_twist(v_mps, omega_radps,
@@ -239,12 +278,18 @@ class PlantSim:
         if not (math.isfinite(left_radps) and math.isfinite(right_radps)
                 and math.isfinite(stamp_s)):
             return False
-        w, t = self.believed_wheels, self.truth_model
-        vl = left_radps * w.wheel_radius_m * t.wheel_radius_scale[0]
-        vr = right_radps * w.wheel_radius_m * t.wheel_radius_scale[1]
-        self._set(0.5 * (vl + vr), (vr - vl) / (w.wheel_separation_m
-                                               * t.wheel_separation_scale), stamp_s)
+        rl, rr = self.true_wheel_radii_m
+        vl, vr = left_radps * rl, right_radps * rr
+        self._set(0.5 * (vl + vr), (vr - vl) / self.true_wheel_separation_m, stamp_s)
         return True
+
+    def true_wheel_speeds_radps(self) -> tuple[float, float]:
+        """(left, right) rotation rates of the true wheels for the state's (v, ω_w): what an
+        encoder counts (φ̇ = (v ∓ ω b'/2) / R'_L,R)."""
+        v, w = float(self.y[3]), float(self.y[4])
+        half = 0.5 * w * self.true_wheel_separation_m
+        rl, rr = self.true_wheel_radii_m
+        return (v - half) / rl, (v + half) / rr
 
     def active_command(self, now_s: float) -> tuple[float, float]:
         if self.cmd_stamp_s is None or now_s - self.cmd_stamp_s > self.config.cmd_timeout_s:
@@ -295,7 +340,7 @@ class PlantSim:
             # per-wheel ground speed factors → (v, ω) factors
             fl, fr = 1.0 + sig * self.rng.standard_normal(2)
             v, w = self.y[3], self.y[4]
-            b = self.wheels.wheel_separation_m
+            b = self.true_wheel_separation_m
             vl, vr = (v - w * b / 2) * fl, (v + w * b / 2) * fr
             slip = ((0.5 * (vl + vr) / v) if abs(v) > 1e-9 else 1.0,
                     ((vr - vl) / b / w) if abs(w) > 1e-9 else 1.0)
@@ -311,6 +356,8 @@ class PlantSim:
             y = y + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
         self.y = y
         self.t_ns += self.dt_ns
+        if self.truth_model.mocap_latency_s > 0.0:
+            self._remember()
 
     @property
     def t_s(self) -> float:
@@ -344,38 +391,57 @@ class PlantSim:
         c = self.config
         tr = self.truth()
         if c.mocap_dropout_prob <= 0 or self.rng.random() >= c.mocap_dropout_prob:
-            x, y, yaw = tr.x_m, tr.y_m, tr.yaw_rad
+            x, y, yaw, z = tr.x_m, tr.y_m, tr.yaw_rad, tr.z_m
             if self.truth_model.mocap_latency_s > 0.0:
-                x, y, yaw = self._shown(tr, self.truth_model.mocap_latency_s)
+                x, y, yaw = self.shown_xy_yaw()
+                z = float(self.membrane.z_m(math.hypot(x, y)))
             if c.mocap_noise_m > 0:
                 x, y = np.array([x, y]) + c.mocap_noise_m * self.rng.standard_normal(2)
             if c.mocap_yaw_noise_rad > 0:
                 yaw += c.mocap_yaw_noise_rad * self.rng.standard_normal()
             R = rotation_matrix(self.membrane, float(x), float(y), yaw, self._flat)
-            self._mocap_queue.append((tr.t_s, float(x), float(y), tr.z_m, quaternion_xyzw(R)))
+            self._mocap_queue.append((tr.t_s, float(x), float(y), z, quaternion_xyzw(R)))
         out = []
         while self._mocap_queue and self._mocap_queue[0][0] <= self.t_s - c.mocap_latency_s + 1e-9:
             out.append(self._mocap_queue.popleft())
         return out
 
-    def _shown(self, tr: TruthSample, latency_s: float) -> tuple[float, float, float]:
-        """(x, y, yaw) of the robot latency_s before now, linear between ticks (the earliest
-        state before the run is that long)."""
+    def _remember(self) -> None:
+        """Keep the states of the last truth.mocap_latency_s (each tick's; the integrated yaw
+        is continuous, so interpolating it never crosses ±π)."""
         h = self._history
-        yaw_u = tr.yaw_rad
-        if h:
-            yaw_u = h[-1][3] + math.atan2(math.sin(tr.yaw_rad - h[-1][3]),
-                                          math.cos(tr.yaw_rad - h[-1][3]))
-        h.append((tr.t_s, tr.x_m, tr.y_m, yaw_u))
-        t_want = tr.t_s - latency_s
+        t = self.t_s
+        if h and t < h[-1][0]:      # the clock was set back (a node re-stamping sim time)
+            h.clear()
+        h.append((t, float(self.y[0]), float(self.y[1]), float(self.y[2])))
+        t_want = t - self.truth_model.mocap_latency_s
         while len(h) > 2 and h[1][0] <= t_want:
             h.popleft()
+
+    def shown_xy_yaw(self) -> tuple[float, float, float]:
+        """(x, y, yaw) that a pose stamped now shows: the robot truth.mocap_latency_s earlier,
+        linear between ticks (before the run had lasted that long: its first state)."""
+        h = self._history
+        if not h or h[-1][0] != self.t_s:
+            self._remember()
+        t_want = self.t_s - self.truth_model.mocap_latency_s
         if len(h) == 1 or t_want <= h[0][0]:
             _, x, y, yaw = h[0]
-            return x, y, yaw
-        (t0, x0, y0, w0), (t1, x1, y1, w1) = h[0], h[1]
-        f = (t_want - t0) / (t1 - t0) if t1 > t0 else 1.0
-        return x0 + f * (x1 - x0), y0 + f * (y1 - y0), w0 + f * (w1 - w0)
+        else:
+            (t0, x0, y0, w0), (t1, x1, y1, w1) = h[0], h[1]
+            f = min(1.0, (t_want - t0) / (t1 - t0)) if t1 > t0 else 1.0
+            x, y, yaw = x0 + f * (x1 - x0), y0 + f * (y1 - y0), w0 + f * (w1 - w0)
+        return x, y, math.atan2(math.sin(yaw), math.cos(yaw))
+
+    def shown_pose(self) -> tuple[float, float, float, tuple[float, float, float, float]]:
+        """(x, y, z, quaternion xyzw) a pose stamped now shows (noise-free; the NatNet
+        emulator's frames): the truth `truth.mocap_latency_s` before now."""
+        if self.truth_model.mocap_latency_s <= 0.0:
+            tr = self.truth()
+            return tr.x_m, tr.y_m, tr.z_m, tr.quat_xyzw
+        x, y, yaw = self.shown_xy_yaw()
+        R = rotation_matrix(self.membrane, x, y, yaw, self._flat)
+        return x, y, float(self.membrane.z_m(math.hypot(x, y))), quaternion_xyzw(R)
 
     def imu(self, dt_s: float):
         """(specific force, angular velocity) in the body frame, REP 145 (gravity included)."""

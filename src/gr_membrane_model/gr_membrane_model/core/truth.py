@@ -36,6 +36,7 @@ import math
 from pathlib import Path
 from typing import Any, Mapping
 
+from gr_common.core.paths import resolve_config
 import numpy as np
 import yaml
 
@@ -176,6 +177,18 @@ def load_truth(path: str | Path | None) -> Truth:
     if not isinstance(doc, Mapping) or 'truth' not in doc:
         raise TruthFileError(f'{path}: expected a top-level `truth:` mapping')
     return truth_from_mapping(doc['truth'] or {}, str(path))
+
+
+def load_truth_named(name_or_path: str | Path | None) -> Truth:
+    """A truth file by path or by bare name in config/truth/ (gr_common.core.paths; None or
+    '': the perfect twin); TruthFileError names the problem, a missing file included."""
+    if name_or_path is None or str(name_or_path) == '':
+        return NOMINAL
+    try:
+        path = resolve_config('truth', name_or_path)
+    except FileNotFoundError as exc:
+        raise TruthFileError(str(exc)) from None
+    return load_truth(path)
 
 
 def dump_truth(truth: Truth) -> str:

@@ -18,6 +18,7 @@ from gr_common.ros.params import ConfigError, quiet_pub, quiet_sub, run_node, \
     SchemaParameters
 from gr_membrane_model.core.membrane_profile import load_membrane_named
 from gr_membrane_model.core.plant import PlantConfig, PlantSim, read_wheel_geometry
+from gr_membrane_model.core.truth import load_truth_named
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -48,10 +49,13 @@ class Plant(Node):
         try:
             membrane = load_membrane_named(cfg.membrane)
             wheels = read_wheel_geometry(resolve_config('robots', cfg.robot))
+            driver = (read_wheel_geometry(resolve_config('robots', cfg.driver_robot))
+                      if cfg.driver_robot else None)
+            truth = load_truth_named(cfg.truth)
         except (ValueError, OSError) as exc:
             raise ConfigError(str(exc)) from None
         self.sim_time = bool(self.get_parameter('use_sim_time').value)
-        self.sim = PlantSim(cfg, membrane, wheels)
+        self.sim = PlantSim(cfg, membrane, wheels, truth, driver)
         self._imu = None
         if cfg.imu_rate_hz > 0:
             try:
@@ -62,7 +66,9 @@ class Plant(Node):
                                  gyro_bias_radps=(cfg.imu_gyro_bias_radps,) * 3,
                                  accel_range_mps2=math.inf, gyro_range_radps=math.inf,
                                  seed=cfg.seed)
-                self._imu = ImuSimulator(membrane, noise)
+                # the true IMU on the true membrane (PlantSim.imu, the fallback, does the same)
+                self._imu = ImuSimulator(self.sim.membrane, noise,
+                                         mount_rpy_rad=truth.imu_mount_rpy_rad)
             except ImportError:   # fallback: the plant's own finite-difference IMU
                 self._imu = None
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
@@ -115,7 +121,9 @@ class Plant(Node):
             f'plant: membrane {membrane.name}, mocap {cfg.mocap_rate_hz:g} Hz, imu '
             f'{cfg.imu_rate_hz:g} Hz, start ({cfg.initial_x_m:g}, {cfg.initial_y_m:g}) m yaw '
             f'{cfg.initial_yaw_rad:.3f} rad v {cfg.initial_v_mps:g} m/s, '
-            + (f'sim time x{cfg.real_time_factor:g}' if self.sim_time else 'wall time'))
+            + (f'sim time x{cfg.real_time_factor:g}' if self.sim_time else 'wall time')
+            + ('' if truth.is_nominal else f', truth {truth.source} (not the files)')
+            + (f', driver robot {cfg.driver_robot}' if cfg.driver_robot else ''))
 
     def _now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9

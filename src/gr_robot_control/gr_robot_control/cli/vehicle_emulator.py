@@ -4,6 +4,7 @@
         [--natnet-port 1510] [--membrane flat_floor] [--x 0.3 --y 0 --yaw 1.5708]
         [--battery-v 4.0] [--drift-ppm 30] [--jitter-ms 0] [--truth-csv FILE]
         [--lockstep-rate-hz 50 --lockstep-clock 127.0.0.1:PORT [--real-time-factor 8]]
+        [--truth lab_tolerances] [--firmware-robot FILE]
 
 udp: listens on 127.0.0.1:--port and sends to --host (the vehicle_link node's local_port).
 serial: opens a pty pair and prints the device path for vehicle_link's serial_port.
@@ -12,6 +13,9 @@ serial: opens a pty pair and prints the device path for vehicle_link's serial_po
 everything listens; Ctrl-C stops (and writes --truth-csv: t_s, x_m, y_m, z_m, yaw_rad,
 v_mps, then the firmware's wheel setpoints sp_left_radps, sp_right_radps and the realised
 omega_radps).
+--truth makes the emulated vehicle differ from --robot and --membrane (docs/truth.md: true wheel
+radii and track under the firmware's setpoints and encoders, C and depth, the IMU mount, the
+motor lag, and NatNet poses that show the vehicle mocap_latency_s before their stamps).
 --lockstep-rate-hz runs the vehicle on a virtual clock instead of wall time: each step sends
 the host's clock to --lockstep-clock (core/vehicle_lockstep.py), the pose as one NatNet frame,
 waits for the SETPOINT commanded at that instant (over the real link), then runs the firmware
@@ -37,8 +41,16 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--natnet-port', type=int, default=None,
                     help='also serve NatNet on this command port (0 = any)')
     ap.add_argument('--natnet-rate-hz', type=float, default=120.0)
-    ap.add_argument('--robot', default='lab_vehicle')
-    ap.add_argument('--membrane', default='flat_floor')
+    ap.add_argument('--robot', default='lab_vehicle',
+                    help='robot file of the emulated vehicle (× --truth)')
+    ap.add_argument('--membrane', default='flat_floor',
+                    help='membrane file it drives on (× --truth)')
+    ap.add_argument('--truth', default='', metavar='FILE',
+                    help='truth file (path, or bare name in config/truth/): how the emulated '
+                         "vehicle and membrane differ from their files; default '' = none")
+    ap.add_argument('--firmware-robot', default='', metavar='FILE',
+                    help="robot file whose geometry the firmware's config.json holds (what "
+                         "the host's robot file should match); default --robot")
     ap.add_argument('--x', type=float, default=0.3, help='start x [m]')
     ap.add_argument('--y', type=float, default=0.0, help='start y [m]')
     ap.add_argument('--yaw', type=float, default=math.pi / 2, help='start heading [rad]')
@@ -72,6 +84,8 @@ def main(argv=None) -> int:
         c_host, _, c_port = a.lockstep_clock.rpartition(':')
         clock = (c_host or '127.0.0.1', int(c_port))
     try:
+        from gr_membrane_model.core.truth import load_truth_named
+        truth = load_truth_named(a.truth)
         emu = EmulatedVehicle(
             a.transport, a.bind, a.port, host or '127.0.0.1', int(port), robot=a.robot,
             membrane=a.membrane, initial_x_m=a.x, initial_y_m=a.y, initial_yaw_rad=a.yaw,
@@ -79,7 +93,8 @@ def main(argv=None) -> int:
             natnet_rate_hz=a.natnet_rate_hz,
             imu_noise=None if a.imu_noise else {}, verbose=a.verbose,
             lockstep_rate_hz=a.lockstep_rate_hz, lockstep_clock=clock,
-            real_time_factor=a.real_time_factor)
+            real_time_factor=a.real_time_factor, truth=truth,
+            firmware_robot=a.firmware_robot)
     except (ValueError, OSError) as exc:
         print(f'gr-vehicle-emulator: {exc}', file=sys.stderr)
         return 1
@@ -99,6 +114,7 @@ def main(argv=None) -> int:
         where['serial_port'] = emu.pty_path
     if emu.natnet_port:
         where['natnet_command_port'] = emu.natnet_port
+    where['truth_file'] = truth.source or None
     where['plant_t0_wall_ns'] = int(emu.t0_mono * 1e9) + emu._wall_minus_mono   # truth t = 0
     if emu.lockstep:      # the truth's t = 0 on the host's (sim) clock
         where['lockstep_rate_hz'] = emu.lockstep_rate_hz

@@ -14,6 +14,13 @@ first-order lag (the plant's motor model); the firmware's PI closes the speed lo
 counts quantised at counts_per_rev. The vehicle clock runs at (1 + drift_ppm·1e-6) × wall rate
 from 0 at each boot; `host_ns_of(t_us)` is the true host time of a vehicle instant (the tests'
 reference for the clock sync). `jitter_s` and `drop_prob` impair both directions of the link.
+
+Truth (`truth`, gr_membrane_model.core.truth; docs/truth.md): the vehicle is the robot file ×
+the truth. The firmware's wheel setpoints turn the wheels, which move it with the true radii
+and track (PlantSim.set_wheel_command); the encoders count the true wheels' rotation; the IMU
+sits on the true membrane at the true mount; the NatNet poses show the truth
+`mocap_latency_s` before their stamps (PlantSim.shown_pose). The firmware's config.json
+geometry is `firmware_robot`'s ('' = the robot file's), as flashed by the lab.
 """
 from __future__ import annotations
 
@@ -190,11 +197,13 @@ class EmulatedVehicle:
                  natnet_rate_hz: float = 120.0, truth_rate_hz: float = 50.0,
                  verbose: bool = False, lockstep_rate_hz: float = 0.0,
                  lockstep_clock: tuple[str, int] | None = None,
-                 real_time_factor: float = 0.0, lockstep_timeout_s: float = 5.0):
+                 real_time_factor: float = 0.0, lockstep_timeout_s: float = 5.0,
+                 truth=None, firmware_robot: str = ''):
         from gr_membrane_model.core.imu_model import ImuNoise, ImuSimulator
         from gr_common.core.paths import resolve_config
         from gr_membrane_model.core.plant import PlantConfig, PlantSim, read_wheel_geometry
         from gr_membrane_model.core.membrane_profile import load_membrane_named
+        from gr_membrane_model.core.truth import NOMINAL
         if transport not in ('udp', 'serial'):
             raise ValueError(f'transport must be udp or serial, got {transport!r}')
         if not (lockstep_rate_hz >= 0 and math.isfinite(lockstep_rate_hz)):
@@ -225,12 +234,15 @@ class EmulatedVehicle:
         self._plant_cfg = PlantConfig(mocap_rate_hz=500.0, substeps=1, cmd_timeout_s=1e6,
                                       initial_x_m=initial_x_m, initial_y_m=initial_y_m,
                                       initial_yaw_rad=initial_yaw_rad, imu_rate_hz=0.0)
-        self.plant = PlantSim(self._plant_cfg, self.membrane, self.wheels)
+        self.truth = NOMINAL if truth is None else truth
+        # the world: the robot file and the membrane file as the truth makes them differ
+        self.plant = PlantSim(self._plant_cfg, self.membrane, self.wheels, self.truth)
         noise = {'accel_noise_mps2': 0.0, 'gyro_noise_radps': 0.0,
                  'accel_bias_mps2': (0.0,) * 3, 'gyro_bias_radps': (0.0,) * 3,
                  'accel_range_mps2': math.inf, 'gyro_range_radps': math.inf, 'seed': seed}
         noise.update(imu_noise or {})
-        self.imu_sim = ImuSimulator(self.membrane, ImuNoise(**noise))
+        self.imu_sim = ImuSimulator(self.plant.membrane, ImuNoise(**noise),
+                                    mount_rpy_rad=self.truth.imu_mount_rpy_rad)
         self.imu_device = SimMpu6050(self._imu_sample)
         self.imu_present = True
         self.no_load_radps = no_load_radps
@@ -248,8 +260,10 @@ class EmulatedVehicle:
             cfg = _deep_update(cfg, firmware_config)
         if problems:
             raise ValueError('firmware config: ' + '; '.join(problems))
-        cfg['geometry'] = {'wheel_radius_m': self.wheels.wheel_radius_m,
-                           'wheel_separation_m': self.wheels.wheel_separation_m}
+        flashed = (read_wheel_geometry(resolve_config('robots', firmware_robot))
+                   if firmware_robot else self.wheels)
+        cfg['geometry'] = {'wheel_radius_m': flashed.wheel_radius_m,
+                           'wheel_separation_m': flashed.wheel_separation_m}
         self.fw_config = cfg
         self.counts_per_rad = cfg['encoders']['counts_per_rev'] / (2 * math.pi)
         self.inbox: list = []
@@ -341,7 +355,6 @@ class EmulatedVehicle:
             target_ns = self._virtual_ns - int(round(self.t0_mono * 1e9))
         else:
             target_ns = int((now_mono - self.t0_mono) * 1e9)
-        b, r = self.wheels.wheel_separation_m, self.wheels.wheel_radius_m
         steps = 0
         # a starved emulator catches up by integrating every tick with the duty it held (the
         # real wheels keep turning while the firmware is late); only beyond 5 s does it jump
@@ -351,10 +364,11 @@ class EmulatedVehicle:
             v0 = float(self.plant.y[3])
             self.plant.tick()
             dt = self.plant.dt_s
-            v, w = float(self.plant.y[3]), float(self.plant.y[4])
-            self._dv_dt = (v - v0) / dt
-            self.wheel_angle_rad[0] += (v - w * b / 2) / r * dt
-            self.wheel_angle_rad[1] += (v + w * b / 2) / r * dt
+            self._dv_dt = (float(self.plant.y[3]) - v0) / dt
+            # the encoders count the true wheels' rotation (true radii and track)
+            left_radps, right_radps = self.plant.true_wheel_speeds_radps()
+            self.wheel_angle_rad[0] += left_radps * dt
+            self.wheel_angle_rad[1] += right_radps * dt
             steps += 1
         if self.plant.t_ns < target_ns:
             self.plant.t_ns = target_ns
@@ -370,9 +384,9 @@ class EmulatedVehicle:
 
     def _natnet_bodies(self, _t_s: float):
         from gr_tracking_bridge.core.natnet.encoder import rigid_body
-        with self.lock:
-            tr = self.plant.truth()
-        return [rigid_body(1, (tr.x_m, tr.y_m, tr.z_m), tr.quat_xyzw, 0.0002)]
+        with self.lock:      # the truth mocap_latency_s before the frame (unmodelled)
+            x, y, z, q = self.plant.shown_pose()
+        return [rigid_body(1, (x, y, z), q, 0.0002)]
 
     def _pump_io(self, now: float) -> None:
         if self.sock is not None:
@@ -542,9 +556,8 @@ class EmulatedVehicle:
         return self.natnet.command_port if self.natnet is not None else None
 
     def wheel_speeds_radps(self) -> tuple[float, float]:
-        b, r = self.wheels.wheel_separation_m, self.wheels.wheel_radius_m
-        v, w = float(self.plant.y[3]), float(self.plant.y[4])
-        return (v - w * b / 2) / r, (v + w * b / 2) / r
+        """The true wheels' rotation rates [rad/s] (what the encoders count)."""
+        return self.plant.true_wheel_speeds_radps()
 
     def wait_readable(self, timeout_s: float) -> None:
         fds = [self.sock] if self.sock is not None else [self._master]
