@@ -4,6 +4,8 @@
                         [--r-min R] [--r-max R]
   gr-spacetime check FILE [FILE ...]     (reports the interpolation error it guarantees)
   gr-spacetime reach SPACETIME --membrane M --robot R [--r0 R0 --heading-deg H]
+  gr-spacetime budget SPACETIME --r0 R --heading-deg H [--membrane M] [--robot R]
+                      [--state-source mocap|tilt] [--target-precession-pct P] [--json]
   gr-spacetime kinds
 
 Examples:
@@ -63,8 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument('--no-density', action='store_true',
                    help='skip the interpolant-density check against the named metric')
     sub.add_parser('kinds', help='list the metric kinds')
-    from gr_membrane_model.cli import spacetime_reach
+    from gr_membrane_model.cli import spacetime_budget, spacetime_reach
     spacetime_reach.add_parser(sub)
+    spacetime_budget.add_parser(sub)
     return ap
 
 
@@ -112,6 +115,9 @@ def main(argv=None) -> int:
         if args.command == 'reach':
             from gr_membrane_model.cli import spacetime_reach
             return spacetime_reach.run(args)
+        if args.command == 'budget':
+            from gr_membrane_model.cli import spacetime_budget
+            return spacetime_budget.run(args)
         print('\n'.join(KINDS + (OFFDIAGONAL_KIND,)))
         return 0
     except (ValueError, FileNotFoundError) as exc:
