@@ -3,12 +3,16 @@
     gr-calibrate membrane INPUT... --name NAME [-o FILE] [--marker-height-m H] [--max-speed-mps V]
     gr-calibrate imu-mount INPUT [-o FILE]
     gr-calibrate k INPUT --membrane NAME [-o FILE] [--name NAME]
+    gr-calibrate wheels INPUT [--robot FILE] [-o FILE] [--command auto|wheel_speeds|cmd_vel]
 
 INPUT is a CSV file (columns in docs/tilt.md) or a rosbag2 MCAP recording (a bag directory or a
-.mcap file; topics ending in `mocap/pose` (PoseStamped) and `imu/data` (Imu)). Outputs:
+.mcap file; topics ending in `mocap/pose` (PoseStamped) and `imu/data` (Imu); for wheels
+`mocap/pose` with `wheel_speeds` (Float64MultiArray) or `cmd_vel` (TwistStamped)). Outputs:
 membrane and k write a membrane file (format of gr_membrane_model.core.membrane_profile; default
 config/membranes/<name>.yaml); imu-mount writes a tilt filter parameter overlay with
-`mount_rpy_rad` (default: printed only). A summary JSON line goes to stdout.
+`mount_rpy_rad` (default: printed only); wheels writes the --robot file with the calibrated
+wheel radii and track and their 1σ (-o; default: printed only). A summary JSON line goes to
+stdout.
 Exit codes: 0 done, 1 the data cannot give the calibration, 2 bad arguments or unreadable input.
 """
 from __future__ import annotations
@@ -24,6 +28,7 @@ import numpy as np
 
 POSE_COLUMNS = ('t_s', 'x_m', 'y_m', 'z_m')
 IMU_COLUMNS = ('ax_mps2', 'ay_mps2', 'az_mps2', 'gx_radps', 'gy_radps', 'gz_radps')
+WHEEL_COLUMNS = ('yaw_rad', 'left_radps', 'right_radps', 'v_mps', 'omega_radps')
 
 
 class InputError(ValueError):
@@ -66,16 +71,34 @@ def _mcap_files(path: Path) -> list[Path]:
     return [path]
 
 
-def read_mcap(path: Path) -> dict[str, np.ndarray]:
+def _yaw_rad(q) -> float:
+    """Heading of a quaternion: atan2(2(wz + xy), 1 − 2(y² + z²))."""
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def read_mcap(path: Path, wheels: bool = False) -> dict[str, np.ndarray]:
     """mocap/pose and imu/data of a rosbag2 MCAP recording as the CSV columns.
 
     Poses and IMU samples become separate rows (the other stream's columns NaN), ordered by the
-    header stamp; stamps fall back to the log time when zero.
+    header stamp; stamps fall back to the log time when zero. With `wheels`, poses also give
+    `yaw_rad`, and `cmd_vel` (TwistStamped: `v_mps`, `omega_radps` at its stamp) and
+    `wheel_speeds` (Float64MultiArray [left, right] rad/s at its log time: it has no header)
+    give rows of their own.
     """
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
-    rows: list[tuple] = []
-    nan = math.nan
+    names = POSE_COLUMNS + IMU_COLUMNS + (WHEEL_COLUMNS if wheels else ())
+    width = len(names)
+    col = {name: i for i, name in enumerate(names)}
+    rows: list[list[float]] = []
+
+    def row(t: float, **values) -> None:
+        r = [math.nan] * width
+        r[0] = t
+        for k, v in values.items():
+            r[col[k]] = float(v)
+        rows.append(r)
+
     for f in _mcap_files(path):
         try:
             with open(f, 'rb') as fh:
@@ -88,29 +111,42 @@ def read_mcap(path: Path) -> dict[str, np.ndarray]:
                         t = message.log_time * 1e-9
                     if topic.endswith('mocap/pose'):
                         p = msg.pose.position
-                        rows.append((t, p.x, p.y, p.z) + (nan,) * 6)
+                        extra = {'yaw_rad': _yaw_rad(msg.pose.orientation)} if wheels else {}
+                        row(t, x_m=p.x, y_m=p.y, z_m=p.z, **extra)
                     elif topic.endswith('imu/data'):
                         a, w = msg.linear_acceleration, msg.angular_velocity
-                        rows.append((t, nan, nan, nan, a.x, a.y, a.z, w.x, w.y, w.z))
+                        row(t, ax_mps2=a.x, ay_mps2=a.y, az_mps2=a.z, gx_radps=w.x,
+                            gy_radps=w.y, gz_radps=w.z)
+                    elif wheels and topic.endswith('cmd_vel'):
+                        tw = getattr(msg, 'twist', msg)          # TwistStamped (or Twist)
+                        row(t, v_mps=tw.linear.x, omega_radps=tw.angular.z)
+                    elif wheels and topic.endswith('wheel_speeds'):
+                        data = list(msg.data)
+                        if len(data) != 2:
+                            raise InputError(f'{f}: {topic} must carry [left, right] rad/s, '
+                                             f'got {data!r:.60}')
+                        row(message.log_time * 1e-9, left_radps=data[0], right_radps=data[1])
         except OSError as exc:
             raise InputError(f'{f}: cannot read ({exc.strerror})') from None
+        except InputError:
+            raise
         except Exception as exc:  # noqa: B902 - any decoder failure is a bad input
             raise InputError(f'{f}: not a readable MCAP recording ({exc})') from None
     if not rows:
         raise InputError(f'{path}: no mocap/pose or imu/data messages')
     rows.sort(key=lambda r: r[0])
     arr = np.array(rows, dtype=float)
-    return {name: arr[:, i] for i, name in enumerate(POSE_COLUMNS + IMU_COLUMNS)}
+    return {name: arr[:, i] for i, name in enumerate(names)}
 
 
-def read_input(path: str) -> dict[str, np.ndarray]:
+def read_input(path: str, wheels: bool = False) -> dict[str, np.ndarray]:
     p = Path(path)
     if not p.exists():
         raise InputError(f'{path}: no such file or directory')
     if p.suffix.lower() == '.csv':
         return read_csv(p)
     if p.is_dir() or p.suffix.lower() == '.mcap':
-        return read_mcap(p)
+        return read_mcap(p, wheels)
     raise InputError(f'{path}: expected a .csv file, a .mcap file or a bag directory')
 
 
@@ -241,6 +277,75 @@ def _cmd_k(args) -> dict:
             'r_range_m': [round(a, 4) for a in fit.r_range_m]}
 
 
+def _finite(table: dict, columns) -> np.ndarray:
+    """Rows where every one of columns is present and finite."""
+    if not all(c in table for c in columns):
+        return np.zeros(len(table['t_s']), bool)
+    return np.all(np.isfinite(np.stack([table[c] for c in columns], 1)), axis=1)
+
+
+def _cmd_wheels(args) -> dict:
+    from gr_common.core.paths import resolve_config
+    from gr_tracking_bridge.core.wheel_calibration import (
+        calibrated_robot_text, fit_wheel_geometry, read_robot_geometry, RobotFileError,
+        WheelCalibrationError)
+    try:
+        robot_path = resolve_config('robots', args.robot)
+        _, prior = read_robot_geometry(robot_path)
+    except (FileNotFoundError, RobotFileError) as exc:
+        raise InputError(str(exc)) from None
+    table = read_input(args.input, wheels=True)
+    _need(table, ('t_s', 'x_m', 'y_m', 'yaw_rad'), 'gr-calibrate wheels')
+    t = table['t_s']
+    pose = _finite(table, ('t_s', 'x_m', 'y_m', 'yaw_rad'))
+    wheel = _finite(table, ('t_s', 'left_radps', 'right_radps'))
+    twist = _finite(table, ('t_s', 'v_mps', 'omega_radps'))
+    source = args.command
+    if source == 'auto':
+        source = 'wheel_speeds' if wheel.any() else 'cmd_vel'
+    if source == 'wheel_speeds':
+        if not wheel.any():
+            raise InputError('gr-calibrate wheels --command wheel_speeds needs rows with '
+                             't_s, left_radps, right_radps')
+        tc, left, right = t[wheel], table['left_radps'][wheel], table['right_radps'][wheel]
+    else:
+        if not twist.any():
+            raise InputError('gr-calibrate wheels needs commands: rows with t_s, left_radps, '
+                             'right_radps (wheel_speeds) or t_s, v_mps, omega_radps (cmd_vel)')
+        # the vehicle turned (v, ω) into wheel speeds with the geometry it believed: --robot
+        tc = t[twist]
+        left, right = prior.wheel_speeds_radps(table['v_mps'][twist],
+                                               table['omega_radps'][twist])
+    try:
+        cal = fit_wheel_geometry(t[pose], table['x_m'][pose], table['y_m'][pose],
+                                 table['yaw_rad'][pose], tc, left, right, prior,
+                                 window_s=args.window_s,
+                                 fit_time_constant=not args.fixed_time_constant,
+                                 fit_marker_offset=not args.no_marker_offset,
+                                 reject_sigma=args.reject_sigma)
+    except WheelCalibrationError:
+        raise
+    except ValueError as exc:
+        raise InputError(f'{args.input}: {exc}') from None
+    if args.output:
+        out = Path(args.output)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(calibrated_robot_text(robot_path.read_text(), cal,
+                                             f'{Path(args.input).name} ({source})'))
+    summ = cal.summary()
+    rel = {'wheel_radius_relative_sigma': summ['wheel_radius_sigma_m'] / cal.wheel_radius_m,
+           'wheel_separation_relative_sigma':
+               summ['wheel_separation_sigma_m'] / cal.wheel_separation_m}
+    return {'calibration': 'wheels', 'commands': source, 'robot': str(robot_path),
+            **{k: (round(v, 10) if isinstance(v, float) else v) for k, v in summ.items()},
+            **{k: float(f'{v:.3g}') for k, v in rel.items()},
+            'prior': {'wheel_radius_left_m': prior.wheel_radius_left_m,
+                      'wheel_radius_right_m': prior.wheel_radius_right_m,
+                      'wheel_separation_m': prior.wheel_separation_m,
+                      'motor_time_constant_s': prior.motor_time_constant_s},
+            'output': args.output or None}
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog='gr-calibrate', description=__doc__.split('\n\n')[0])
     sub = ap.add_subparsers(dest='command', required=True)
@@ -283,18 +388,46 @@ def build_parser() -> argparse.ArgumentParser:
                    'config/membranes/<name>.yaml)')
     k.add_argument('--window', type=int, default=31, help='Savitzky-Golay window [samples]')
     k.set_defaults(func=_cmd_k)
+    w = sub.add_parser('wheels', help='wheel radii, track and motor lag from a mocap recording '
+                       'of the calibration routine on a flat floor',
+                       description='Fit the left and right wheel radii, the wheel separation '
+                       'and the motor lag to the poses of a drive (the calibration routine of '
+                       'gr_tracking_bridge.core.calibration_routine: straight passes, spins and '
+                       'circles both ways) under its recorded commands, each value with its 1σ. '
+                       'Flat floor only: on the membrane its slope turns the robot too.')
+    w.add_argument('input', metavar='INPUT', help='CSV (t_s, x_m, y_m, yaw_rad rows and '
+                   'left_radps, right_radps or v_mps, omega_radps rows) or an MCAP bag '
+                   '(mocap/pose, wheel_speeds or cmd_vel)')
+    w.add_argument('--robot', default='lab_vehicle', help='robot file the vehicle drove with '
+                   '(name or path; the prior, and the geometry that turned cmd_vel into wheel '
+                   'speeds)')
+    w.add_argument('-o', '--output', help='write the calibrated robot file here (the --robot '
+                   'file with wheel_radius_left_m, wheel_radius_right_m, wheel_radius_m, '
+                   'wheel_separation_m and their *_sigma_m set); default: summary only')
+    w.add_argument('--command', choices=('auto', 'wheel_speeds', 'cmd_vel'), default='auto',
+                   help='which commands drove the wheels (auto: wheel_speeds when present)')
+    w.add_argument('--window-s', type=float, default=10.0,
+                   help='length of the windows, each placed by its own rigid transform [s]')
+    w.add_argument('--fixed-time-constant', action='store_true',
+                   help='take the motor lag from the robot file instead of fitting it')
+    w.add_argument('--no-marker-offset', action='store_true',
+                   help='assume the tracked point is the axle midpoint (do not fit its offset)')
+    w.add_argument('--reject-sigma', type=float, default=5.0,
+                   help='drop poses whose residual exceeds this many σ (once)')
+    w.set_defaults(func=_cmd_wheels)
     return ap
 
 
 def main(argv=None) -> int:
     from gr_tracking_bridge.core.tilt.calibration import CalibrationError
+    from gr_tracking_bridge.core.wheel_calibration import WheelCalibrationError
     args = build_parser().parse_args(argv)
     try:
         summary = args.func(args)
     except InputError as exc:
         print(f'gr-calibrate: error: {exc}', file=sys.stderr)
         return 2
-    except CalibrationError as exc:
+    except (CalibrationError, WheelCalibrationError) as exc:
         print(f'gr-calibrate: cannot calibrate: {exc}', file=sys.stderr)
         return 1
     print(json.dumps(summary))
