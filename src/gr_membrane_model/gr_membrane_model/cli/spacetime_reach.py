@@ -56,7 +56,11 @@ def run(args) -> int:
                         'radial_period_s': orbit.radial_period_s, 'n_orbits': orbit.n_orbits,
                         'enters_actuator': orbit.enters_actuator,
                         'leaves_membrane': orbit.leaves_membrane, 'captured': orbit.captured,
-                        'outside_reach': orbit.outside_reach, 'ok': orbit.ok}
+                        'outside_reach': orbit.outside_reach,
+                        'peak_wheel_speed_radps': orbit.peak_wheel_speed_radps,
+                        'peak_omega_radps': orbit.peak_omega_radps,
+                        'limits_exceeded': list(orbit.limits_exceeded),
+                        'binding_limit': orbit.binding_limit, 'ok': orbit.ok}
     if args.json:
         print(json.dumps(out, default=float))
         return 0 if ok else 1

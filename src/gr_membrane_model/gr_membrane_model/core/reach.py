@@ -142,11 +142,46 @@ class OrbitReach:
     captured: bool
     outside_reach: bool
     outside_reach_radii_m: tuple[tuple[float, float], ...]
+    # what the law asks of the robot along this orbit (its own headings, not the worst case)
+    peak_omega_radps: float = 0.0
+    peak_omega_r_m: float = math.nan
+    peak_wheel_speed_radps: float = 0.0
+    peak_wheel_r_m: float = math.nan
+    max_omega_radps: float = math.inf
+    max_wheel_speed_radps: float = math.inf
+
+    @property
+    def limits_exceeded(self) -> tuple[str, ...]:
+        """The robot limits this start's orbit needs more than: 'wheel speed', 'yaw rate'."""
+        out = []
+        if self.peak_wheel_speed_radps > self.max_wheel_speed_radps:
+            out.append('wheel speed')
+        if self.peak_omega_radps > self.max_omega_radps:
+            out.append('yaw rate')
+        return tuple(out)
+
+    @property
+    def binding_limit(self) -> str:
+        """The limit closest to binding (the larger share of its limit): 'wheel speed' or
+        'yaw rate'."""
+        w = self.peak_wheel_speed_radps / self.max_wheel_speed_radps
+        o = self.peak_omega_radps / self.max_omega_radps
+        return 'wheel speed' if w >= o else 'yaw rate'
 
     @property
     def ok(self) -> bool:
+        """The apparatus can host the orbit and the robot can drive it: its own need along
+        the orbit within the wheel-speed and yaw-rate limits. (The map's worst case,
+        `outside_reach`, assumes a tangential heading there; a start is judged by its orbit.)"""
         return not (self.enters_actuator or self.leaves_membrane or self.captured
-                    or self.outside_reach)
+                    or self.limits_exceeded)
+
+    def need(self) -> str:
+        return (f'needs up to {self.peak_wheel_speed_radps:.3g} of '
+                f'{self.max_wheel_speed_radps:.3g} rad/s wheel speed (at r = '
+                f'{self.peak_wheel_r_m:.3f} m) and {self.peak_omega_radps:.3g} of '
+                f'{self.max_omega_radps:.3g} rad/s yaw rate (at r = {self.peak_omega_r_m:.3f} '
+                f'm); {self.binding_limit} binds first')
 
     def problems(self) -> list[str]:
         out = []
@@ -156,9 +191,17 @@ class OrbitReach:
             out.append('leaves the membrane')
         if self.captured:
             out.append('is captured (reaches the inner end of the table)')
-        if self.outside_reach:
+        for limit in self.limits_exceeded:
+            peak, cap, r = ((self.peak_wheel_speed_radps, self.max_wheel_speed_radps,
+                             self.peak_wheel_r_m) if limit == 'wheel speed' else
+                            (self.peak_omega_radps, self.max_omega_radps, self.peak_omega_r_m))
+            out.append(f'beyond the robot: the {limit} limit binds ({peak:.3g} > {cap:.3g} '
+                       f'rad/s at r = {r:.3f} m; there the wheels saturate and the vehicle '
+                       f'leaves the law)')
+        if self.outside_reach and not self.limits_exceeded:
             spans = ', '.join(f'[{a:.3f}, {b:.3f}]' for a, b in self.outside_reach_radii_m)
-            out.append(f'crosses radii beyond the robot ({spans} m)')
+            out.append(f'crosses radii beyond the robot at a tangential heading ({spans} m), '
+                       f'within its limits at its own headings')
         return out
 
     def describe(self) -> str:
@@ -167,6 +210,7 @@ class OrbitReach:
                 f'precession {self.precession_rad_per_orbit:.5g} rad/orbit, radial period '
                 f'{self.radial_period_s:.5g} s ({self.n_orbits} orbits simulated)')
         p = self.problems()
+        head += f'; {self.need()}' if math.isfinite(self.peak_wheel_r_m) else ''
         return head + ('; ' + '; '.join(p) if p else '; stays within the reach map')
 
 
@@ -187,7 +231,8 @@ def orbit_reach(tables, membrane, robot, r0_m: float, heading_rad: float, orbits
                            r_capture_m=float(tables.r_min_m))
     r = res.r_m
     st = analyze_orbit(res.t, res.x_m, res.y_m, smooth=False)
-    inside = np.array([reach.turning_ok_at(float(x)) for x in r])
+    idx = np.clip(np.searchsorted(reach.r_m, r), 0, reach.r_m.size - 1)
+    inside = reach.turning_ok[idx] & (r >= reach.r_m[0]) & (r <= reach.r_m[-1])
     bad_r = r[~inside]
     spans = ()
     if bad_r.size:
@@ -197,8 +242,108 @@ def orbit_reach(tables, membrane, robot, r0_m: float, heading_rad: float, orbits
         hit[(grid >= lo) & (grid <= hi) & ~reach.turning_ok] = True
         spans = _spans(grid, hit)
     edge = res.terminated_by == 'edge' or float(r.max()) >= reach.membrane_radius_m
+    need = _orbit_need(tables, membrane, robot, res)
     return OrbitReach(float(r0_m), float(heading_rad), float(r.min()), float(r.max()),
                       float(st.precession_rad_per_orbit), float(st.radial_period_s),
                       int(st.n_orbits), bool(float(r.min()) < reach.actuator_radius_m),
                       bool(edge), bool(res.terminated_by == 'capture'),
-                      bool(bad_r.size > 0), spans)
+                      bool(bad_r.size > 0), spans, *need,
+                      float(robot.max_omega_radps), float(robot.max_wheel_speed_radps))
+
+
+def _orbit_need(tables, membrane, robot, res) -> tuple[float, float, float, float]:
+    """(peak |ω|, its r, peak outer wheel speed, its r) the controller's law commands along
+    the orbit: ω = k sin θ / max(v, v_min) − ω_mem, wheel = (v + |ω| b/2) / R_w, with θ the
+    orbit's own heading (from the path's direction) and v = v(r)."""
+    x, y = np.asarray(res.x_m), np.asarray(res.y_m)
+    if x.size < 3:
+        return 0.0, math.nan, 0.0, math.nan
+    r = np.hypot(x, y)
+    psi = np.arctan2(np.gradient(y), np.gradient(x))
+    sn = np.sin(psi - np.arctan2(y, x))
+    r_c = np.clip(r, tables.r_min_m, tables.r_max_m)
+    v = np.asarray(tables.v_mps(r_c), dtype=float)
+    omega = np.asarray(tables.k_mps2(r_c), dtype=float) * sn / np.maximum(v, robot.v_min_mps)
+    if membrane is not None and not membrane.is_flat:
+        cap = float(getattr(robot, 'slope_turn_max_radps', math.inf))
+        k_mem = np.asarray(membrane.k_mps2(r_c), dtype=float)
+        omega = omega - np.array([membrane_turn_rate_radps(km * s, vv, cap)
+                                  for km, s, vv in zip(k_mem, sn, v)])
+    wheel = (v + np.abs(omega) * robot.wheel_separation_m / 2.0) / robot.wheel_radius_m
+    i, j = int(np.argmax(np.abs(omega))), int(np.argmax(wheel))
+    return float(abs(omega[i])), float(r[i]), float(wheel[j]), float(r[j])
+
+
+@dataclass(frozen=True)
+class SweepStart:
+    """One start of a reach-map sweep and the orbit it leads to."""
+
+    r0_m: float
+    heading_rad: float
+    periapsis_m: float
+    apoapsis_m: float
+
+    @property
+    def eccentricity(self) -> float:
+        return (self.apoapsis_m - self.periapsis_m) / (self.apoapsis_m + self.periapsis_m)
+
+
+def spread_starts(tables, membrane, robot, n: int = 24, e_max: float = 0.7,
+                  periapsis_min_m: float | None = None, r0_m=None,
+                  headings_deg=None) -> list[SweepStart]:
+    """`n` starts spread over the reach map: orbits of eccentricity 0 up to e_max (as far as
+    the law's one-energy family reaches above the periapsis floor), periapsis at least
+    periapsis_min_m (default 1.5× the inner end of the realizable radii), each one the robot
+    can drive (`orbit_reach(...).ok`), inward and outward starts at all radii of the grid.
+
+    Deterministic: a grid of (r0, θ0) candidates scanned in one stacked solve, then per
+    eccentricity bin over [0, e_max] the candidates in turn (the ends of the bin first), so the
+    picks cover the eccentricities first and the start radii and headings next; each pick is
+    checked with `orbit_reach`."""
+    from .dynamics import simulate_vehicle_batch
+    reach = reach_map(tables, membrane, robot)
+    spans = reach.realizable_intervals_m
+    if not spans:
+        raise ValueError(f'{tables.name}: no realizable radii for robot {robot.name}')
+    if periapsis_min_m is None:
+        periapsis_min_m = 1.5 * spans[0][0]
+    hi = min(float(tables.r_max_m), reach.membrane_radius_m)
+    r_grid = np.linspace(max(periapsis_min_m, spans[0][0]) * 1.05, 0.9 * hi, 9) \
+        if r0_m is None else np.asarray(r0_m, dtype=float)
+    h_grid = np.linspace(30.0, 150.0, 13) if headings_deg is None else headings_deg
+    r0s, hs = (a.ravel() for a in np.meshgrid(r_grid, np.radians(h_grid), indexing='ij'))
+    t_scan = 2.5 * 2.0 * math.pi * float(np.max(r_grid)) / float(np.min(tables.v_mps(r_grid)))
+    scan = simulate_vehicle_batch(tables, r0s, hs, t_end_s=t_scan, n_samples=3000, rtol=1e-8)
+    r = np.hypot(scan['x_m'], scan['y_m'])
+    rp, ra = r.min(axis=1), r.max(axis=1)
+    cands = []
+    for i in range(r0s.size):
+        s = SweepStart(float(r0s[i]), float(hs[i]), float(rp[i]), float(ra[i]))
+        if (s.periapsis_m >= periapsis_min_m and s.apoapsis_m < 0.98 * hi
+                and s.eccentricity <= e_max):
+            cands.append(s)
+    bins = np.linspace(0.0, e_max, max(2, n // 3) + 1)
+    queues = []
+    for lo, hi_ in zip(bins[:-1], bins[1:]):
+        order = sorted((c for c in cands if lo <= c.eccentricity < hi_),
+                       key=lambda c: (c.r0_m, c.heading_rad))
+        idx = [0, len(order) - 1, len(order) // 2] + list(range(1, len(order) - 1))
+        q = []
+        for j in idx:
+            if 0 <= j < len(order) and order[j] not in q:
+                q.append(order[j])
+        queues.append(q)
+    picks: list[SweepStart] = []
+    while len(picks) < n and any(queues):
+        for q in queues:
+            while q and len(picks) < n:
+                c = q.pop(0)
+                o = orbit_reach(tables, membrane, robot, c.r0_m, c.heading_rad, orbits=3,
+                                reach=reach)
+                if o.ok and o.n_orbits >= 2:
+                    picks.append(SweepStart(c.r0_m, c.heading_rad, o.periapsis_m,
+                                            o.apoapsis_m))
+                    break
+    if not picks:
+        raise ValueError(f'{tables.name}: no start within the reach and limits')
+    return picks

@@ -154,8 +154,16 @@ class ControlLaw:
                                   f'{self._r_hi}] m of spacetime {self.tables.name!r}')
         return r_m
 
-    def target_speed_mps(self, r_m: float) -> float:
-        return self._v(self._checked(r_m))
+    def target_speed_mps(self, r_m: float, theta_rad: float | None = None) -> float:
+        """The speed to command: v(r) on a flat floor. On a membrane, with the heading, the
+        surface speed whose horizontal projection is v(r): v(r) D, D = sqrt(1 + z'² cos² θ)
+        (the tables' law is the horizontal one, what mocap and the prediction see)."""
+        v = self._v(self._checked(r_m))
+        if self._flat or theta_rad is None:
+            return v
+        dz = self.membrane.dz_at(r_m)
+        c = math.cos(theta_rad)
+        return v * math.sqrt(1.0 + dz * dz * c * c)
 
     def turn_accel_mps2(self, r_m: float, theta_rad: float) -> float:
         """Normal acceleration the wheels must add: (k(r) − k_mem(r)) sin θ."""
@@ -174,17 +182,40 @@ class ControlLaw:
         With v_law_mps (a start from rest, still below the law's speed v(r)): the path
         curvature of the law, κ = k sin θ / v(r)², at the present speed, ω = κ v − ω_mem: the
         robot traces the programmed orbit's path while it speeds up and reaches v(r₀) on it
-        (the slope alone would swing a slow robot downhill, κ_mem = k_mem sin θ / v²)."""
+        (the slope alone would swing a slow robot downhill, κ_mem = k_mem sin θ / v²).
+
+        On a membrane v_mps is the surface speed and the law holds for the horizontal path
+        (`plant` equations): with D² = 1 + z'² cos² θ, Ψ = sqrt(1 + z'²), v_h = v / D, the
+        yaw rate seen from above is (D²/Ψ)(ω + ω_mem) + g v_h, g = sin θ (z' z'' cos² θ +
+        z'² sin² θ / r) / Ψ² (a straight line on the surface, projected), so
+        ω = (ψ̇ − g v_h) Ψ / D² − ω_mem(k_mem sin θ / D, v) for the law's ψ̇ = k sin θ / v_h.
+        Leaving the slope's geometry out (D = Ψ = 1, g = 0) cost +5 % precession on the
+        designed strong-field membrane's eccentric orbits (z' = 0.11 at r = 0.1 m)."""
         sn = math.sin(theta_rad)
         k = self._k(r_m)
+        if self._flat:
+            if v_law_mps is not None and v_mps < v_law_mps:
+                return k * sn * v_mps / max(v_law_mps, robot.v_min_mps) ** 2
+            return k * sn / max(v_mps, robot.v_min_mps)
+        mem = self.membrane
+        dz = mem.dz_at(r_m)
+        cs = math.cos(theta_rad)
+        zp2 = dz * dz
+        d2 = 1.0 + zp2 * cs * cs
+        dd = math.sqrt(d2)
+        psi = math.sqrt(1.0 + zp2)
+        v_h = v_mps / dd
         if v_law_mps is not None and v_mps < v_law_mps:
-            omega = k * sn * v_mps / max(v_law_mps, robot.v_min_mps) ** 2
+            v_law_h = max(self._v(r_m), robot.v_min_mps)     # the law's horizontal speed
+            yaw_rate = k * sn * v_h / (v_law_h * v_law_h)
         else:
-            omega = k * sn / max(v_mps, robot.v_min_mps)
-        if not self._flat:
-            omega -= membrane_turn_rate_radps(self.membrane.k_at_mps2(r_m) * sn, v_mps,
-                                              robot.slope_turn_max_radps)
-        return omega
+            yaw_rate = k * sn / max(v_h, robot.v_min_mps)
+        geo = 0.0
+        if r_m > 1e-9 and zp2 > 0.0:
+            geo = sn * v_h * (dz * mem.d2z_at(r_m) * cs * cs + zp2 * sn * sn / r_m) / (psi * psi)
+        return ((yaw_rate - geo) * psi / d2
+                - membrane_turn_rate_radps(mem.k_at_mps2(r_m) * sn / dd, v_mps,
+                                           robot.slope_turn_max_radps))
 
 
 @dataclass(frozen=True)
@@ -221,25 +252,42 @@ def turning_reach(law: ControlLaw, robot: RobotParams, n: int = 600) -> TurningR
 
 
 class RateLimiter:
-    """v limited in acceleration and jerk; arrives at a step target without overshoot."""
+    """v limited in acceleration and jerk; arrives at a step target without overshoot, and
+    follows a target that moves within the limits exactly.
+
+    The target's own rate (its change since the last step) is fed forward: the law's speed
+    v(r(t)) changes along every eccentric orbit (up to 0.1 m/s² on the strong-field demo's),
+    and a limiter that treated each step as a new fixed target lagged it by a²/(2 j) (1e-3 m/s
+    there: the speed ran 0.5 % off the law, and the precession +5 % per orbit, growing). A
+    change faster than max_accel (a step, a mode switch) gets no feed-forward: it is approached
+    with the no-overshoot profile."""
 
     def __init__(self, max_accel: float, max_jerk: float, v0: float = 0.0):
         self.max_accel = max_accel
         self.max_jerk = max_jerk
         self.v = v0
         self.a = 0.0
+        self._target: float | None = None
 
     def reset(self, v0: float = 0.0) -> None:
         self.v, self.a = v0, 0.0
+        self._target = None
 
     def step(self, target: float, dt: float) -> float:
-        dv = target - self.v
-        a_des = dv / dt
+        a_ff = 0.0
+        if self._target is not None:
+            a_ff = (target - self._target) / dt
+            if abs(a_ff) > self.max_accel:
+                a_ff = 0.0
+        self._target = target
+        # the error left once the feed-forward has moved v with the target
+        dv = target - self.v - a_ff * dt
         # a must be able to ramp to 0 (at jerk j, in steps of dt) before v passes the target:
         # a²/(2j) + a dt ≤ |dv|  ⇒  a ≤ j (sqrt(dt² + 2|dv|/j) − dt)
         j = self.max_jerk
-        a_cap = min(self.max_accel, j * (math.sqrt(dt * dt + 2.0 * abs(dv) / j) - dt))
-        a_des = max(-a_cap, min(a_cap, a_des))
+        a_cap = j * (math.sqrt(dt * dt + 2.0 * abs(dv) / j) - dt)
+        a_corr = max(-a_cap, min(a_cap, dv / dt))
+        a_des = max(-self.max_accel, min(self.max_accel, a_ff + a_corr))
         da = self.max_jerk * dt
         self.a = max(self.a - da, min(self.a + da, a_des))
         self.v += self.a * dt
@@ -477,7 +525,7 @@ class Controller:
             return self._out(v0 * f, w0 * f, mode, reason)
         self._ramp_from = None
         r, theta = self._predicted(t_s)
-        v_target = self.law.target_speed_mps(r)
+        v_target = self.law.target_speed_mps(r, theta)
         if mode is Mode.SOFT:
             v_target = min(v_target, self.config.v_soft_cap_mps)
         v = max(0.0, self.limiter.step(v_target, dt))
