@@ -25,6 +25,8 @@ def _tables(k=0.05, v=0.2, r_min=0.05, r_max=1.2):
 
 
 def _controller(k=0.05, v=0.2, **cfg):
+    # the feed-forward law alone: these states are made up, not what the commands produced
+    cfg.setdefault('realization', 'off')
     c = Controller(ControllerConfig(**cfg), ControlLaw(_tables(k, v), flat_floor()), ROBOT)
     return c
 

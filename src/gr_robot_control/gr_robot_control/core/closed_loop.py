@@ -62,6 +62,7 @@ class LoopRun:
     predicted: OrbitStats | None = None
     initial: dict = field(default_factory=dict)
     controller: Controller | None = None
+    realization: list = field(default_factory=list)    # (t, Realization) once a second
 
     @property
     def precession_rel_error(self) -> float:
@@ -108,6 +109,7 @@ def run_loop(tables: SpacetimeTables, r0_m: float, heading_rad: float, duration_
     n = int(math.ceil(duration_s * mocap_rate_hz))
     rows = np.empty((n, 5))
     t_engaged = None
+    trace = []
     for i in range(n):
         plant.tick()
         t = plant.t_s
@@ -121,7 +123,8 @@ def run_loop(tables: SpacetimeTables, r0_m: float, heading_rad: float, duration_
             r = math.hypot(s.x_m, s.y_m) + p.radius_bias_m
             theta = s.yaw_rad - math.atan2(s.y_m, s.x_m) + p.heading_bias_rad
             ctrl.update_state(t, r, theta, s.v_forward_mps if known else None,
-                              s.yaw_rate_radps if known else 0.0, stamp_s=t_cap)
+                              s.yaw_rate_radps if known else 0.0, stamp_s=t_cap,
+                              pose=(s.x_m, s.y_m, s.yaw_rad))
             t_ns = int(round(t_cap * 1e9))
             if t_ns >= next_due:
                 next_due = (t_ns // period_ns + 1) * period_ns
@@ -132,11 +135,13 @@ def run_loop(tables: SpacetimeTables, r0_m: float, heading_rad: float, duration_
                 if p.speed_scale or p.turn_scale:
                     v, w = v * (1 + p.speed_scale), w * (1 + p.turn_scale) / (1 + p.speed_scale)
                 plant.set_command(v, w, t)
+        if ctrl.realization is not None and i % int(mocap_rate_hz) == 0:
+            trace.append((t, ctrl.realization.estimate))
     t_all = rows[:, 0]
     t_start = _start_on_law(rows, tables, t_engaged, settle_s, standing)
     keep = t_all >= t_start - 1e-9
     run = LoopRun(t_all, rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4], t_start,
-                  controller=ctrl)
+                  controller=ctrl, realization=trace)
     _compare(run, tables, keep)
     return run
 

@@ -36,6 +36,7 @@ from gr_common.core.param_schema import from_mapping, param, validate_fields
 from gr_membrane_model.core.membrane_profile import MembraneProfile
 from gr_membrane_model.core.plant import membrane_turn_rate_radps
 from gr_membrane_model.core.spacetime_file import OutOfTableError, SpacetimeTables
+from gr_robot_control.core.realization import RealizationEstimator
 from gr_robot_control.core.robot import RobotParams, saturate, wheel_speeds_radps
 
 
@@ -103,6 +104,19 @@ class ControllerConfig:
                           '0 = none; -1 = auto, the measured loop delay: motor lag of the '
                           'robot file + half the measured command interval (default of the '
                           'hardware graph)', min=-1.0, max=0.5)
+    realization: str = param('auto', '', 'closed-loop realization of the law '
+                             '(core/realization.py): auto = estimate online how the robot '
+                             'realizes the commands (speed and yaw scale, left/right curvature, '
+                             "the membrane's turning, extra delay) from the state estimate and "
+                             'correct the commands for it (speed and yaw on mocap, yaw only on '
+                             'tilt); off = the feed-forward law alone',
+                             choices=('auto', 'off'))
+    realization_time_constant_s: float = param(3600.0, 's', 'how fast the realization '
+                                               'estimate may follow a drift (a random walk '
+                                               'of its prior σ over this time: a battery '
+                                               'running down); short makes it follow the '
+                                               "model's small errors along each orbit",
+                                               min=0.5, max=86400.0)
     estop_settle_s: float = param(4.5, 's', 'wall-time hold before the first motion command, so '
                                   'a latched e-stop published before this controller started '
                                   "stops it before it moves (longer than Fast DDS's 3 s "
@@ -154,6 +168,31 @@ class ControlLaw:
                                   f'{self._r_hi}] m of spacetime {self.tables.name!r}')
         return r_m
 
+    def slope(self, r_m: float, theta_rad: float) -> tuple[float, float, float]:
+        """(D, D²/Ψ, g) of the membrane file at (r, θ): horizontal speed v_h = v / D, yaw
+        rate from above ψ̇ = (D²/Ψ) ω_surface + g v_h (`plant` equations); (1, 1, 0) flat."""
+        if self._flat:
+            return 1.0, 1.0, 0.0
+        mem = self.membrane
+        dz = mem.dz_at(r_m)
+        cs, sn = math.cos(theta_rad), math.sin(theta_rad)
+        zp2 = dz * dz
+        d2 = 1.0 + zp2 * cs * cs
+        psi = math.sqrt(1.0 + zp2)
+        g = 0.0
+        if r_m > 1e-9 and zp2 > 0.0:
+            g = sn * (dz * mem.d2z_at(r_m) * cs * cs + zp2 * sn * sn / r_m) / (psi * psi)
+        return math.sqrt(d2), d2 / psi, g
+
+    def membrane_rate_radps(self, r_m: float, theta_rad: float, v_mps: float,
+                            robot: RobotParams) -> float:
+        """The membrane file's own yaw rate (on the surface) at surface speed v_mps."""
+        if self._flat:
+            return 0.0
+        d = self.slope(r_m, theta_rad)[0]
+        return membrane_turn_rate_radps(self.membrane.k_at_mps2(r_m) * math.sin(theta_rad) / d,
+                                        v_mps, robot.slope_turn_max_radps)
+
     def target_speed_mps(self, r_m: float, theta_rad: float | None = None) -> float:
         """The speed to command: v(r) on a flat floor. On a membrane, with the heading, the
         surface speed whose horizontal projection is v(r): v(r) D, D = sqrt(1 + z'² cos² θ)
@@ -197,25 +236,15 @@ class ControlLaw:
             if v_law_mps is not None and v_mps < v_law_mps:
                 return k * sn * v_mps / max(v_law_mps, robot.v_min_mps) ** 2
             return k * sn / max(v_mps, robot.v_min_mps)
-        mem = self.membrane
-        dz = mem.dz_at(r_m)
-        cs = math.cos(theta_rad)
-        zp2 = dz * dz
-        d2 = 1.0 + zp2 * cs * cs
-        dd = math.sqrt(d2)
-        psi = math.sqrt(1.0 + zp2)
+        dd, d2_psi, g = self.slope(r_m, theta_rad)
         v_h = v_mps / dd
         if v_law_mps is not None and v_mps < v_law_mps:
             v_law_h = max(self._v(r_m), robot.v_min_mps)     # the law's horizontal speed
             yaw_rate = k * sn * v_h / (v_law_h * v_law_h)
         else:
             yaw_rate = k * sn / max(v_h, robot.v_min_mps)
-        geo = 0.0
-        if r_m > 1e-9 and zp2 > 0.0:
-            geo = sn * v_h * (dz * mem.d2z_at(r_m) * cs * cs + zp2 * sn * sn / r_m) / (psi * psi)
-        return ((yaw_rate - geo) * psi / d2
-                - membrane_turn_rate_radps(mem.k_at_mps2(r_m) * sn / dd, v_mps,
-                                           robot.slope_turn_max_radps))
+        return ((yaw_rate - g * v_h) / d2_psi
+                - self.membrane_rate_radps(r_m, theta_rad, v_mps, robot))
 
 
 @dataclass(frozen=True)
@@ -462,21 +491,40 @@ class Controller:
         self._on_law = False       # the speed has reached v(r) since the last start from rest
         self._last = Command(0.0, 0.0, 0.0, 0.0, Mode.WAITING)
         self.command_interval_s: float | None = None   # EMA of the measured step interval
+        self.realization: RealizationEstimator | None = None
+        self._make_realization()
+
+    def _make_realization(self) -> None:
+        c = self.config
+        if c.realization == 'off':
+            self.realization = None
+            return
+        old = self.realization
+        self.realization = RealizationEstimator(
+            self.robot.motor_time_constant_s, c.realization_time_constant_s,
+            speed=c.state_source == 'mocap')
+        if old is not None and old.speed_channel == self.realization.speed_channel:
+            self.realization._yaw, self.realization._spd = old._yaw, old._spd
 
     def set_law(self, law: ControlLaw) -> None:
         """Swap the spacetime atomically (one reference assignment)."""
         self.law = law
 
     def set_config(self, config: ControllerConfig) -> None:
+        rebuild = any(getattr(config, k) != getattr(self.config, k) for k in (
+            'realization', 'realization_time_constant_s', 'state_source'))
         self.config = config
         self.safety.config = config
         self.selector.config = config
+        if rebuild:
+            self._make_realization()
         if self.selector.fallback is None:
             self.selector.active = config.state_source
 
     def update_state(self, t_s: float, r_m: float, theta_rad: float,
                      speed_mps: float | None = None, yaw_rate_radps: float = 0.0,
-                     stamp_s: float | None = None) -> bool:
+                     stamp_s: float | None = None,
+                     pose: tuple[float, float, float] | None = None) -> bool:
         """Accept a state estimate received at t_s; non-finite input is dropped (False).
 
         stamp_s, the time the estimate is of (its header stamp, same clock), lets lead_s
@@ -493,6 +541,8 @@ class Controller:
         if stamp_s is not None and math.isfinite(stamp_s) and stamp_s > 0.0:
             t_of = t_s - min(max(t_s - stamp_s, 0.0), self.config.state_timeout_s)
         self._rates = (t_of, speed_mps or 0.0, yaw_rate_radps)
+        if self.realization is not None and speed_mps is not None:
+            self._observe(t_of, r_m, theta_rad, speed_mps, yaw_rate_radps, pose)
         self.safety.note_state(t_s)
         self.safety.check_position(r_m, self.law.contains(r_m))
         if not self._initialised and speed_mps is not None:
@@ -536,7 +586,26 @@ class Controller:
                 self._on_law = True
             omega = self.law.turn_rate_radps(r, theta, v, self.robot,
                                              None if self._on_law else v_target)
+            if self.realization is not None and self._on_law:
+                v, omega = self.realization.estimate.command(
+                    v, omega, self.law.membrane_rate_radps(r, theta, v, self.robot))
         return self._out(v, omega, mode, reason)
+
+    def _observe(self, t_s: float, r_m: float, theta_rad: float, speed_mps: float,
+                 yaw_rate_radps: float, pose) -> None:
+        """Feed the realization estimate: the command held since the last estimate, the
+        membrane file's turning and slope at the measured state, the pose."""
+        if not self.law.contains(r_m):
+            return
+        slope = self.law.slope(r_m, theta_rad)
+        last = self._last
+        learn = (last.mode is Mode.RUN and last.scale >= 1.0 and self._on_law
+                 and last.v_mps > 2.0 * self.robot.v_min_mps)
+        x, y, yaw = pose if pose is not None else (None, None, None)
+        self.realization.observe(
+            t_s, last.v_mps, last.omega_radps,
+            lambda v_s: self.law.membrane_rate_radps(r_m, theta_rad, v_s, self.robot),
+            slope, learn, x, y, yaw, yaw_rate_radps)
 
     def _predicted(self, t_s: float) -> tuple[float, float]:
         """(r, θ) advanced by lead_s plus the estimate's age (from its stamp when given) with
@@ -548,6 +617,8 @@ class Controller:
             lead = self.auto_lead_s()
         if lead <= 0.0:
             return r, theta
+        if self.realization is not None:
+            lead = max(0.0, lead + self.realization.estimate.extra_delay_s)
         t0, v, w = self._rates
         h = lead + max(0.0, t_s - t0)
         r_new = r + v * math.cos(theta) * h
@@ -564,6 +635,8 @@ class Controller:
         return self.robot.motor_time_constant_s + 0.5 * interval
 
     def _zero(self, mode: Mode, reason: str) -> Command:
+        if self.realization is not None:
+            self.realization.reset_dynamics()
         self.limiter.reset(0.0)
         self._on_law = False
         self._ramp_from = None

@@ -192,7 +192,8 @@ class ControllerNode(Node):
             ok = self.core.update_state(now_s, r, theta,
                                         msg.twist.twist.linear.x if known else None,
                                         msg.twist.twist.angular.z if known else 0.0,
-                                        stamp_s=stamp if stamp > 0.0 else None)
+                                        stamp_s=stamp if stamp > 0.0 else None,
+                                        pose=(p.x, p.y, yaw) if source == 'mocap' else None)
         except Exception as exc:  # noqa: B902 - never raise from a callback
             ok = False
             self.core.safety.dropped_inputs += 1
@@ -348,10 +349,28 @@ class ControllerNode(Node):
             ('trigger', c.config.trigger), ('lead_s', f'{self._lead_s():.4f}'),
             ('estimate_steps', self.estimate_steps),
             ('turning_reach', 'ok' if self.reach.ok else self.reach.describe()))]
+        st.values += [KeyValue(key=k, value=v) for k, v in realization_values(c.realization)]
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.status = [st]
         self.pub_diag.publish(msg)
+
+
+def realization_values(est) -> list[tuple[str, str]]:
+    """/diagnostics keys of the closed-loop realization estimate (core/realization.py)."""
+    if est is None:
+        return [('realization', 'off')]
+    e, sig = est.estimate, est.sigmas()
+    return [('realization', 'on' if est.updates else 'learning'),
+            ('realization_updates', str(est.updates)),
+            ('speed_scale', f'{e.speed_scale:.5f}'),
+            ('speed_scale_sigma', f'{sig["speed_scale"]:.2g}'),
+            ('yaw_scale', f'{e.yaw_scale:.5f}'), ('yaw_scale_sigma', f'{sig["yaw_scale"]:.2g}'),
+            ('curvature_bias_per_m', f'{e.curvature_bias_per_m:+.5f}'),
+            ('membrane_turn_scale', f'{e.membrane_turn_scale:.5f}'),
+            ('membrane_turn_scale_sigma', f'{sig["membrane_turn_scale"]:.2g}'),
+            ('extra_delay_s', f'{e.extra_delay_s:+.5f}'),
+            ('speed_beta_mps_per_radps', f'{e.beta_mps_per_radps:+.2e}')]
 
 
 def main(args=None) -> int:
