@@ -41,6 +41,7 @@ from gr_robot_control.core.robot import RobotParams, saturate, wheel_speeds_radp
 
 
 LEAD_AUTO = -1.0   # lead_s: the measured loop delay (motor lag + half the command interval)
+_DERIVATIVE_STEP_S = 0.01   # the law's rate along the predicted path, by a forward difference
 
 
 @dataclass(frozen=True)
@@ -104,6 +105,12 @@ class ControllerConfig:
                           '0 = none; -1 = auto, the measured loop delay: motor lag of the '
                           'robot file + half the measured command interval (default of the '
                           'hardware graph)', min=-1.0, max=0.5)
+    lag_compensation: str = param('inverse', '', 'how lead_s compensates the loop delay: '
+                                  'inverse = the law on the state predicted (lead_s minus the '
+                                  "robot file's motor lag) ahead, plus that lag times the law's "
+                                  'rate (the exact inverse of a first-order motor lag); '
+                                  'prediction = the law on the state predicted lead_s ahead',
+                                  choices=('inverse', 'prediction'))
     realization: str = param('auto', '', 'closed-loop realization of the law '
                              '(core/realization.py): auto = estimate online how the robot '
                              'realizes the commands (speed and yaw scale, left/right curvature, '
@@ -574,8 +581,18 @@ class Controller:
             self._on_law = False
             return self._out(v0 * f, w0 * f, mode, reason)
         self._ramp_from = None
-        r, theta = self._predicted(t_s)
-        v_target = self.law.target_speed_mps(r, theta)
+        h, tau = self._horizon(t_s)
+        r, theta = self._advance(h)
+        v_now = self.law.target_speed_mps(r, theta)
+        v_target = v_now
+        # the motors' lag inverted, u = y + τ ẏ (y the law along the predicted path): exact for
+        # a first-order lag, where evaluating the law τ further ahead left ½ τ² ÿ
+        ahead = None
+        if tau > 0.0:
+            r2, theta2 = self._advance(h + _DERIVATIVE_STEP_S)
+            if (r2, theta2) != (r, theta):
+                ahead = (r2, theta2, self.law.target_speed_mps(r2, theta2))
+                v_target += tau * (ahead[2] - v_now) / _DERIVATIVE_STEP_S
         if mode is Mode.SOFT:
             v_target = min(v_target, self.config.v_soft_cap_mps)
         v = max(0.0, self.limiter.step(v_target, dt))
@@ -584,8 +601,17 @@ class Controller:
         else:
             if not self._on_law and v >= (1.0 - 1e-3) * v_target:
                 self._on_law = True
-            omega = self.law.turn_rate_radps(r, theta, v, self.robot,
-                                             None if self._on_law else v_target)
+            # the yaw rate for the speed the motors will have realized then (v(r) on the law:
+            # the command v carries the lag's τ v̇ on top)
+            v_eval = v * v_now / v_target if v_target > 0.0 else v
+            v_law = None if self._on_law else v_now
+            omega = self.law.turn_rate_radps(r, theta, v_eval, self.robot, v_law)
+            if ahead is not None:
+                r2, theta2, v2 = ahead
+                f = v2 / v_now
+                omega2 = self.law.turn_rate_radps(r2, theta2, v_eval * f, self.robot,
+                                                  None if v_law is None else v2)
+                omega += tau * (omega2 - omega) / _DERIVATIVE_STEP_S
             if self.realization is not None and self._on_law:
                 v, omega = self.realization.estimate.command(
                     v, omega, self.law.membrane_rate_radps(r, theta, v, self.robot))
@@ -607,20 +633,34 @@ class Controller:
             lambda v_s: self.law.membrane_rate_radps(r_m, theta_rad, v_s, self.robot),
             slope, learn, x, y, yaw, yaw_rate_radps)
 
-    def _predicted(self, t_s: float) -> tuple[float, float]:
-        """(r, θ) advanced by lead_s plus the estimate's age (from its stamp when given) with
-        the measured rates:
-        ṙ = v cos θ,  θ̇ = ω − v sin θ / r   (θ = ψ − φ, φ̇ = v sin θ / r)."""
-        r, theta = self.r_m, self.theta_rad
+    def _horizon(self, t_s: float) -> tuple[float, float]:
+        """(h, τ): the law is evaluated on the state predicted h ahead of the estimate, and
+        the motors' lag τ is inverted on top (lag_compensation inverse): h + τ is lead_s plus
+        the estimate's age (its stamp) plus the realization's delays; τ the robot file's motor
+        lag plus the realization's motor delay. With lag_compensation prediction (or lead_s 0)
+        τ = 0 and h is all of it."""
         lead = self.config.lead_s
         if lead == LEAD_AUTO:
             lead = self.auto_lead_s()
         if lead <= 0.0:
+            return 0.0, 0.0
+        est = self.realization.estimate if self.realization is not None else None
+        if est is not None:
+            lead = max(0.0, lead + est.extra_delay_s)
+        h = lead + max(0.0, t_s - self._rates[0])
+        if self.config.lag_compensation != 'inverse':
+            return h, 0.0
+        tau = self.robot.motor_time_constant_s + (est.motor_delay_s if est is not None else 0.0)
+        tau = min(max(tau, 0.0), h)
+        return h - tau, tau
+
+    def _advance(self, h: float) -> tuple[float, float]:
+        """(r, θ) advanced by h with the measured rates:
+        ṙ = v cos θ,  θ̇ = ω − v sin θ / r   (θ = ψ − φ, φ̇ = v sin θ / r)."""
+        r, theta = self.r_m, self.theta_rad
+        if h <= 0.0:
             return r, theta
-        if self.realization is not None:
-            lead = max(0.0, lead + self.realization.estimate.extra_delay_s)
-        t0, v, w = self._rates
-        h = lead + max(0.0, t_s - t0)
+        _t0, v, w = self._rates
         r_new = r + v * math.cos(theta) * h
         theta_new = theta + (w - v * math.sin(theta) / max(r, 1e-3)) * h
         if not self.law.contains(r_new):

@@ -113,7 +113,12 @@ class _Kalman:
         self.x += k * (z - float(phi @ self.x))
         self.P -= np.outer(k, ph)
         self.P = 0.5 * (self.P + self.P.T)
-        np.clip(self.x, self.lo, self.hi, out=self.x)
+
+    def bounded(self, x) -> np.ndarray:
+        """x within the bands. (Only what is used is clamped: clamping the filter's own state
+        leaves it inconsistent with its covariance, and a parameter clamped once, early, while
+        poorly known, then stayed wrong.)"""
+        return np.clip(x, self.lo, self.hi)
 
     def sigma(self) -> np.ndarray:
         return np.sqrt(np.maximum(np.diag(self.P), 0.0))
@@ -128,7 +133,8 @@ class Realization:
     yaw_scale: float = 1.0
     curvature_bias_per_m: float = 0.0
     membrane_turn_scale: float = 1.0
-    extra_delay_s: float = 0.0
+    extra_delay_s: float = 0.0          # all the delay beyond the file's (motors + poses)
+    motor_delay_s: float = 0.0          # of it, the motors' (slower than the file's lag)
 
     def command(self, v_mps: float, omega_radps: float,
                 omega_mem_radps: float) -> tuple[float, float]:
@@ -166,7 +172,7 @@ class RealizationEstimator:
         # x = (s_ω, κ, s_C, δ_m, δ_L, s_v, β): one filter, as the delays show in both channels
         # (on a membrane the wheels hardly turn: a delay is seen in the speed). δ_m delays what
         # the motors do, δ_L everything the poses show (latency: the membrane's turning too)
-        sigma0 = (0.05, 0.2, 0.15, 0.015, 0.015, 0.05, 0.002)
+        sigma0 = (0.2, 0.5, 0.3, 0.05, 0.05, 0.05, 0.004)
         self._kf = _Kalman([1.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0], sigma0,
                            [q * s0 ** 2 for s0 in sigma0],
                            [YAW_SCALE, CURVATURE_PER_M, MEMBRANE_TURN_SCALE, EXTRA_DELAY_S,
@@ -191,8 +197,8 @@ class RealizationEstimator:
 
     @property
     def filtered(self) -> Realization:
-        """The filter's estimate of this instant."""
-        return self._realization(self._kf.x)
+        """The filter's estimate of this instant (within the bands)."""
+        return self._realization(self._kf.bounded(self._kf.x))
 
     @property
     def estimate(self) -> Realization:
@@ -205,7 +211,7 @@ class RealizationEstimator:
     def _realization(x) -> Realization:
         sw, kap, sc, dm, dl, sv, beta = (float(a) for a in x)
         delay = min(max(dm + dl, EXTRA_DELAY_S[0]), EXTRA_DELAY_S[1])
-        return Realization(sv, beta, sw, kap, sc, delay)
+        return Realization(sv, beta, sw, kap, sc, delay, min(max(dm, -0.02), delay + 0.02))
 
     def sigmas(self) -> dict:
         """1σ of each estimate (the filter's covariance)."""
@@ -305,5 +311,5 @@ class RealizationEstimator:
             self._kf.update((0.0, 0.0, 0.0, dv, dv, w['VS'], w['WS']),
                             length, (1e-4 + 2e-4 * abs(length)) ** 2, 0.0)
         a = min(1.0, span / self.smooth_s) if self.smooth_s > 0 else 1.0
-        self._applied += a * (self._kf.x - self._applied)
+        self._applied += a * (self._kf.bounded(self._kf.x) - self._applied)
         self.updates += 1
