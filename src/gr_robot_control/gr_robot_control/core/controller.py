@@ -605,16 +605,26 @@ class Controller:
             # the command v carries the lag's τ v̇ on top)
             v_eval = v * v_now / v_target if v_target > 0.0 else v
             v_law = None if self._on_law else v_now
-            omega = self.law.turn_rate_radps(r, theta, v_eval, self.robot, v_law)
+            est = self.realization.estimate if (self.realization is not None
+                                                and self._on_law) else None
+
+            def wheels(rr, th, vv, vl):
+                """(v, ω) the wheels must be told at this state and speed: the law's, and
+                with the realization estimate, what this robot needs for it."""
+                w = self.law.turn_rate_radps(rr, th, vv, self.robot, vl)
+                if est is None:
+                    return vv, w
+                return est.command(vv, w, self.law.membrane_rate_radps(rr, th, vv, self.robot))
+            v_c, omega = wheels(r, theta, v_eval, v_law)
             if ahead is not None:
+                # the whole command leads by the lag: the wheels' share of the turning and
+                # what the realization adds (the membrane's deficit (1 − s_C) ω_mem, κ v)
                 r2, theta2, v2 = ahead
                 f = v2 / v_now
-                omega2 = self.law.turn_rate_radps(r2, theta2, v_eval * f, self.robot,
-                                                  None if v_law is None else v2)
+                omega2 = wheels(r2, theta2, v_eval * f, None if v_law is None else v2)[1]
                 omega += tau * (omega2 - omega) / _DERIVATIVE_STEP_S
-            if self.realization is not None and self._on_law:
-                v, omega = self.realization.estimate.command(
-                    v, omega, self.law.membrane_rate_radps(r, theta, v, self.robot))
+            # the speed: the limiter's v (with the lag's τ v̇) scaled as the estimate scales it
+            v = v * v_c / v_eval if v_eval > 0.0 else v_c
         return self._out(v, omega, mode, reason)
 
     def _observe(self, t_s: float, r_m: float, theta_rad: float, speed_mps: float,
