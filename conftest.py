@@ -16,7 +16,7 @@ from ros_harness import DomainLease, InProcessGraph, NodeProcess, stop_all
 #   race) are the product's, measured on a machine that is not also running another test;
 # - test_lint.py: it starts flake8 when collected (each parallel worker would start one).
 SERIAL_FILES = frozenset({
-    'test_bag_play_timing.py', 'test_closed_loop_processes.py',
+    'test_bag_play_timing.py', 'test_calibration_run_signal.py', 'test_closed_loop_processes.py',
     'test_estop_any_publisher.py', 'test_estop_one_shot.py', 'test_estop_settle.py',
     'test_fault_injection.py',
     'test_fault_recovery.py', 'test_foxglove_link.py', 'test_foxglove_live.py',

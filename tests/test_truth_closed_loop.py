@@ -19,10 +19,12 @@ START = {'initial_x_m': 0.2, 'initial_y_m': -0.1, 'initial_yaw_rad': 0.5, 'initi
 
 
 def _drive_flat(tmp_path, domain_id, **opts):
-    """3 sim seconds of the flat spacetime (v = 0.15 m/s, ω = 0 commanded); the plant's path,
-    its sim and the controller's robot parameter."""
+    """3 sim seconds of the flat spacetime (v = 0.15 m/s, ω = 0 commanded: the feed-forward law
+    alone, realization off, so the plant's own bend shows); the plant's path, its sim and the
+    controller's robot parameter."""
     flat = write_flat(tmp_path / 'flat.yaml', v_mps=0.15)
-    b = Bringup(GraphOptions(spacetime=str(flat), real_time_factor=4.0, plant=START, **opts),
+    b = Bringup(GraphOptions(spacetime=str(flat), real_time_factor=4.0, plant=START,
+                             controller={'realization': 'off'}, **opts),
                 domain_id=domain_id, parameter_services=False)
     try:
         nodes = b.start()

@@ -40,6 +40,8 @@ setup(
         'console_scripts': [
             'controller = gr_robot_control.nodes.controller:main',
             'vehicle_link = gr_robot_control.nodes.vehicle_link:main',
+            'calibration_run = gr_robot_control.nodes.calibration_run:main',
+            'gr-calibration-run = gr_robot_control.nodes.calibration_run:main',
             'gr-vehicle-emulator = gr_robot_control.cli.vehicle_emulator:main',
             'gr-estop = gr_robot_control.cli.estop:main',
         ],

@@ -59,7 +59,8 @@ def test_launch_file_builds_the_nodes_of_the_description(monkeypatch, mode):
     hardware_only = {'vehicle_link', *graph.NATNET_ARGUMENTS}
     sim_only = set(graph.SIM_ARGUMENTS)
     assert set(built['args']) - hardware_only - sim_only == {
-        'spacetime', 'robot', 'membrane', 'namespace', 'state_source', 'record', 'markers'}
+        'spacetime', 'robot', 'membrane', 'namespace', 'state_source', 'record', 'markers',
+        'calibration_run'}
     assert hardware_only <= set(built['args']) or mode != 'hardware'
     assert ('vehicle_link' in built['args']) == (mode == 'hardware')
     assert ('truth' in built['args']) == (mode == 'sim')
@@ -71,6 +72,10 @@ def test_launch_file_builds_the_nodes_of_the_description(monkeypatch, mode):
     assert names == want and 'recorder' in names and 'tilt_filter' in names
     assert 'prediction_markers' in names
     assert all(n['namespace'] == 'gr' for n in built['nodes'])
+    built['nodes'].clear()
+    fn(dict(ctx, calibration_run='true'))                  # the routine player drives instead
+    names = [n['name'] for n in built['nodes']]
+    assert 'calibration_run' in names and 'controller' not in names
 
 
 @pytest.mark.parametrize('doc', ['docs/closed_loop.md'])

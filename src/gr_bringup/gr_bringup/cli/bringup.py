@@ -6,6 +6,8 @@
         [--truth lab_tolerances] [--believed-robot FILE] [--believed-membrane FILE]
     gr-bringup hardware --spacetime schwarzschild_isotropic [--server-address 127.0.0.1
         --local-interface 127.0.0.1 --transport unicast --command-port 1510]
+    gr-bringup sim|hardware --calibration-run [--calibration repeats=2 ...] --record
+        (the calibration routine's player drives instead of the controller; docs/tilt.md)
     gr-bringup sim --foxglove [--foxglove-host 127.0.0.1] [--foxglove-port 8765]
         [--foxglove-client-publish]      (watch it live in the Foxglove app: docs/foxglove.md)
 
@@ -292,6 +294,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--namespace', default=d.namespace)
     ap.add_argument('--state-source', default=d.state_source, choices=('mocap', 'tilt'))
     ap.add_argument('--record', action='store_true', help='also run the recorder')
+    ap.add_argument('--calibration-run', action='store_true',
+                    help='drive the calibration routine (gr_robot_control calibration_run) '
+                         'from where the robot stands instead of the controller; record it '
+                         '(--record) and fit it (gr-calibrate wheels, docs/tilt.md)')
+    ap.add_argument('--calibration', nargs='*', metavar='NAME=VALUE',
+                    help='extra calibration_run parameters (repeats=2, speeds_mps=[0.1,0.2], '
+                         'start_delay_s=..., r_hard_m=...)')
     ap.add_argument('--record-dir', default=d.record_dir)
     ap.add_argument('--real-time-factor', type=float, default=1.0,
                     help='sim seconds per wall second (sim mode)')
@@ -311,9 +320,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help='hardware: also run vehicle_link (motors and IMU over the vehicle link)')
     ap.add_argument('--vehicle', nargs='*', metavar='NAME=VALUE',
                     help='extra vehicle_link parameters (vehicle_address=..., transport=...)')
-    for who in ('plant', 'controller', 'state', 'natnet'):
+    for who in ('plant', 'controller', 'state', 'natnet', 'tilt'):
         ap.add_argument(f'--{who}', nargs='*', metavar='NAME=VALUE',
-                        help=f'extra {who} parameters')
+                        help=f'extra {who} parameters' + (
+                            ' (the calibrated mount: mount_rpy_rad=[R,P,Y] of '
+                            'calibrated/tilt_mount.yaml)' if who == 'tilt' else ''))
     from gr_live_view.core.live_view import add_foxglove_arguments
     add_foxglove_arguments(ap)
     return ap
@@ -330,11 +341,14 @@ def options_from_args(a) -> GraphOptions:
                         namespace=a.namespace, state_source=a.state_source, record=a.record,
                         record_dir=a.record_dir, real_time_factor=a.real_time_factor,
                         plant=_kv(a.plant), controller=_kv(a.controller), state=_kv(a.state),
+                        tilt=_kv(a.tilt),
                         markers=bool(getattr(a, 'foxglove', False)),
                         natnet={**natnet_overrides({k[len('natnet_'):]: v for k, v in
                                                     vars(a).items() if k.startswith('natnet_')}),
                                 **_kv(a.natnet)},
-                        vehicle_link=a.vehicle_link, vehicle=_kv(a.vehicle))
+                        vehicle_link=a.vehicle_link, vehicle=_kv(a.vehicle),
+                        calibration_run=bool(getattr(a, 'calibration_run', False)),
+                        calibration=_kv(getattr(a, 'calibration', None)))
 
 
 def main(argv=None) -> int:

@@ -15,6 +15,10 @@ compares the orbit with the offline prediction from gr_membrane_model for the sa
 Measured and predicted figures come from the same function, gr_membrane_model.core.orbits
 .analyze_orbit.
 
+With --calibrate (cli/demo_calibrate.py) it runs the calibration routine instead, records it
+and fits the robot, the membrane and the IMU mount from the bag: DIR/calibrated/robot.yaml,
+membrane.yaml, tilt_mount.yaml, calibration.json (docs/truth.md, docs/tilt.md §3).
+
 Truth and belief (docs/truth.md): the plant simulates lab_vehicle on --membrane as --truth makes
 them differ (default: the perfect twin, summary.json's `truth` then has the nominal values);
 --believed-robot / --believed-membrane are files the controller, the tilt filter and the
@@ -62,8 +66,16 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
              membrane: str = 'flat_floor', state_source: str = 'mocap', design: bool = False,
              standing_start: bool | None = None, imu_rate_hz: float = 50.0,
              foxglove: dict | None = None, truth: str | None = None,
-             believed_robot: str = '', believed_membrane: str = '') -> dict:
+             believed_robot: str = '', believed_membrane: str = '',
+             realization: str = 'auto', learn_s: float | None = None,
+             tilt_params: dict | None = None) -> dict:
     """Run, record, analyse and plot; returns the summary dict.
+
+    realization: the controller's closed-loop realization of the law (`auto`, core/
+    realization.py) or the feed-forward law alone (`off`). learn_s: sim seconds the controller
+    drives before the analysed window starts, so the realization estimate has learnt the robot
+    (None: one radial period of the planned orbit with realization auto, 0 with off).
+    tilt_params: extra tilt filter parameters (e.g. the calibrated mount_rpy_rad).
 
     truth: a truth file (path or bare name in config/truth/; None: the perfect twin): the
     plant's robot (lab_vehicle) and `membrane` (the designed one with `design`) differ from
@@ -109,6 +121,9 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
     st = analyze_orbit(probe.t, probe.x_m, probe.y_m, smooth=False)
     t_radial = st.radial_period_s
     t_first = st.periapsis_times_s[0] if st.periapsis_times_s else t_radial
+    if learn_s is None:
+        learn_s = t_radial if realization == 'auto' else 0.0
+    settle_s = settle_s + float(learn_s)      # the analysed window starts after the learning
     t_end = settle_s + t_first + orbits * t_radial + 0.12 * t_radial
     opts = GraphOptions(
         mode='sim', spacetime=str(path), namespace=namespace, record=record,
@@ -122,13 +137,14 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
         state_source=state_source,
         truth=world.source, believed_robot=believed_robot, believed_membrane=believed_membrane,
         # the tilt filter's start and gates from the membrane it believes
-        tilt=dm.tilt_parameters(r0_m, heading, load_membrane(resolve_config(
-            'membranes', believed_membrane or membrane)), imu_rate_hz=imu_rate_hz)
-        if tilt else {},
+        tilt={**dm.tilt_parameters(r0_m, heading, load_membrane(resolve_config(
+            'membranes', believed_membrane or membrane)), imu_rate_hz=imu_rate_hz),
+              **(tilt_params or {})} if tilt else {},
         # lead_s: the law is evaluated at the state predicted ahead by the loop's delay (motor
         # lag 0.03 s + half of the 50 Hz control period). Without it the delayed turning slowly
         # circularises the orbit: e drifted -7.6e-4 per orbit over 8 orbits, +6e-5 with it.
-        controller={'control_rate_hz': control_rate_hz, 'lead_s': lead_s},
+        controller={'control_rate_hz': control_rate_hz, 'lead_s': lead_s,
+                    'realization': realization},
         markers=foxglove is not None)
     wall0 = time.monotonic()
     bringup = Bringup(opts, domain_id=domain_id, parameter_services=False, executor='events')
@@ -172,6 +188,9 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
         ctrl = nodes['controller']
         ctrl_mode = ctrl.core.safety.mode(plant.sim.t_s, ctrl.core.r_m)[0].value
         t_engaged = ctrl.first_command_s
+        est = ctrl.core.realization
+        learnt = None if est is None else {**est.estimate.__dict__, 'updates': est.updates,
+                                           'sigma': est.sigmas()}
         bag_dir = nodes['recorder'].bag_dir if record and 'recorder' in nodes else None
     finally:
         bringup.shutdown()
@@ -231,6 +250,8 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
            'believed_robot_file': believed_robot or None,
            'believed_membrane_file': believed_membrane or None}
     run['controller_engaged_at_s'] = t_engaged
+    run['learn_s'] = float(learn_s)
+    run['realization'] = learnt if learnt is not None else 'off'
     if bag_dir is not None:
         # the recorded run, analysed from the bag alone as a lab run would be (gr-analyze)
         from gr_recording.core.analysis import analyze_bags
@@ -296,6 +317,18 @@ def main(argv=None) -> int:
                     help='start from rest (default: on a membrane) instead of released moving')
     ap.add_argument('--imu-rate-hz', type=float, default=50.0,
                     help='with --state-source tilt: IMU rate (the plant ticks at it) [Hz]')
+    ap.add_argument('--realization', choices=('auto', 'off'), default='auto',
+                    help="the controller's closed-loop realization of the law: auto = it "
+                         'learns online how the robot realizes its commands (speed and yaw '
+                         "scale, curvature, the membrane's turning, delay) and corrects them; "
+                         'off = the feed-forward law alone')
+    ap.add_argument('--tilt', nargs='*', metavar='NAME=VALUE',
+                    help='extra tilt filter parameters, e.g. the calibrated mount: '
+                         'mount_rpy_rad=[R,P,Y] (gr-demo --calibrate: calibrated/tilt_mount.yaml)')
+    ap.add_argument('--learn-s', type=float, default=None, metavar='S',
+                    help='sim seconds driven before the analysed window, for the realization '
+                         'to learn the robot (default: one radial period; 0 with '
+                         '--realization off)')
     ap.add_argument('--vehicle-link', choices=('udp', 'serial'), default=None,
                     help='rehearse the hardware graph against the emulated vehicle over the '
                          'vehicle link (gr_bringup.cli.vehicle_rehearsal; --vehicle-clock)')
@@ -303,15 +336,44 @@ def main(argv=None) -> int:
                     help='with --vehicle-link: lockstep (the emulated vehicle virtual clock '
                          'paces the loop, at most --real-time-factor; stalls cannot change the '
                          'orbit) or wall (wall time, as a real vehicle)')
+    ap.add_argument('--calibrate', action='store_true',
+                    help='the calibration run instead of the orbit: the routine player drives '
+                         'lab_vehicle × --truth on --membrane from rest at the centre, the run is '
+                         'recorded and fitted: --out/calibrated/robot.yaml (radii, track, 1σ), '
+                         'membrane.yaml (depth scale, C, 1σ; not on a flat floor), '
+                         'tilt_mount.yaml, calibration.json (values, 1σ, truth, pulls)')
+    ap.add_argument('--calibration-repeats', type=int, default=1, metavar='N',
+                    help='with --calibrate: repeats of the routine (150 s each; precision '
+                         '∝ 1/√N)')
+    ap.add_argument('--fit-bag', type=Path, default=None, metavar='BAG',
+                    help='with --calibrate: fit this recorded calibration run (e.g. of '
+                         '`gr-bringup hardware --calibration-run --record`) instead of running '
+                         'one; --believed-robot / --membrane are the files it drove with')
+    ap.add_argument('--calibration', nargs='*', metavar='NAME=VALUE',
+                    help='with --calibrate: extra calibration_run parameters (speeds_mps=[0.15], '
+                         'straight_m=0.3, spin_turns=1, circle_turns=0.5, ...)')
     from gr_live_view.core.live_view import add_foxglove_arguments
     add_foxglove_arguments(ap, 'the demo run')
     a = ap.parse_args(argv)
+    from gr_bringup.cli.bringup import _kv
     fox = ({'host': a.foxglove_host, 'port': a.foxglove_port,
             'client_publish': a.foxglove_client_publish,
             'max_rate_hz': a.foxglove_max_rate_hz} if a.foxglove else None)
     from gr_common.ros.shutdown import exit_now, StopSignals
     stop = StopSignals().install()   # while starting: KeyboardInterrupt; once running: a stop
-    if a.vehicle_link:
+    if a.calibrate:
+        from gr_bringup.cli.demo_calibrate import run_calibration
+
+        def run():
+            if a.fit_bag is not None:
+                from gr_bringup.cli.demo_calibrate import fit_recorded
+                fit_recorded(a.fit_bag, a.out, a.believed_robot, a.membrane)
+                return
+            run_calibration(a.out, a.truth, a.membrane, a.calibration_repeats,
+                            _kv(a.calibration), believed_robot=a.believed_robot,
+                            real_time_factor=a.real_time_factor if a.real_time_factor != 8.0
+                            else 20.0, handle_signals=True)
+    elif a.vehicle_link:
         from gr_bringup.cli.vehicle_rehearsal import run_rehearsal
 
         def run():
@@ -329,7 +391,9 @@ def main(argv=None) -> int:
                      handle_signals=True, membrane=a.membrane, state_source=a.state_source,
                      design=a.design, standing_start=a.standing_start,
                      imu_rate_hz=a.imu_rate_hz, foxglove=fox, truth=a.truth,
-                     believed_robot=a.believed_robot, believed_membrane=a.believed_membrane)
+                     believed_robot=a.believed_robot, believed_membrane=a.believed_membrane,
+                     realization=a.realization, learn_s=a.learn_s,
+                     tilt_params=_kv(a.tilt))
     try:
         run()
     except (ValueError, OSError, RuntimeError) as exc:

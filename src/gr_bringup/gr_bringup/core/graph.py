@@ -14,6 +14,8 @@ else changes.
     hardware:  natnet_bridge → mocap/pose → state → state/odom → controller → cmd_vel → robot
     either:    imu/data → tilt_filter → tilt/odom → controller (state_source: tilt)
                recorder (record: true)
+    calibration_run: true  the calibration routine's player (gr_robot_control calibration_run)
+               drives instead of the controller: state/odom → calibration_run → cmd_vel
 """
 from __future__ import annotations
 
@@ -74,8 +76,13 @@ class GraphOptions:
     truth: str = ''                  # sim: the plant's truth file (path or bare name), '' = none
     believed_robot: str = ''         # the robot file the graph reads; '' = robot
     believed_membrane: str = ''      # the membrane file the graph reads; '' = membrane
+    calibration_run: bool = False    # the routine player drives instead of the controller
+    calibration: dict = field(default_factory=dict)  # extra calibration_run parameters
 
     def __post_init__(self):
+        if not isinstance(self.calibration_run, bool):
+            raise ValueError(f'calibration_run must be true or false, got '
+                             f'{self.calibration_run!r}')
         if self.mode not in MODES:
             raise ValueError(f'mode must be one of {"|".join(MODES)}, got {self.mode!r}')
         if self.state_source not in STATE_SOURCES:
@@ -106,6 +113,14 @@ class GraphOptions:
         return self.believed_membrane or self.membrane
 
     @property
+    def control_rate_hz(self) -> float:
+        """The rate of the graph's driver (controller or calibration_run): the plant's
+        lockstep rate in the accelerated sim."""
+        if self.calibration_run:
+            return float(self.calibration.get('control_rate_hz', 100.0))
+        return float(self.controller.get('control_rate_hz', 100.0))
+
+    @property
     def sim_time(self) -> bool:
         return (self.mode == 'sim') if self.use_sim_time is None else bool(self.use_sim_time)
 
@@ -124,6 +139,24 @@ def package_config(package: str, filename: str) -> str | None:
     return None
 
 
+def _controller(opts: GraphOptions, common: dict) -> NodeSpec:
+    """The controller's NodeSpec."""
+    return NodeSpec(
+        'controller', 'gr_robot_control', 'controller', 'gr_robot_control.nodes.controller',
+        'ControllerNode',
+        {**common, 'spacetime': opts.spacetime, 'robot': opts.graph_robot,
+         'membrane': opts.graph_membrane, 'state_source': opts.state_source,
+         # no QoS deadline: any state/odom publisher must match (the age check stops a stale
+         # robot within state_timeout_s); on a sim clock a wall-time deadline would not fit
+         'use_qos_deadline': False,
+         # lockstep sim: command at the control instants the state stamps reach; hardware:
+         # command on every fresh estimate (no timer phase), lead_s the measured loop delay
+         'trigger': 'state' if opts.mode == 'sim' and opts.sim_time else
+         ('event' if opts.mode == 'hardware' else 'timer'),
+         **({'lead_s': -1.0} if opts.mode == 'hardware' else {}),
+         **opts.controller})
+
+
 def describe(opts: GraphOptions) -> list[NodeSpec]:
     """Every node of the graph for these options, in start order."""
     common: dict[str, Any] = {'use_sim_time': opts.sim_time}
@@ -137,8 +170,8 @@ def describe(opts: GraphOptions) -> list[NodeSpec]:
              'truth': opts.truth, 'driver_robot': opts.believed_robot,
              'real_time_factor': float(opts.real_time_factor),
              # accelerated sim: the plant waits for each control period's command
-             'lockstep_rate_hz': float(opts.controller.get('control_rate_hz', 100.0))
-             if opts.sim_time else 0.0, **opts.plant}))
+             'lockstep_rate_hz': opts.control_rate_hz if opts.sim_time else 0.0,
+             **opts.plant}))
     else:
         files = tuple(f for f in [package_config('gr_tracking_bridge', 'natnet_bridge.yaml')] if f)
         nodes.append(NodeSpec(
@@ -154,20 +187,16 @@ def describe(opts: GraphOptions) -> list[NodeSpec]:
         nodes.append(NodeSpec('tilt_filter', 'gr_tracking_bridge', 'tilt_filter',
                               'gr_tracking_bridge.nodes.tilt_filter', 'TiltFilter',
                               {**common, 'membrane': opts.graph_membrane, **opts.tilt}))
-    nodes.append(NodeSpec(
-        'controller', 'gr_robot_control', 'controller', 'gr_robot_control.nodes.controller',
-        'ControllerNode',
-        {**common, 'spacetime': opts.spacetime, 'robot': opts.graph_robot,
-         'membrane': opts.graph_membrane, 'state_source': opts.state_source,
-         # no QoS deadline: any state/odom publisher must match (the age check stops a stale
-         # robot within state_timeout_s); on a sim clock a wall-time deadline would not fit
-         'use_qos_deadline': False,
-         # lockstep sim: command at the control instants the state stamps reach; hardware:
-         # command on every fresh estimate (no timer phase), lead_s the measured loop delay
-         'trigger': 'state' if opts.mode == 'sim' and opts.sim_time else
-         ('event' if opts.mode == 'hardware' else 'timer'),
-         **({'lead_s': -1.0} if opts.mode == 'hardware' else {}),
-         **opts.controller}))
+    if opts.calibration_run:
+        # the routine's player drives; it feeds the believed membrane's turning forward
+        nodes.append(NodeSpec(
+            'calibration_run', 'gr_robot_control', 'calibration_run',
+            'gr_robot_control.nodes.calibration_run', 'CalibrationRunNode',
+            {**common, 'robot': opts.graph_robot, 'membrane': opts.graph_membrane,
+             'trigger': 'state' if opts.mode == 'sim' and opts.sim_time else 'timer',
+             **opts.calibration}))
+    else:
+        nodes.append(_controller(opts, common))
     if opts.markers:
         nodes.append(NodeSpec('prediction_markers', 'gr_live_view', 'prediction_markers',
                               'gr_live_view.nodes.prediction_markers', 'PredictionMarkers',
@@ -192,7 +221,7 @@ TOPICS = (
     ('imu/data', 'sensor_msgs/Imu (REP 145)', 'IMU driver | plant', 'tilt_filter'),
     ('state/odom', 'nav_msgs/Odometry (membrane → base_link)', 'state', 'controller, recorder'),
     ('tilt/odom', 'nav_msgs/Odometry (r = position.x, θ = yaw)', 'tilt_filter', 'controller'),
-    ('cmd_vel', 'geometry_msgs/TwistStamped (stamped now())', 'controller',
+    ('cmd_vel', 'geometry_msgs/TwistStamped (stamped now())', 'controller | calibration_run',
      'plant | motor driver'),
     ('wheel_speeds', 'std_msgs/Float64MultiArray [left, right] rad/s', 'controller',
      'microcontroller'),
@@ -201,6 +230,8 @@ TOPICS = (
     ('estop/latched', 'std_msgs/Bool (transient local): true while latched, zero until reset',
      'controller', 'gr-estop, operator'),
     ('spacetime', 'std_msgs/String JSON (transient local)', 'controller', 'recorder, analysis'),
+    ('calibration/status', 'std_msgs/String JSON (transient local): phase, progress, start '
+     'pose', 'calibration_run', 'gr-demo --calibrate, operator, recorder'),
     ('sim/ground_truth', 'nav_msgs/Odometry', 'plant', 'tests, recorder'),
     ('/clock', 'rosgraph_msgs/Clock (use_sim_time)', 'plant', 'every node'),
     ('/diagnostics', 'diagnostic_msgs/DiagnosticArray', 'every node', 'operator'),
@@ -224,6 +255,8 @@ def launch_arguments() -> dict:
         'state_source': (d.state_source, 'mocap | tilt'),
         'record': ('false', 'true: also run the recorder'),
         'markers': ('false', 'true: also draw the prediction on viz/markers (Foxglove)'),
+        'calibration_run': ('false', 'true: the calibration routine player drives instead of '
+                            'the controller (docs/tilt.md, "The calibration run")'),
     }
 
 
@@ -290,6 +323,8 @@ def options_from_launch(mode: str, values: dict) -> GraphOptions:
                         state_source=values['state_source'], record=_bool(values['record']),
                         markers=_bool(values.get('markers', 'false'), 'markers'),
                         natnet=natnet_overrides(values) if mode == 'hardware' else {},
+                        calibration_run=_bool(values.get('calibration_run', 'false'),
+                                              'calibration_run'),
                         vehicle_link=_bool(values.get('vehicle_link', 'false')))
 
 
@@ -342,6 +377,7 @@ def parameter_tables() -> str:
     """Markdown tables of every parameter of the nodes C owns, generated from their schemas."""
     from gr_common.core.param_schema import markdown_table
     from gr_membrane_model.core.plant import PlantConfig
+    from gr_robot_control.core.calibration_run import CalibrationRunConfig
     from gr_robot_control.core.controller import ControllerConfig
     from gr_robot_control.core.robot import RobotParams
     from gr_robot_control.core.vehicle_session import VehicleLinkConfig
@@ -353,7 +389,9 @@ def parameter_tables() -> str:
                           ('plant (`ros2 run gr_membrane_model plant`)', PlantConfig),
                           ('robot file (`config/robots/*.yaml`, under `robot:`)', RobotParams),
                           ('vehicle_link (`ros2 run gr_robot_control vehicle_link`)',
-                           VehicleLinkConfig)):
+                           VehicleLinkConfig),
+                          ('calibration_run (`ros2 run gr_robot_control calibration_run`)',
+                           CalibrationRunConfig)):
         parts.append(f'### {title}\n\n{markdown_table(schema)}\n')
     return '\n'.join(parts)
 

@@ -17,8 +17,8 @@ rigid transform (x₀, y₀, ψ₀) of its own, so slip, a bump or a mocap glitc
 not propagate, and every mocap sample is compared with the model: residuals (x − x̂)/σ_p,
 (y − ŷ)/σ_p, wrap(ψ − ψ̂)/σ_ψ. Least squares over (r_L, r_R, b, τ, d_x, d_y) and the 3 per
 window (Levenberg-Marquardt, the Jacobian analytic in the window terms and central
-differences in the six). σ_p and σ_ψ are re-estimated from the residuals and the fit
-repeated (so the two channels are weighted by their actual noise), samples beyond
+differences in the six, and C on a membrane). σ_p and σ_ψ are re-estimated from the residuals
+and the fit repeated (so the two channels are weighted by their actual noise), samples beyond
 `reject_sigma` are dropped once; the covariance is
 (JᵀJ)⁻¹ scaled by the residual variance χ²/(m − n). For white mocap noise this σ is honest
 (checked by a Monte Carlo over noise seeds in test_wheel_calibration.py).
@@ -26,9 +26,24 @@ repeated (so the two channels are weighted by their actual noise), samples beyon
 τ absorbs any pure delay between the command stamps and the poses (transport, mocap latency)
 too: both shift the response the same way at these rates.
 
-Flat floor only: on the membrane the slope turns the robot by itself (ψ̇ gains ω_mem =
-k_mem sin θ / v, plant.py) and moves it (its horizontal speed is v / D), which this model
-would read as wrong radii. Calibrate on the floor, or on the membrane's flat centre.
+On the membrane (`surface`, a `SurfaceTurning`: the slope z'(r), z''(r) of the membrane
+with its fitted depth, and the prior C), the slope turns the robot by itself and shortens its
+horizontal path; the model is then the plant's (gr_membrane_model.core.plant), with θ = ψ − φ,
+c = cos θ, s = sin θ, D = sqrt(1 + z'² c²), Ψ = sqrt(1 + z'²):
+    Δs_h = Δs / D,  Δψ = (D²/Ψ)(Δψ_w + ω_mem Δt) + s Δs_h (z' z'' c² + z'² s² / r) / Ψ²,
+    ω_mem = a |v| / max(|v|, v_t)²,  a = C g |z'| s / D,  v_t = |a| / slope_turn_max_radps
+with v = Δs/Δt the wheels' mean surface speed over the interval and C = k_coefficient fitted
+jointly with the radii and the track (the straights and circles on the slope, at two speeds,
+separate C from the radius imbalance: the slope turns ∝ 1/v² per distance and alike driven
+forward or back, the imbalance neither). The slope terms are evaluated at the measured poses
+(smoothed; the midpoint of each interval), so the model path stays a cumulative sum. Where
+the robot is slow (spins, pauses, the ends of ramps) the plant's slope turn is a spike no
+interval model resolves, and the measured heading change is taken instead (`_Model.mark_slow`):
+on a membrane the spins inform the track only through where they leave the robot. The slope's
+model errors correlate the residuals; the covariance is scaled by their integrated
+autocorrelation time (≈ 10 on lab_spandex, `sigma_inflation` = √ of it), which makes the
+pulls of a hidden truth unit-sized (test_calibration_run_core.py). Without `surface` (a flat
+floor) the slope terms are absent: there a membrane would read as wrong radii.
 """
 from __future__ import annotations
 
@@ -40,10 +55,11 @@ from typing import Any, Mapping
 
 import numpy as np
 from scipy import sparse
-from scipy.signal import lfilter
+from scipy.signal import lfilter, savgol_filter
 
 PARAMS = ('wheel_radius_left_m', 'wheel_radius_right_m', 'wheel_separation_m',
-          'motor_time_constant_s', 'marker_offset_x_m', 'marker_offset_y_m')
+          'motor_time_constant_s', 'marker_offset_x_m', 'marker_offset_y_m', 'k_coefficient')
+K_INDEX = PARAMS.index('k_coefficient')     # fitted only on a membrane (`surface`)
 
 
 class WheelCalibrationError(ValueError):
@@ -90,6 +106,37 @@ class DriveGeometry:
 
 
 @dataclass(frozen=True)
+class SurfaceTurning:
+    """The membrane under the robot, for the fit on its slope: z'(r) and z''(r) (callables on
+    arrays of r [m], the true shape: the file's × the fitted depth scale), g, the prior C of
+    k_mem = C g |z'| and the robot's slope_turn_max_radps (the plant's limit of the slope's
+    yaw rate at low speed)."""
+
+    dz_dr: Any
+    d2z_dr2: Any
+    k_coefficient: float
+    g_mps2: float = 9.80665
+    slope_turn_max_radps: float = 6.0
+
+    def __post_init__(self):
+        for name in ('k_coefficient', 'g_mps2', 'slope_turn_max_radps'):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f'{name} must be > 0, got {v!r}')
+
+    @classmethod
+    def from_membrane(cls, membrane, depth_scale: float = 1.0,
+                      slope_turn_max_radps: float = 6.0) -> 'SurfaceTurning':
+        """From a MembraneProfile (gr_membrane_model.core.membrane_profile) whose z(r) is
+        scaled by depth_scale (a fitted membrane_depth_scale)."""
+        s = float(depth_scale)
+        return cls(lambda r: s * np.asarray(membrane.dz_dr(r), dtype=float),
+                   lambda r: s * np.asarray(membrane.d2z_dr2(r), dtype=float),
+                   float(membrane.k_coefficient), float(membrane.g_mps2),
+                   float(slope_turn_max_radps))
+
+
+@dataclass(frozen=True)
 class WheelCalibration:
     """Fitted geometry with 1σ; covariance in the order of PARAMS."""
 
@@ -99,14 +146,17 @@ class WheelCalibration:
     motor_time_constant_s: float
     marker_offset_x_m: float
     marker_offset_y_m: float
+    k_coefficient: float
     covariance: np.ndarray = field(repr=False)
     fitted: tuple[str, ...]
     n_poses: int
     n_rejected: int
     n_windows: int
+    n_slow: int
     residual_rms_m: float
     residual_rms_rad: float
     duration_s: float
+    sigma_inflation: float = 1.0    # σ × this for the residuals' correlation (membrane only)
 
     def sigma(self, name: str) -> float:
         """1σ of a parameter of PARAMS (0 when it was held fixed)."""
@@ -131,12 +181,18 @@ class WheelCalibration:
     def summary(self) -> dict:
         out: dict[str, Any] = {}
         for name in PARAMS:
+            if name == 'k_coefficient':
+                if name in self.fitted:
+                    out[name] = self.k_coefficient
+                    out['k_coefficient_sigma'] = self.sigma(name)
+                continue
             out[name] = getattr(self, name)
             out[f'{name[:-2]}_sigma{name[-2:]}'] = self.sigma(name)
         out['wheel_radius_m'] = self.wheel_radius_m
         out['wheel_radius_sigma_m'] = self.wheel_radius_sigma_m
         out.update(fitted=list(self.fitted), poses=self.n_poses, rejected=self.n_rejected,
-                   windows=self.n_windows, residual_rms_m=self.residual_rms_m,
+                   windows=self.n_windows, slow_intervals=self.n_slow,
+                   sigma_inflation=self.sigma_inflation, residual_rms_m=self.residual_rms_m,
                    residual_rms_rad=self.residual_rms_rad, duration_s=self.duration_s)
         return out
 
@@ -168,7 +224,7 @@ class _Model:
     """The model path of the whole recording on the pose stamps, for given parameters."""
 
     def __init__(self, t_pose: np.ndarray, t_cmd: np.ndarray, left: np.ndarray,
-                 right: np.ndarray):
+                 right: np.ndarray, surface: SurfaceTurning | None = None, poses=None):
         # the command active on [t_i, t_i+1): the newest stamped at or before t_i
         k = np.searchsorted(t_cmd, t_pose[:-1] + 1e-9, side='right') - 1
         held = k >= 0
@@ -177,6 +233,63 @@ class _Model:
         self.dt = np.diff(t_pose)
         self.uniform = bool(np.ptp(self.dt) <= 1e-6 * self.dt.mean())
         self._lag: tuple[float, np.ndarray] | None = None
+        self.surface = None
+        self.slow = None
+        if surface is not None:
+            self.surface = self._slope_terms(surface, *poses)
+            self.measured_dpsi = _wrap(np.diff(poses[2]))
+
+    def mark_slow(self, p: np.ndarray, v_slow_mps: float = 0.02) -> int:
+        """Fix the intervals where the robot is slow (|v| < v_slow_mps: spins, pauses, the ends
+        of the ramps) and the slope could turn it by more than 0.05 rad/s, for the parameters
+        p (the prior's). There the plant's slope turn, a |v| / max(|v|, v_t)², peaks at
+        ω_max for |v| = v_t (mm/s while spinning with unequal wheels, or reversing) and turns
+        a spin 1 mm off the centre by up to 1.6 rad/s: no interval model resolves it from
+        poses whose θ is noise so near the centre. The model takes the measured heading change
+        there (a run of them telescopes: the noise of its two ends, not of each), so the
+        spins on a membrane inform the track only through where they leave the robot; the
+        circles and the straights' curvature carry it. Returns how many intervals."""
+        sf = self.surface
+        if sf is None:
+            return 0
+        il, ir = self.integrals(max(float(p[3]), 0.0))
+        v = np.abs(0.5 * (p[0] * il + p[1] * ir)) / self.dt
+        a_max = np.abs(p[K_INDEX] * sf['a_max_per_c'])       # |sin θ| = 1: θ-free bound
+        bound = a_max / np.maximum(np.maximum(v, a_max / sf['w_max']), 1e-300)
+        slow = (v < v_slow_mps) & (bound > 0.05)
+        slow[1:] |= slow[:-1].copy()
+        slow[:-1] |= slow[1:].copy()
+        self.slow = slow if slow.any() else None
+        return int(slow.sum())
+
+    def _slope_terms(self, surface: SurfaceTurning, x, y, yaw) -> dict:
+        """The slope's factors on each interval, at the measured midpoint (module docstring),
+        of the poses smoothed by a Savitzky-Golay filter (quadratic, 15 samples): mocap noise
+        in θ = ψ − φ biases sin θ by its variance (E sin(θ + ε) = sin θ e^{−σ²/2}: 1e-3 at
+        r = 1 cm for 0.5 mm of noise), which the unsmoothed fit read as −3e-4 of radius and
+        −7e-4 of C."""
+        if len(x) >= 15:
+            yaw_c = np.unwrap(yaw)
+            x, y, yaw = (savgol_filter(a, 15, 2) for a in (x, y, yaw_c))
+        xm, ym = 0.5 * (x[1:] + x[:-1]), 0.5 * (y[1:] + y[:-1])
+        psi = yaw[:-1] + 0.5 * _wrap(np.diff(yaw))
+        r = np.hypot(xm, ym)
+        theta = psi - np.arctan2(ym, xm)
+        c, sn = np.cos(theta), np.sin(theta)
+        dz = np.asarray(surface.dz_dr(r), dtype=float)
+        d2z = np.asarray(surface.d2z_dr2(r), dtype=float)
+        zp2 = dz * dz
+        d2 = 1.0 + zp2 * c * c                                   # D²
+        big_psi = np.sqrt(1.0 + zp2)                             # Ψ
+        d = np.sqrt(d2)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            geo = np.where(r > 1e-9, sn * (dz * d2z * c * c + zp2 * sn * sn / r)
+                           / (big_psi * big_psi), 0.0)
+        return {'inv_d': 1.0 / d, 'gain': d2 / big_psi, 'geo': geo,
+                # a = C · (g |z'| s / D): the slope's normal acceleration per unit C
+                'a_per_c': np.where(r > 1e-9, surface.g_mps2 * np.abs(dz) * sn / d, 0.0),
+                'a_max_per_c': surface.g_mps2 * np.abs(dz),
+                'w_max': surface.slope_turn_max_radps}
 
     def integrals(self, tau: float) -> np.ndarray:
         """∫ω' dt of each wheel over each interval [rad]."""
@@ -204,10 +317,23 @@ class _Model:
 
     def path(self, p: np.ndarray):
         """(x, y, ψ) of the tracked point at every pose stamp, from the origin and ψ = 0."""
-        r_l, r_r, b, tau, dx, dy = p
+        r_l, r_r, b, tau, dx, dy, k_c = p
         il, ir = self.integrals(max(float(tau), 0.0))
         ds = 0.5 * (r_l * il + r_r * ir)
         dpsi = (r_r * ir - r_l * il) / b
+        sf = self.surface
+        if sf is not None:
+            # ω_mem = a |v| / max(|v|, v_t)², v_t = |a| / ω_max: the slope turns the robot
+            # the same way driven forward or back (plant.membrane_turn_rate_radps)
+            v = np.abs(ds) / self.dt
+            a = k_c * sf['a_per_c']
+            m = np.maximum(v, np.abs(a) / sf['w_max'])
+            with np.errstate(divide='ignore', invalid='ignore'):
+                w_mem = np.where(m > 0, a * v / (m * m), 0.0)
+            ds = ds * sf['inv_d']                                # horizontal: Δs / D
+            dpsi = sf['gain'] * (dpsi + w_mem * self.dt) + sf['geo'] * ds
+            if self.slow is not None:
+                dpsi = np.where(self.slow, self.measured_dpsi, dpsi)
         psi = np.concatenate([[0.0], np.cumsum(dpsi)])
         mid = psi[:-1] + 0.5 * dpsi
         chord = ds * np.sinc(dpsi / (2 * math.pi))
@@ -229,9 +355,12 @@ def _windows(t: np.ndarray, window_s: float) -> np.ndarray:
 def fit_wheel_geometry(t_s, x_m, y_m, yaw_rad, cmd_t_s, left_radps, right_radps,
                        prior: DriveGeometry, window_s: float = 10.0,
                        fit_time_constant: bool = True, fit_marker_offset: bool = True,
-                       reject_sigma: float = 5.0) -> WheelCalibration:
+                       reject_sigma: float = 5.0,
+                       surface: SurfaceTurning | None = None) -> WheelCalibration:
     """Fit r_L, r_R, b (and τ, the tracked point's offset) to poses (t_s, x_m, y_m, yaw_rad)
-    of a flat-floor drive under wheel-speed commands (cmd_t_s, left_radps, right_radps).
+    of a drive under wheel-speed commands (cmd_t_s, left_radps, right_radps): on a flat floor,
+    or with `surface` on the membrane's slope, where C (k_coefficient, its prior from
+    `surface`) is fitted too.
 
     `prior` starts the fit (and gives τ when fit_time_constant is False). ValueError names a
     malformed array; WheelCalibrationError says why the data cannot give the calibration."""
@@ -253,19 +382,23 @@ def fit_wheel_geometry(t_s, x_m, y_m, yaw_rad, cmd_t_s, left_radps, right_radps,
     if len(tc) == 0 or tc[0] > t[-1]:
         raise WheelCalibrationError('no wheel command falls within the poses '
                                     f'({t[0]:.3f}–{t[-1]:.3f} s)')
-    model = _Model(t, tc, left, right)
+    model = _Model(t, tc, left, right, surface, (x, y, yaw))
     turned = np.abs(model.u * model.dt).sum(axis=1)
     if not np.all(turned > 2 * math.pi):
         raise WheelCalibrationError(f'the wheels turn {turned[0]:.3g} and {turned[1]:.3g} rad '
                                     'during the poses: drive the calibration routine')
     windows = _windows(t, window_s)
+    p_prior = np.array([prior.wheel_radius_left_m, prior.wheel_radius_right_m,
+                        prior.wheel_separation_m, prior.motor_time_constant_s, 0.0, 0.0,
+                        surface.k_coefficient if surface is not None else 0.0])
+    n_slow = model.mark_slow(p_prior)
     fitted = [0, 1, 2] + ([3] if fit_time_constant else []) + (
-        [4, 5] if fit_marker_offset else [])
-    p = np.array([prior.wheel_radius_left_m, prior.wheel_radius_right_m,
-                  prior.wheel_separation_m, prior.motor_time_constant_s, 0.0, 0.0])
+        [4, 5] if fit_marker_offset else []) + ([K_INDEX] if surface is not None else [])
+    p = p_prior.copy()
     keep = np.ones(n, bool)
     sig = np.array([1e-3, 3e-3])        # σ_p, σ_ψ to start with; then the residuals'
     rejected = 0
+    first = 0
     for stage in range(3):
         p, nuis, res, jac, kw = _solve(model, t, x, y, yaw, windows, keep, p, fitted, sig)
         m = int(keep.sum())
@@ -273,7 +406,7 @@ def fit_wheel_geometry(t_s, x_m, y_m, yaw_rad, cmd_t_s, left_radps, right_radps,
         ry = res[2 * m:] * sig[1]
         sig = np.array([math.sqrt(np.mean(rp ** 2)), math.sqrt(np.mean(ry ** 2))])
         sig = np.maximum(sig, [1e-9, 1e-9])
-        if stage == 0:
+        if stage == first:
             idx = np.flatnonzero(keep)
             bad = (np.abs(rp[:m]) > reject_sigma * sig[0]) | (
                 np.abs(rp[m:]) > reject_sigma * sig[0]) | (np.abs(ry) > reject_sigma * sig[1])
@@ -281,24 +414,51 @@ def fit_wheel_geometry(t_s, x_m, y_m, yaw_rad, cmd_t_s, left_radps, right_radps,
             rejected = int(bad.sum())
     dof = len(res) - jac.shape[1]
     chi2 = float(res @ res)
+    inflation = 1.0
+    if surface is not None:
+        # on the slope the residuals are not white (the slope terms at measured poses, the
+        # measured heading of the slow intervals): χ²/(m − n) then understates the variance of
+        # the fitted values by the residuals' integrated autocorrelation time
+        m = int(keep.sum())
+        inflation = max(_correlation_time(res[k * m:(k + 1) * m]) for k in range(3))
     jtj = (jac.T @ jac).toarray()
     try:
-        cond = np.linalg.cond(jtj)
-        if not math.isfinite(cond) or cond > 1e14:
+        # conditioned on the scaled matrix (parameters of unlike units: m, s and C)
+        scale = np.sqrt(np.maximum(np.diag(jtj), 1e-300))
+        scaled = jtj / np.outer(scale, scale)
+        cond = np.linalg.cond(scaled)
+        if not math.isfinite(cond) or cond > 1e12:
             raise np.linalg.LinAlgError
-        cov_all = np.linalg.inv(jtj) * (chi2 / max(dof, 1))
+        cov_all = (np.linalg.inv(scaled) / np.outer(scale, scale) * (chi2 / max(dof, 1))
+                   * inflation)
     except np.linalg.LinAlgError:
         raise WheelCalibrationError('the recording does not determine the wheel radii and the '
                                     'track (it needs straight passes and spins)') from None
-    cov = np.zeros((6, 6))
+    cov = np.zeros((len(PARAMS), len(PARAMS)))
     fi = np.array(fitted)
     cov[np.ix_(fi, fi)] = cov_all[:len(fitted), :len(fitted)]
     vals = {name: float(p[i]) for i, name in enumerate(PARAMS)}
     return WheelCalibration(**vals, covariance=cov,
                             fitted=tuple(PARAMS[i] for i in fitted), n_poses=int(keep.sum()),
                             n_rejected=rejected, n_windows=int(len(np.unique(windows))),
+                            n_slow=n_slow, sigma_inflation=float(math.sqrt(inflation)),
                             residual_rms_m=float(sig[0]), residual_rms_rad=float(sig[1]),
                             duration_s=float(t[-1] - t[0]))
+
+
+def _correlation_time(r: np.ndarray, max_lag: int = 2000) -> float:
+    """1 + 2 Σ ρ_k of a residual series, summed until ρ first drops below 0.05 (≥ 1)."""
+    r = r - r.mean()
+    n = len(r)
+    if n < 4:
+        return 1.0
+    size = 1 << int(math.ceil(math.log2(2 * n)))
+    f = np.fft.rfft(r, size)
+    acf = np.fft.irfft(f * np.conj(f), size)[:min(n, max_lag)]
+    rho = acf / acf[0] if acf[0] > 0 else np.zeros(1)
+    below = np.flatnonzero(rho[1:] < 0.05)
+    k = int(below[0]) if below.size else len(rho) - 1
+    return max(1.0, 1.0 + 2.0 * float(rho[1:k + 1].sum()))
 
 
 def _solve(model: _Model, t, x, y, yaw, windows, keep, p0, fitted, sig):
@@ -347,8 +507,8 @@ def _solve(model: _Model, t, x, y, yaw, windows, keep, p0, fitted, sig):
         pp = full(q)
         px, py, _, cc, sc, *_ = place(pp, q[nf:])
         dense = np.empty((3 * m, nf))
-        for j, i in enumerate(fitted):            # central differences in the six
-            h = 1e-6 * max(abs(pp[i]), 1e-2) if i < 3 else 1e-5
+        for j, i in enumerate(fitted):            # central differences in the six (and C)
+            h = 1e-6 * max(abs(pp[i]), 1e-2) if i < 3 or i == K_INDEX else 1e-5
             qp, qm = q.copy(), q.copy()
             qp[j] += h
             qm[j] -= h
@@ -372,7 +532,7 @@ def _solve(model: _Model, t, x, y, yaw, windows, keep, p0, fitted, sig):
     lo = np.full(len(q0), -np.inf)
     hi = np.full(len(q0), np.inf)
     for j, i in enumerate(fitted):
-        if i < 3:
+        if i < 3 or i == K_INDEX:
             lo[j], hi[j] = 0.5 * p0[i], 2.0 * p0[i]
         elif i == 3:
             lo[j], hi[j] = 0.0, 1.0
