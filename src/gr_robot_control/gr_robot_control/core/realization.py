@@ -271,6 +271,10 @@ class RealizationEstimator:
             self._win = None
             return
         d, f, g = slope
+        if yaw_rad is None:
+            # no pose (tilt): the yaw change is the integrated gyro, the rate about the
+            # surface normal, so the model's is the surface one (no projection, no geodesic)
+            f, g = 1.0, 0.0
         w = self._win
         if w is None:
             w = self._win = {'t0': t0, 'yaw_start': yaw0, 'lag_w0': lag_w0, 'lag_v0': lag_v0,
