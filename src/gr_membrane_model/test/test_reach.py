@@ -43,3 +43,23 @@ def test_reach_rejects_a_start_outside_the_table():
     tables = load_spacetime(resolve_config('spacetimes', 'schwarzschild_isotropic'))
     with pytest.raises(ValueError, match='r0_m must lie in the table'):
         orbit_reach(tables, None, RobotLimits(), 5.0, 0.0)
+
+
+def test_a_start_beyond_the_robot_names_the_limit_that_binds(capsys):
+    """Judged by its own orbit (issue 24 item 0): from 0.3 m at 30° the strong-field orbit
+    plunges to the table's end and needs more wheel speed and yaw rate than the robot has;
+    at 60° it needs 26 of 30 rad/s of wheel speed and is driven."""
+    tables = load_spacetime(resolve_config('spacetimes', 'schwarzschild_strong'))
+    robot = RobotLimits.from_file(resolve_config('robots', 'lab_vehicle'))
+    bad = orbit_reach(tables, None, robot, 0.3, math.radians(30.0))
+    assert not bad.ok and 'wheel speed' in bad.limits_exceeded
+    assert 'the wheel speed limit binds' in bad.describe()
+    good = orbit_reach(tables, None, robot, 0.3, math.radians(60.0))
+    assert good.ok and not good.limits_exceeded
+    assert good.binding_limit == 'wheel speed'
+    assert 20.0 < good.peak_wheel_speed_radps < robot.max_wheel_speed_radps
+    assert 0.09 < good.peak_wheel_r_m < 0.11                  # at the periapsis
+    assert main(['reach', 'schwarzschild_strong', '--membrane', 'flat_floor', '--r0', '0.3',
+                 '--heading-deg', '30', '--json']) == 1
+    o = json.loads(capsys.readouterr().out)['orbit']
+    assert o['limits_exceeded'] == ['wheel speed', 'yaw rate'] and not o['ok']
