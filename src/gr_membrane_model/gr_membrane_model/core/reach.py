@@ -266,9 +266,12 @@ def _orbit_need(tables, membrane, robot, res) -> tuple[float, float, float, floa
     omega = np.asarray(tables.k_mps2(r_c), dtype=float) * sn / np.maximum(v, robot.v_min_mps)
     if membrane is not None and not membrane.is_flat:
         cap = float(getattr(robot, 'slope_turn_max_radps', math.inf))
-        k_mem = np.asarray(membrane.k_mps2(r_c), dtype=float)
-        omega = omega - np.array([membrane_turn_rate_radps(km * s, vv, cap)
-                                  for km, s, vv in zip(k_mem, sn, v)])
+        a = np.asarray(membrane.k_mps2(r_c), dtype=float) * sn
+        # plant.membrane_turn_rate_radps, vectorised: (a / m)(v / m), m = max(v, |a| / cap)
+        m = np.maximum(np.abs(v), np.abs(a) / cap if cap > 0 else np.inf)
+        with np.errstate(invalid='ignore', divide='ignore'):
+            w_mem = np.where(m > 0, (a / m) * (np.abs(v) / m), 0.0)
+        omega = omega - w_mem
     wheel = (v + np.abs(omega) * robot.wheel_separation_m / 2.0) / robot.wheel_radius_m
     i, j = int(np.argmax(np.abs(omega))), int(np.argmax(wheel))
     return float(abs(omega[i])), float(r[i]), float(wheel[j]), float(r[j])
@@ -313,7 +316,8 @@ def spread_starts(tables, membrane, robot, n: int = 24, e_max: float = 0.7,
     h_grid = np.linspace(30.0, 150.0, 13) if headings_deg is None else headings_deg
     r0s, hs = (a.ravel() for a in np.meshgrid(r_grid, np.radians(h_grid), indexing='ij'))
     t_scan = 2.5 * 2.0 * math.pi * float(np.max(r_grid)) / float(np.min(tables.v_mps(r_grid)))
-    scan = simulate_vehicle_batch(tables, r0s, hs, t_end_s=t_scan, n_samples=3000, rtol=1e-8)
+    # a coarse scan (its periapsis and apoapsis only pick candidates; orbit_reach checks each)
+    scan = simulate_vehicle_batch(tables, r0s, hs, t_end_s=t_scan, n_samples=2000, rtol=1e-6)
     r = np.hypot(scan['x_m'], scan['y_m'])
     rp, ra = r.min(axis=1), r.max(axis=1)
     cands = []

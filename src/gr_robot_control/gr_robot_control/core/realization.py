@@ -172,7 +172,7 @@ class RealizationEstimator:
         # x = (s_ω, κ, s_C, δ_m, δ_L, s_v, β): one filter, as the delays show in both channels
         # (on a membrane the wheels hardly turn: a delay is seen in the speed). δ_m delays what
         # the motors do, δ_L everything the poses show (latency: the membrane's turning too)
-        sigma0 = (0.2, 0.5, 0.3, 0.05, 0.05, 0.05, 0.004)
+        sigma0 = (0.05, 0.25, 0.15, 0.03, 0.03, 0.05, 0.004)
         self._kf = _Kalman([1.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0], sigma0,
                            [q * s0 ** 2 for s0 in sigma0],
                            [YAW_SCALE, CURVATURE_PER_M, MEMBRANE_TURN_SCALE, EXTRA_DELAY_S,
