@@ -4,6 +4,7 @@ Every run is lockstep, ≥ 3 radial periods, against the prediction from its own
 simulated truth that differs from the files the graph reads (`config/truth/lab_tolerances.yaml`
 and the calibration tests' hidden truth, `tests/data/calibration_hidden_truth.yaml`):
 
+0. the perfect twin (no truth) over ≥ 20 starts per surface (issue 24 item 0);
 1. flat floor and the designed membrane (`schwarzschild_strong`), mocap, truth on, no
    calibration step: the closed-loop realization learns one radial period, then the orbit
    is measured; starts spread over the reach map (`core.reach.spread_starts`);
@@ -36,6 +37,7 @@ import numpy as np  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 TRUTHS = {'lab_tolerances': REPO / 'config/truth/lab_tolerances.yaml',
           'hidden': REPO / 'tests/data/calibration_hidden_truth.yaml'}
+LOOP_TRUTHS = {'nominal': None, **TRUTHS}     # nominal: the perfect twin (issue 24 item 0)
 
 
 def _loop_rows(n_starts: int, design_dir: Path) -> tuple[list[dict], dict]:
@@ -59,7 +61,7 @@ def _loop_rows(n_starts: int, design_dir: Path) -> tuple[list[dict], dict]:
         starts = spread_starts(tables, mem, limits, n=n_starts, periapsis_min_m=1.2 * inner,
                                r0_m=np.linspace(0.1, 0.4, 7),
                                headings_deg=np.linspace(40.0, 140.0, 11))
-        for tname, tpath in TRUTHS.items():
+        for tname, tpath in LOOP_TRUTHS.items():
             truth = load_truth(tpath)
             for real in ('auto', 'off'):
                 key = (sname, tname, real)
@@ -68,7 +70,7 @@ def _loop_rows(n_starts: int, design_dir: Path) -> tuple[list[dict], dict]:
                                           t_end_s=200.0, n_samples=6000)
                     period = analyze_orbit(probe.t, probe.x_m, probe.y_m,
                                            smooth=False).radial_period_s
-                    learn = period if real == 'auto' else 0.0
+                    learn = period if real == 'auto' and tpath is not None else 0.0
                     d = duration_for(tables, s.r0_m, s.heading_rad, 3,
                                      standing=not mem.is_flat) + learn
                     row = {'surface': sname, 'truth': tname, 'realization': real,
@@ -185,12 +187,21 @@ def main(argv=None) -> int:
     ap.add_argument('--quick', action='store_true')
     ap.add_argument('--starts', type=int, default=None)
     a = ap.parse_args(argv)
-    n = a.starts or (4 if a.quick else 12)
+    n = a.starts or (4 if a.quick else 20)
     with tempfile.TemporaryDirectory() as tmp:
         rows, worst = _loop_rows(n, Path(tmp) / 'design')
         graph = [] if a.quick else _graph_rows(Path(tmp))
     figs = []
     for (sname, tname, real), w in worst.items():
+        if tname == 'nominal':
+            if real == 'auto':
+                figs.append(figure(f'perfect twin across the reach map, {sname}, mocap, '
+                                   f'{w["starts"]} starts: worst |precession error|',
+                                   w['precession_rel_max'], '', goal='≤ 0.03 and period ≤ '
+                                   '0.005 for every start', met=w['precession_rel_max'] <= 0.03
+                                   and w['period_rel_max'] <= 0.005 and w['failed'] == 0,
+                                   period_rel_max=w['period_rel_max']))
+            continue
         if real != 'auto':
             continue
         off = worst[(sname, tname, 'off')]

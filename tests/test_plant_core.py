@@ -170,7 +170,7 @@ def test_closed_loop_without_ros_follows_the_offline_orbit(tmp_path):
     sim = PlantSim(PlantConfig(initial_x_m=r0, initial_yaw_rad=th,
                                initial_v_mps=tables.v_mps(r0)), flat_floor(),
                    WheelGeometry(motor_time_constant_s=robot.motor_time_constant_s))
-    ctl = Controller(ControllerConfig(r_soft_m=1.1, r_hard_m=1.15),
+    ctl = Controller(ControllerConfig(r_soft_m=1.1, r_hard_m=1.15, realization='off'),
                      ControlLaw(tables, flat_floor()), robot)
     ts, xs, ys = [], [], []
     while sim.t_s < 32.0:

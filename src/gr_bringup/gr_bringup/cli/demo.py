@@ -74,7 +74,7 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
     realization: the controller's closed-loop realization of the law (`auto`, core/
     realization.py) or the feed-forward law alone (`off`). learn_s: sim seconds the controller
     drives before the analysed window starts, so the realization estimate has learnt the robot
-    (None: one radial period of the planned orbit with realization auto, 0 with off).
+    (None: one radial period of the planned orbit with realization auto and a truth, else 0).
     tilt_params: extra tilt filter parameters (e.g. the calibrated mount_rpy_rad).
 
     truth: a truth file (path or bare name in config/truth/; None: the perfect twin): the
@@ -121,8 +121,8 @@ def run_demo(out: Path, spacetime: str = 'schwarzschild_isotropic', r0_m: float 
     st = analyze_orbit(probe.t, probe.x_m, probe.y_m, smooth=False)
     t_radial = st.radial_period_s
     t_first = st.periapsis_times_s[0] if st.periapsis_times_s else t_radial
-    if learn_s is None:
-        learn_s = t_radial if realization == 'auto' else 0.0
+    if learn_s is None:      # the perfect twin has nothing to learn
+        learn_s = t_radial if realization == 'auto' and not world.is_nominal else 0.0
     settle_s = settle_s + float(learn_s)      # the analysed window starts after the learning
     t_end = settle_s + t_first + orbits * t_radial + 0.12 * t_radial
     opts = GraphOptions(
@@ -327,8 +327,8 @@ def main(argv=None) -> int:
                          'mount_rpy_rad=[R,P,Y] (gr-demo --calibrate: calibrated/tilt_mount.yaml)')
     ap.add_argument('--learn-s', type=float, default=None, metavar='S',
                     help='sim seconds driven before the analysed window, for the realization '
-                         'to learn the robot (default: one radial period; 0 with '
-                         '--realization off)')
+                         'to learn the robot (default: one radial period with --truth, 0 '
+                         'without one or with --realization off)')
     ap.add_argument('--vehicle-link', choices=('udp', 'serial'), default=None,
                     help='rehearse the hardware graph against the emulated vehicle over the '
                          'vehicle link (gr_bringup.cli.vehicle_rehearsal; --vehicle-clock)')
