@@ -130,10 +130,12 @@ def _graph_rows(work: Path) -> list[dict]:
         c = cal / 'calibrated'
         mount = json.loads((c / 'calibration.json').read_text())
         rpy = _mount(c / 'tilt_mount.yaml')
-        for r0, h in ((0.3, 95.0), (0.25, 110.0)):
+        # the demo's start (0.2 of a period before a periapsis) and a more eccentric one
+        for r0, h, pre in ((0.3, 90.0, 0.2), (0.25, 110.0, 0.0)):
             start = ['--spacetime', 'schwarzschild_strong', '--r0', str(r0), '--heading-deg',
-                     str(h), '--start-before-periapsis', '0', '--orbits', '3', '--membrane',
-                     str(mem), '--state-source', 'tilt', '--truth', str(tpath)]
+                     str(h), '--start-before-periapsis', str(pre), '--orbits', '3',
+                     '--membrane', str(mem), '--state-source', 'tilt', '--imu-rate-hz', '100',
+                     '--truth', str(tpath)]
             after = _demo(work / f'tilt_{tname}_{r0}', *start, '--believed-robot',
                           str(c / 'robot.yaml'), '--believed-membrane', str(c / 'membrane.yaml'),
                           '--tilt', f'mount_rpy_rad={rpy}', domain=73)
@@ -186,11 +188,16 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--quick', action='store_true')
     ap.add_argument('--starts', type=int, default=None)
+    ap.add_argument('--part', choices=('all', 'loop', 'graph'), default='all',
+                    help='loop: rows 0, 1, 3 (the lockstep loop); graph: rows 2 and 4 (gr-demo)')
     a = ap.parse_args(argv)
     n = a.starts or (4 if a.quick else 20)
+    rows, worst, graph = [], {}, []
     with tempfile.TemporaryDirectory() as tmp:
-        rows, worst = _loop_rows(n, Path(tmp) / 'design')
-        graph = [] if a.quick else _graph_rows(Path(tmp))
+        if a.part in ('all', 'loop'):
+            rows, worst = _loop_rows(n, Path(tmp) / 'design')
+        if a.part in ('all', 'graph') and not a.quick:
+            graph = _graph_rows(Path(tmp))
     figs = []
     for (sname, tname, real), w in worst.items():
         if tname == 'nominal':
@@ -220,8 +227,9 @@ def main(argv=None) -> int:
                            + (f', r0 {r["r0_m"]} heading {r["heading_deg"]}'
                               if 'r0_m' in r else ''), r['precession_rel'], '',
                            period_rel=r['period_rel']))
-    write_result('accuracy', figs, loop_rows=rows, worst={'/'.join(k): v for k, v in
-                                                          worst.items()}, graph_rows=graph)
+    write_result('accuracy' if a.part == 'all' else f'accuracy_{a.part}', figs,
+                 loop_rows=rows, worst={'/'.join(k): v for k, v in worst.items()},
+                 graph_rows=graph)
     return 0
 
 

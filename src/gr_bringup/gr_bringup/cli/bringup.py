@@ -266,7 +266,12 @@ def _kv(items: list[str] | None) -> dict:
         if '=' not in item:
             raise SystemExit(f'expected NAME=VALUE, got {item!r}')
         k, v = item.split('=', 1)
-        out[k] = yaml.safe_load(v)
+        v = yaml.safe_load(v)
+        if isinstance(v, list) and v and all(isinstance(x, (int, float)) and
+                                             not isinstance(x, bool) for x in v) \
+                and any(isinstance(x, float) for x in v):
+            v = [float(x) for x in v]      # [0.01, -0.008, 0]: a double array, not a mix
+        out[k] = v
     return out
 
 
