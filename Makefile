@@ -5,7 +5,7 @@ SHELL := /bin/bash
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 RUN := source ./env.sh &&
 
-.PHONY: help setup demo test test-portability bench soak lint clean
+.PHONY: help setup demo test test-portability test-accuracy bench soak lint clean
 
 help:
 	@echo 'make setup  venv with pinned deps + colcon build of ros_ws (idempotent)'
@@ -13,6 +13,8 @@ help:
 	@echo 'make test   every package test and system test (pytest: 2 workers, the ROS-free package'
 	@echo '            tests again without AVX-512 kernels, then the serial ones)'
 	@echo 'make test-portability  only the ROS-free package tests without AVX-512 kernels'
+	@echo 'make test-accuracy  the accuracy suite: reach-map sweeps, calibration runs, the budget'
+	@echo '            against the closed loop (not in make test; CI runs both)'
 	@echo 'make bench  benchmarks, JSON and SUMMARY.md in benchmarks/results/'
 	@echo 'make soak   30 min accelerated sim with recording (SOAK_ARGS=--quick: 2 min)'
 	@echo 'make lint   flake8 with ament_flake8 settings'
@@ -30,6 +32,9 @@ test: setup
 
 test-portability: setup
 	@$(RUN) python tools/run_tests.py --portability $(PYTEST_ARGS)
+
+test-accuracy: setup
+	@$(RUN) python tools/run_tests.py --accuracy $(PYTEST_ARGS)
 
 bench: setup
 	@$(RUN) python -m pip install --quiet --disable-pip-version-check \

@@ -18,6 +18,8 @@ import pytest
 R0, HEADING = 0.3, math.radians(60.0)
 ROBOT = load_robot(resolve_config('robots', 'lab_vehicle'))
 
+pytestmark = pytest.mark.accuracy     # make test-accuracy (tools/run_tests.py)
+
 
 @pytest.fixture(scope='module')
 def strong():

@@ -190,6 +190,7 @@ def test_gr_demo_calibrate_recovers_a_hidden_truth_on_the_floor(ros_domain_id, t
 
 
 @pytest.mark.slow
+@pytest.mark.accuracy        # make test-accuracy (150 s of routine on the membrane)
 def test_gr_demo_calibrate_recovers_a_hidden_truth_on_the_lab_membrane(ros_domain_id, tmp_path):
     """The default routine (150 s) on lab_spandex, mocap noise 0.5 mm / 2 mrad: depth, radii,
     track, C and the mount within 2σ; 1e-3 on the speed scale and 2e-3 on C."""

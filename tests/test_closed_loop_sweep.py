@@ -22,6 +22,8 @@ import pytest
 
 ROBOT = resolve_config('robots', 'lab_vehicle')
 
+pytestmark = pytest.mark.accuracy     # make test-accuracy (tools/run_tests.py)
+
 
 @pytest.fixture(scope='module')
 def strong():

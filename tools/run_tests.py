@@ -13,6 +13,11 @@
    the first one's work (it says so and is skipped); `make test-portability` runs it anyway;
 3. the `serial` tests (conftest.SERIAL_FILES: timing-bound multi-process tests, lint) alone.
 
+Tests marked `accuracy` (the reach-map sweeps, the calibration runs, the budget against the
+closed loop: minutes of lockstep simulation whose results do not depend on the load) are not in
+`make test`; `python tools/run_tests.py --accuracy` (`make test-accuracy`) runs them on the same
+workers, and CI (.ci/run) runs both.
+
 Every phase runs even if an earlier one fails (not after an interrupt); the exit code is the
 first failure's. A phase that selects nothing (PYTEST_ARGS naming one file) is not a failure;
 all selecting nothing is pytest's 5. TEST_JOBS=1, or PYTEST_ARGS with a marker expression (`-m`) or
@@ -89,10 +94,13 @@ def main(argv: list[str]) -> int:
         return 2
     if argv[:1] == ['--portability']:
         return portability(max(jobs, 1), argv[1:])
+    if argv[:1] == ['--accuracy']:
+        return _run((['-n', str(jobs), '--dist', 'loadfile'] if jobs > 1 else [])
+                    + ['-m', 'accuracy', *argv[1:]])
     if jobs <= 1 or _own_selection(argv):
         return _run(argv)
     t0 = time.monotonic()
-    codes = [_run(['-n', str(jobs), '--dist', 'loadfile', '-m', 'not serial',
+    codes = [_run(['-n', str(jobs), '--dist', 'loadfile', '-m', 'not serial and not accuracy',
                    '--ignore=tests/test_lint.py', *argv])]
     if codes[-1] == INTERRUPTED:
         return INTERRUPTED
@@ -104,7 +112,7 @@ def main(argv: list[str]) -> int:
         print('(portability phase skipped: this CPU has no AVX-512, so NPY_DISABLE_CPU_FEATURES='
               f'"{PORTABLE_DISPATCH}" changes no kernel; make test-portability runs it anyway)',
               flush=True)
-    codes.append(_run(['-m', 'serial', *argv]))
+    codes.append(_run(['-m', 'serial and not accuracy', *argv]))
     print(f'make test: {len(codes)} phases in {time.monotonic() - t0:.0f} s', flush=True)
     if all(c == NO_TESTS for c in codes):
         return NO_TESTS

@@ -147,6 +147,7 @@ def test_the_player_keeps_the_plan_on_the_floor_and_ends_where_it_started():
 
 
 @pytest.mark.slow
+@pytest.mark.accuracy        # make test-accuracy (a minute of fitting)
 def test_on_the_membrane_the_joint_fit_recovers_radii_track_and_c_within_2_sigma():
     """The slope turns the robot by 0.06–3 rad/s on this routine; a flat-floor fit reads it as
     wrong wheels (checked), the fit with the slope recovers each value within 2σ."""
