@@ -3,41 +3,48 @@
 A lab's robot is never its files (issue 24): wheel radii ≈ 1 % off and unequal, the track a few
 %, C of the membrane ≈ 10 %, the motors slower than the file says. The law is feed-forward, and
 precession is a small residual of large terms (1 % of turning moves it 10–100 %). Where the
-state is measured (mocap), `RealizationEstimator` compares each estimate's speed and yaw rate
-with what the commands should have produced and estimates, online, how the robot realizes them:
+state is measured (mocap), `RealizationEstimator` compares what the poses show over each
+window of `window_s` (1 s) with what the commands should have produced, and estimates, online,
+how the robot realizes them:
 
-    surface speed    v_s  = s_v L[v_c] + β L[ω_c]
-    surface yaw rate ω_s  = s_ω L[ω_c] + κ L[v_c] + s_C E[ω_mem] − s_ω δ d/dt L[ω_c]
+    path length on the surface  ℓ  = s_v ∫L[v_c] + β ∫L[ω_c] − (δ_m + δ_L) Δ L[v_c]
+    heading change              Δψ = ∫ (D²/Ψ) (s_ω L[ω_c] + κ L[v_c] + s_C ω_mem) + ∫ g v_h
+                                     − δ_m (D²/Ψ) Δ L[ω_c] − δ_L Δ (D²/Ψ)(L[ω_c] + ω_mem)
 
-with v_c, ω_c the commands sent, ω_mem the membrane's own turning the controller's membrane
-file predicts at the measured state, and the parameters
+with v_c, ω_c the commands sent, L[·] the robot file's first-order motor lag (exact for a
+command held between estimates), ω_mem the membrane's own turning its file predicts at the
+measured state and the modelled speed, D, Ψ, g the file's slope geometry (`ControlLaw.slope`;
+1, 1, 0 flat), and the parameters
 - s_v (speed_scale) and β: the mean wheel radius over the file's, and the left/right
   difference's share of the speed (b (s_r − s_l) / 4);
 - s_ω (yaw_scale): radii over track; κ (curvature_bias_per_m): the left/right difference bends
   a straight command, κ = (s_r − s_l) / (s_b b);
 - s_C (membrane_turn_scale): the membrane turns the robot s_C times what its file says (the true
   C and depth over the file's);
-- δ (extra_delay_s): delay beyond the file's motor lag (slower motors, unmodelled mocap
-  latency), added to the controller's lead.
+- δ_m, δ_L: delay beyond the file's motor lag (slower motors) and of everything the poses show
+  (unmodelled latency: the membrane's turning too); their sum (extra_delay_s) is added to the
+  controller's lead, δ_m to the motor lag it inverts.
 
-L[·] is what the state estimate reports of a command: the file's first-order motor lag, the
-mean over the estimate interval (the finite difference) and the estimator's low-pass; E[·] the
-same without the motors (the slope acts at once). On a membrane the measured horizontal speed and
-yaw rate are taken back to the surface with the membrane file's geometry (`ControlLaw.slope`).
+The measurements are pose to pose, never a differentiated velocity (so the state estimate's
+filter and lag are not part of the model): Δψ from the raw yaw, ℓ the sum of each interval's
+chord along its mean heading over sinc(Δψ/2) (exact on an arc, linear in the position noise,
+which therefore adds no bias).
 
 The estimate is a Kalman filter on a random walk of the parameters (no exponential forgetting,
 so an unexcited direction, e.g. s_ω against κ on a circular orbit, grows its variance linearly
-and slowly instead of winding up), each parameter clamped to a plausible band; it updates only
-while the controller runs on the law unsaturated at a speed above 2 v_min. The correction solves
-the same model for the commands that realize the law's (v, ω):
+and slowly instead of winding up), with priors of what a hand-made robot is; it updates only
+while the controller runs on the law unsaturated at a speed above 2 v_min. What is applied is
+clamped to a plausible band and smoothed over `smooth_s`. The correction solves the same model
+for the commands that realize the law's (v, ω):
 
     s_v v_c + β ω_c = v,    κ v_c + s_ω ω_c = ω + (1 − s_C) ω_mem.
 
 Stable and bounded: the loop gain is the estimate's, not a feedback gain on the tracking error,
-and with every parameter clamped the command stays within a few % of the law's (then saturated
-as before). The host does this (the vehicle's firmware runs a wheel-speed PI only, see
+and with every applied parameter clamped the command stays within a few % of the law's (then
+saturated as before). The host does this (the vehicle's firmware runs a wheel-speed PI only, see
 docs/vehicle_link.md); with the tilt estimate alone (no mocap) the speed is not measured
-independently of the wheels, so only the yaw channel runs, on the tilt filter's gyro rate.
+independently of the wheels, so only the yaw channel runs, on the tilt filter's gyro rate (the
+rate about the surface normal: no projection).
 """
 from __future__ import annotations
 
