@@ -178,6 +178,7 @@ def _check_calibration(result, out):
 
 
 @pytest.mark.slow
+@pytest.mark.accuracy        # make test-accuracy
 def test_gr_demo_calibrate_recovers_a_hidden_truth_on_the_floor(ros_domain_id, tmp_path):
     result = run_calibration(tmp_path, str(HIDDEN), 'flat_floor', routine=SHORT,
                              domain_id=ros_domain_id, quiet=True)

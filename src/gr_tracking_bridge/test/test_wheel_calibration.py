@@ -130,6 +130,7 @@ def test_noise_free_fit_recovers_the_hidden_truth():
     assert cal.motor_time_constant_s == pytest.approx(TRUE['motor_time_constant_s'], rel=1e-3)
 
 
+@pytest.mark.accuracy        # make test-accuracy (a Monte Carlo over noise seeds)
 def test_fit_with_mocap_noise_lies_within_2_sigma_and_sigma_is_small():
     """The default routine once (150 s), noise 0.5 mm / 0.002 rad at 100 Hz."""
     rt = routine(BELIEVED)
@@ -145,6 +146,7 @@ def test_fit_with_mocap_noise_lies_within_2_sigma_and_sigma_is_small():
     assert cal.n_rejected < 10
 
 
+@pytest.mark.accuracy        # make test-accuracy (a Monte Carlo over noise seeds)
 def test_sigma_is_honest_over_mocap_noise_seeds(short_run):
     """Monte Carlo over the mocap noise (added to the noise-free poses, as the plant adds it):
     the fitted value is within 2σ of the truth in ≈ 95 % of seeds, the pulls have unit spread."""
