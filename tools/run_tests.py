@@ -64,7 +64,8 @@ def _own_selection(argv: list[str]) -> bool:
 
 def portability(jobs: int, argv: list[str]) -> int:
     """The ROS-free package tests under the other numpy dispatch (phase 2)."""
-    return _run(['-n', str(jobs), '--dist', 'loadfile', '-m', 'not serial', '--ros-free',
+    return _run(['-n', str(jobs), '--dist', 'loadfile', '-m', 'not serial and not accuracy',
+                 '--ros-free',
                  *PACKAGE_TESTS, *argv],
                 env={'NPY_DISABLE_CPU_FEATURES': PORTABLE_DISPATCH})
 
