@@ -55,7 +55,7 @@ def _loop_rows(n_starts: int, design_dir: Path) -> tuple[list[dict], dict]:
     limits = RobotLimits.from_file(resolve_config('robots', 'lab_vehicle'))
     surfaces = {'flat_floor': flat_floor(),
                 'designed': load_membrane(design_membrane(tables, design_dir))}
-    rows, worst = [], {}
+    rows = []
     for sname, mem in surfaces.items():
         inner = reach_map(tables, mem, limits).realizable_intervals_m[0][0]
         starts = spread_starts(tables, mem, limits, n=n_starts, periapsis_min_m=1.2 * inner,
@@ -64,7 +64,6 @@ def _loop_rows(n_starts: int, design_dir: Path) -> tuple[list[dict], dict]:
         for tname, tpath in LOOP_TRUTHS.items():
             truth = load_truth(tpath)
             for real in ('auto', 'off'):
-                key = (sname, tname, real)
                 for s in starts:
                     probe = predict_orbit(tables, s.r0_m, heading_rad=s.heading_rad,
                                           t_end_s=200.0, n_samples=6000)
@@ -88,15 +87,31 @@ def _loop_rows(n_starts: int, design_dir: Path) -> tuple[list[dict], dict]:
                                    error=str(exc)[:200])
                     rows.append(row)
                     print(json.dumps(row), flush=True)
-                ok = [r for r in rows if (r['surface'], r['truth'], r['realization']) == key]
-                p = [abs(r['precession_rel']) for r in ok]
-                t = [abs(r['period_rel']) for r in ok]
-                worst[key] = {'starts': len(ok),
-                              'failed': sum(not math.isfinite(x) for x in p),
-                              'precession_rel_max': max(x for x in p if math.isfinite(x)),
-                              'precession_rel_median': float(np.nanmedian(p)),
-                              'period_rel_max': max(x for x in t if math.isfinite(x))}
-    return rows, worst
+    return rows, _worst(rows)
+
+
+def _worst(rows: list[dict]) -> dict:
+    """Per (surface, truth, realization): starts, lost starts, worst and median errors."""
+    worst = {}
+    for r in rows:
+        key = (r['surface'], r['truth'], r['realization'])
+        if key in worst:
+            continue
+        ok = [x for x in rows if (x['surface'], x['truth'], x['realization']) == key]
+        p = [abs(x['precession_rel']) for x in ok]
+        t = [abs(x['period_rel']) for x in ok]
+        worst[key] = {'starts': len(ok), 'failed': sum(not math.isfinite(x) for x in p),
+                      'precession_rel_max': max(x for x in p if math.isfinite(x)),
+                      'precession_rel_median': float(np.nanmedian(p)),
+                      'period_rel_max': max(x for x in t if math.isfinite(x))}
+    return worst
+
+
+def rows_from_log(path: Path) -> list[dict]:
+    """The loop rows a run printed (one JSON object per line), e.g. of a run whose graph part
+    failed after its loop part had finished."""
+    return [json.loads(line) for line in path.read_text().splitlines()
+            if line.startswith('{"surface"')]
 
 
 def _demo(out: Path, *args: str, domain: int) -> dict:
@@ -188,13 +203,19 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--quick', action='store_true')
     ap.add_argument('--starts', type=int, default=None)
+    ap.add_argument('--rows-from', type=Path, default=None, metavar='LOG',
+                    help='with --part loop: take the loop rows a previous run printed (its '
+                         'stdout) instead of running them again')
     ap.add_argument('--part', choices=('all', 'loop', 'graph'), default='all',
                     help='loop: rows 0, 1, 3 (the lockstep loop); graph: rows 2 and 4 (gr-demo)')
     a = ap.parse_args(argv)
     n = a.starts or (4 if a.quick else 20)
     rows, worst, graph = [], {}, []
     with tempfile.TemporaryDirectory() as tmp:
-        if a.part in ('all', 'loop'):
+        if a.part in ('all', 'loop') and a.rows_from is not None:
+            rows = rows_from_log(a.rows_from)
+            worst = _worst(rows)
+        elif a.part in ('all', 'loop'):
             rows, worst = _loop_rows(n, Path(tmp) / 'design')
         if a.part in ('all', 'graph') and not a.quick:
             graph = _graph_rows(Path(tmp))
