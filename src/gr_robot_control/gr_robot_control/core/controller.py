@@ -581,7 +581,8 @@ class Controller:
             self._on_law = False
             return self._out(v0 * f, w0 * f, mode, reason)
         self._ramp_from = None
-        h, tau = self._horizon(t_s)
+        learnt = self.realization.estimate if self.realization is not None else None
+        h, tau = self._horizon(t_s, learnt)
         r, theta = self._advance(h)
         v_now = self.law.target_speed_mps(r, theta)
         v_target = v_now
@@ -605,8 +606,7 @@ class Controller:
             # the command v carries the lag's τ v̇ on top)
             v_eval = v * v_now / v_target if v_target > 0.0 else v
             v_law = None if self._on_law else v_now
-            est = self.realization.estimate if (self.realization is not None
-                                                and self._on_law) else None
+            est = learnt if self._on_law else None
 
             def wheels(rr, th, vv, vl):
                 """(v, ω) the wheels must be told at this state and speed: the law's, and
@@ -643,7 +643,7 @@ class Controller:
             lambda v_s: self.law.membrane_rate_radps(r_m, theta_rad, v_s, self.robot),
             slope, learn, x, y, yaw, yaw_rate_radps)
 
-    def _horizon(self, t_s: float) -> tuple[float, float]:
+    def _horizon(self, t_s: float, est=None) -> tuple[float, float]:
         """(h, τ): the law is evaluated on the state predicted h ahead of the estimate, and
         the motors' lag τ is inverted on top (lag_compensation inverse): h + τ is lead_s plus
         the estimate's age (its stamp) plus the realization's delays; τ the robot file's motor
@@ -654,7 +654,6 @@ class Controller:
             lead = self.auto_lead_s()
         if lead <= 0.0:
             return 0.0, 0.0
-        est = self.realization.estimate if self.realization is not None else None
         if est is not None:
             lead = max(0.0, lead + est.extra_delay_s)
         h = lead + max(0.0, t_s - self._rates[0])
